@@ -1,0 +1,160 @@
+"""``refgov``: the command line (a thin layer over :mod:`refgov.simulation`).
+
+Exit codes: 0 on success, 2 on bad input (one line on stderr), 1 on an internal error.
+"""
+
+from __future__ import annotations
+
+import argparse
+import shutil
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+from typing import NoReturn
+
+from refgov.errors import ConfigError, RefgovError
+from refgov.scenarios import SCENARIOS
+
+EXIT_BAD_INPUT = 2
+
+
+class _Parser(argparse.ArgumentParser):
+    """An argparse parser whose errors are one line on stderr and exit code 2."""
+
+    def error(self, message: str) -> NoReturn:
+        sys.stderr.write(f"refgov: error: {message}\n")
+        raise SystemExit(EXIT_BAD_INPUT)
+
+
+def parse_angles(flag: str, text: str) -> tuple[float, ...]:
+    """Parse ``"Q1,Q2"`` (rad) into floats, naming the flag and the value on failure."""
+    parts = [p.strip() for p in text.split(",")]
+    try:
+        values = tuple(float(p) for p in parts)
+    except ValueError:
+        raise ConfigError(
+            f"{flag} {text!r}: expected comma-separated angles in rad, e.g. 1,1"
+        ) from None
+    if not all(v == v and abs(v) != float("inf") for v in values):
+        raise ConfigError(f"{flag} {text!r}: expected finite angles in rad")
+    return values
+
+
+def _build_parser() -> _Parser:
+    parser = _Parser(
+        prog="refgov",
+        description="MuJoCo testbed for a predictive reference governor over a robot arm's PD loop.",
+    )
+    sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
+
+    sub.add_parser("scenarios", help="list the scenario names, one per line")
+
+    run = sub.add_parser(
+        "run",
+        help="simulate one scenario and write its run directory",
+        description="Simulate one scenario. Angles in rad; use --target=-0.5,1 for negatives.",
+    )
+    run.add_argument("scenario", help="one of: " + ", ".join(SCENARIOS))
+    run.add_argument("--target", default="1,1", help="goal angles Q1,Q2 in rad (default 1,1)")
+    run.add_argument("--initial", default="0,0", help="rest angles at t=0 in rad (default 0,0)")
+    run.add_argument("--duration", default="5", help="simulated time in s (default 5)")
+    run.add_argument("--out", default=None, help="run directory (default runs/<scenario>)")
+    run.add_argument("--no-recording", action="store_true", help="do not write recording.rrd")
+    run.add_argument(
+        "--reference",
+        default="step",
+        choices=("step", "quintic"),
+        help="desired trajectory: the paper's step (default) or a quintic",
+    )
+    run.add_argument(
+        "--quintic-time", default="2", help="duration of the quintic reference in s (default 2)"
+    )
+    run.add_argument(
+        "--pd-mode",
+        default="physics",
+        choices=("physics", "zoh"),
+        help="PD at every physics step (default) or torque held over Ts (unstable, see README)",
+    )
+    run.add_argument(
+        "--solver", default="clarabel", help="qpsolvers backend of the governor (default clarabel)"
+    )
+    run.add_argument("--model", default=None, help="MJCF file (default models/two_link_arm.xml)")
+    return parser
+
+
+def _float(flag: str, text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise ConfigError(f"{flag} {text!r}: expected a number") from None
+    return value
+
+
+def _cmd_scenarios() -> int:
+    for name in SCENARIOS:
+        print(name)
+    return 0
+
+
+def _cmd_run(args: argparse.Namespace) -> int:
+    from refgov.arm import DEFAULT_MODEL, load_arm
+    from refgov.rundir import commit, stage, write_files
+    from refgov.simulation import RunConfig, run
+
+    duration = _float("--duration", args.duration)
+    if not duration > 0 or duration == float("inf"):
+        raise ConfigError(f"--duration {args.duration!r}: expected a positive time in s")
+    config = RunConfig(
+        scenario=args.scenario,
+        target_rad=parse_angles("--target", args.target),
+        initial_rad=parse_angles("--initial", args.initial),
+        duration_s=duration,
+        model=args.model or DEFAULT_MODEL,
+        reference=args.reference,
+        quintic_time_s=_float("--quintic-time", args.quintic_time),
+        pd_mode=args.pd_mode,
+        solver=args.solver,
+    )
+    arm = load_arm(config.model)
+    out = Path(args.out) if args.out else Path("runs") / config.scenario
+    staging = stage(out)
+    try:
+        result = run(config, arm)
+        write_files(result, staging, recording=not args.no_recording)
+        commit(staging, out)
+    except BaseException:
+        shutil.rmtree(staging, ignore_errors=True)
+        raise
+    m = result.metrics
+    print(f"{config.scenario}: wrote {out}")
+    print(f"  peak commanded torque [N m]  {_fmt(m['peak_commanded_torque_nm'])}")
+    print(f"  torque violation [N m]       {_fmt(m['torque_violation_nm'])}")
+    print(f"  joint violation [rad]        {_fmt(m['joint_violation_rad'])}")
+    print(f"  overshoot [deg]              {_fmt(m['overshoot_deg'])}")
+    print(f"  settling time [s]            {m['settling_time_s']}")
+    print(f"  final error [rad]            {_fmt(m['final_error_rad'])}")
+    if m.get("diverged"):
+        print(f"  DIVERGED at t = {m['diverged_at_s']} s")
+    return 0
+
+
+def _fmt(values: Sequence[float]) -> str:
+    return "[" + ", ".join(f"{v:.4g}" for v in values) + "]"
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point of the ``refgov`` console script."""
+    args = _build_parser().parse_args(argv)
+    try:
+        if args.command == "scenarios":
+            return _cmd_scenarios()
+        if args.command == "run":
+            return _cmd_run(args)
+    except RefgovError as exc:
+        sys.stderr.write(f"refgov: error: {exc}\n")
+        return EXIT_BAD_INPUT
+    raise ConfigError(f"unknown command {args.command!r}")  # unreachable: argparse checks
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

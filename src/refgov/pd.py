@@ -1,0 +1,152 @@
+"""The PD layer: the paper's computed-torque PD law, eq. (11).
+
+    tau = M(q) (qdd_ref + Kp e + Kd edot) + N(q, qdot) + F(qdot),
+    e = q_ref - q,  edot = qd_ref - qdot,
+    F(qdot) = fd * qdot + fs * sign(qdot)
+
+M is MuJoCo's joint-space inertia (``mj_fullM``, armature included), N is
+``qfrc_bias`` (Coriolis/centrifugal, and gravity G(q) for arms where gravity acts), and
+fd, fs are ``dof_damping`` and ``dof_frictionloss``. With an exact model the closed loop
+is qdd = qdd_ref + Kp e + Kd edot, joint by joint.
+
+:func:`computed_torque` and :func:`friction_torque` are pure; :class:`PDLayer` evaluates
+them on a live ``MjData`` and holds the reference between updates of the layer above.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from enum import Enum
+
+import mujoco
+import numpy as np
+
+from refgov.arm import Arm
+from refgov.errors import ConfigError
+
+
+class PDMode(str, Enum):
+    """When the PD torque is computed.
+
+    ``physics``: at every physics step (default). ``zoh``: once per reference update
+    (every Ts) and held constant in between, one reading of the paper's "same sampling
+    time"; with Kp = diag(450, 60), Kd = diag(10, 0.7) and Ts = 0.05 s that loop is
+    unstable (discrete eigenvalue magnitudes about 1.03 and 1.02), see the README.
+    """
+
+    PHYSICS = "physics"
+    ZOH = "zoh"
+
+
+@dataclass(frozen=True)
+class PDGains:
+    """Diagonal PD gains: ``kp`` in 1/s^2, ``kd`` in 1/s (they multiply M)."""
+
+    kp: np.ndarray
+    kd: np.ndarray
+
+    def __post_init__(self) -> None:
+        kp = np.asarray(self.kp, dtype=float)
+        kd = np.asarray(self.kd, dtype=float)
+        if kp.ndim != 1 or kp.shape != kd.shape:
+            raise ConfigError(
+                f"PD gains kp={kp.tolist()} kd={kd.tolist()}: expected two vectors of one length"
+            )
+        if not (np.all(np.isfinite(kp)) and np.all(kp > 0)):
+            raise ConfigError(f"kp={kp.tolist()}: expected positive finite gains")
+        if not (np.all(np.isfinite(kd)) and np.all(kd >= 0)):
+            raise ConfigError(f"kd={kd.tolist()}: expected non-negative finite gains")
+        object.__setattr__(self, "kp", kp.copy())
+        object.__setattr__(self, "kd", kd.copy())
+
+    @classmethod
+    def paper(cls) -> PDGains:
+        """The paper's Kp = diag(450, 60), Kd = diag(10, 0.7) (Sec. 5.1)."""
+        return cls(kp=np.array([450.0, 60.0]), kd=np.array([10.0, 0.7]))
+
+
+def friction_torque(qd: np.ndarray, viscous: np.ndarray, coulomb: np.ndarray) -> np.ndarray:
+    """F(qdot) = fd * qdot + fs * sign(qdot), N m (paper eq. 8)."""
+    return viscous * qd + coulomb * np.sign(qd)
+
+
+def computed_torque(
+    mass: np.ndarray,
+    bias: np.ndarray,
+    friction: np.ndarray,
+    e: np.ndarray,
+    edot: np.ndarray,
+    qdd_ref: np.ndarray,
+    gains: PDGains,
+) -> np.ndarray:
+    """tau = M (qdd_ref + Kp e + Kd edot) + N + F, N m (paper eq. 11)."""
+    return mass @ (qdd_ref + gains.kp * e + gains.kd * edot) + bias + friction
+
+
+@dataclass
+class PDLayer:
+    """The PD law bound to an arm, holding its reference between updates.
+
+    The reference (``q_ref`` rad, ``qd_ref`` rad/s, ``qdd_ref`` rad/s^2) is set by the
+    layer above (a reference trajectory or the governor) every Ts and held until the next
+    update. :meth:`torque` evaluates the law on an ``MjData`` whose position and velocity
+    stages are computed (as they are inside MuJoCo's control callback).
+    """
+
+    arm: Arm
+    gains: PDGains
+    mode: PDMode = PDMode.PHYSICS
+    q_ref: np.ndarray = field(init=False)
+    qd_ref: np.ndarray = field(init=False)
+    qdd_ref: np.ndarray = field(init=False)
+    last_torque: np.ndarray = field(init=False)
+    _mass: np.ndarray = field(init=False, repr=False)
+    _hold_due: bool = field(init=False, repr=False)
+    _contiguous: bool = field(init=False, repr=False)
+
+    def __post_init__(self) -> None:
+        n = self.arm.n
+        if self.gains.kp.size != n:
+            raise ConfigError(
+                f"PD gains have {self.gains.kp.size} entries but the arm has {n} joints "
+                f"{list(self.arm.joint_names)}"
+            )
+        self.mode = PDMode(self.mode)
+        self.q_ref = np.zeros(n)
+        self.qd_ref = np.zeros(n)
+        self.qdd_ref = np.zeros(n)
+        self.last_torque = np.zeros(n)
+        self._mass = np.zeros((self.arm.model.nv, self.arm.model.nv))
+        self._hold_due = True
+        nv = self.arm.model.nv
+        self._contiguous = bool(
+            np.array_equal(self.arm.dof_ids, np.arange(nv))
+            and np.array_equal(self.arm.qpos_ids, np.arange(nv))
+        )
+
+    def set_reference(self, q: np.ndarray, qd: np.ndarray, qdd: np.ndarray) -> None:
+        """Update the held reference (copies the arrays)."""
+        self.q_ref = np.array(q, dtype=float)
+        self.qd_ref = np.array(qd, dtype=float)
+        self.qdd_ref = np.array(qdd, dtype=float)
+        self._hold_due = True
+
+    def torque(self, model: mujoco.MjModel, data: mujoco.MjData) -> np.ndarray:
+        """The commanded joint torque at the current state of ``data``, N m, ``(n,)``."""
+        if self.mode is PDMode.ZOH and not self._hold_due:
+            return self.last_torque
+        mujoco.mj_fullM(model, data, self._mass)
+        if self._contiguous:  # the common case: every DoF is an actuated joint, in order
+            q, qd, mass, bias = data.qpos, data.qvel, self._mass, data.qfrc_bias
+            fd, fs = model.dof_damping, model.dof_frictionloss
+        else:
+            dof = self.arm.dof_ids
+            q, qd = data.qpos[self.arm.qpos_ids], data.qvel[dof]
+            mass, bias = self._mass[np.ix_(dof, dof)], data.qfrc_bias[dof]
+            fd, fs = model.dof_damping[dof], model.dof_frictionloss[dof]
+        gains = self.gains
+        accel = self.qdd_ref + gains.kp * (self.q_ref - q) + gains.kd * (self.qd_ref - qd)
+        tau = mass @ accel + bias + (fd * qd + fs * np.sign(qd))
+        self.last_torque = tau
+        self._hold_due = False
+        return tau

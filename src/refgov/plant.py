@@ -1,0 +1,100 @@
+"""The plant: a private MuJoCo model/data of the arm, stepped under the PD layer.
+
+MuJoCo's control callback (``mjcb_control``) is process-global. :func:`control_callback`
+installs one in a context manager that always restores the previous callback, so that
+one run can never leak into the next, or into a test, even when the run raises.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
+
+import mujoco
+import numpy as np
+
+from refgov.arm import Arm
+from refgov.errors import ConfigError
+from refgov.pd import PDLayer
+
+ControlFn = Callable[[mujoco.MjModel, mujoco.MjData], None]
+
+
+@contextmanager
+def control_callback(fn: ControlFn | None) -> Iterator[None]:
+    """Install ``fn`` as MuJoCo's control callback for the duration of the block.
+
+    The previous callback (usually ``None``) is restored in ``finally``.
+    """
+    previous = mujoco.get_mjcb_control()
+    mujoco.set_mjcb_control(fn)
+    try:
+        yield
+    finally:
+        mujoco.set_mjcb_control(previous)
+
+
+class Plant:
+    """The simulated arm with or without actuator torque saturation.
+
+    Args:
+        arm: the compiled arm; the plant works on a private copy of its model.
+        saturate: clamp the commanded torque to the model's limits (paper scenarios 2
+            and 4). When false, ``actuator_ctrllimited`` is switched off in the private
+            model and any torque is applied (scenarios 1 and 3).
+        initial_rad: rest position at t = 0, ``(n,)``.
+    """
+
+    def __init__(self, arm: Arm, *, saturate: bool, initial_rad: np.ndarray) -> None:
+        self.arm = arm
+        self.saturate = bool(saturate)
+        self.model = arm.new_model()
+        if not self.saturate:
+            self.model.actuator_ctrllimited[arm.actuator_ids] = 0
+        self.data = mujoco.MjData(self.model)
+        q0 = np.asarray(initial_rad, dtype=float)
+        if q0.shape != (arm.n,) or not np.all(np.isfinite(q0)):
+            raise ConfigError(
+                f"initial position {np.asarray(initial_rad).tolist()}: expected {arm.n} finite "
+                f"angles (rad) for joints {list(arm.joint_names)}"
+            )
+        self.data.qpos[arm.qpos_ids] = q0
+        self.data.qvel[:] = 0.0
+        mujoco.mj_forward(self.model, self.data)
+
+    @property
+    def time_s(self) -> float:
+        return float(self.data.time)
+
+    def q(self) -> np.ndarray:
+        """Joint angles, rad (a copy)."""
+        return self.data.qpos[self.arm.qpos_ids].copy()
+
+    def qd(self) -> np.ndarray:
+        """Joint velocities, rad/s (a copy)."""
+        return self.data.qvel[self.arm.dof_ids].copy()
+
+    def applied_torque(self) -> np.ndarray:
+        """Joint torque applied by the motors in the last step, N m (a copy)."""
+        return self.data.actuator_force[self.arm.actuator_ids] * self.arm.gear
+
+    def pd_callback(self, pd: PDLayer) -> ControlFn:
+        """A control callback that applies ``pd`` to this plant's data only.
+
+        For any other ``MjData`` (a linearisation scratch, say) it does nothing, so the
+        governor's finite differences are never overwritten by the PD law.
+        """
+        data = self.data
+        act = self.arm.actuator_ids
+        gear = self.arm.gear
+
+        def callback(model: mujoco.MjModel, d: mujoco.MjData) -> None:
+            if d is not data:
+                return
+            d.ctrl[act] = pd.torque(model, d) / gear
+
+        return callback
+
+    def step(self) -> None:
+        """Advance one physics step (the control callback runs inside)."""
+        mujoco.mj_step(self.model, self.data)

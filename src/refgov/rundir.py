@@ -1,0 +1,129 @@
+"""The run directory: the files a run leaves behind (a contract other tools read).
+
+``DIR/metrics.json``, ``DIR/trajectory.npz``, ``DIR/config.json`` and, unless disabled,
+``DIR/recording.rrd``. A run is written into a hidden staging directory beside ``DIR``
+and renamed into place only when every file is complete, so a failure never leaves a
+half-written run directory.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import platform
+import shutil
+import tempfile
+from importlib.metadata import PackageNotFoundError, version
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from refgov.errors import OutputError
+from refgov.simulation import RunResult
+
+METRICS_FILE = "metrics.json"
+TRAJECTORY_FILE = "trajectory.npz"
+CONFIG_FILE = "config.json"
+RECORDING_FILE = "recording.rrd"
+
+
+def versions() -> dict[str, str]:
+    """Versions of refgov and the packages whose behaviour a run depends on."""
+    out: dict[str, str] = {"python": platform.python_version()}
+    for dist in ("refgov", "mujoco", "rerun-sdk", "numpy", "qpsolvers", "clarabel"):
+        try:
+            out[dist] = version(dist)
+        except PackageNotFoundError:
+            out[dist] = "not installed"
+    return out
+
+
+def stage(out: Path) -> Path:
+    """Create the staging directory for ``out``; fail early if ``out`` is unwritable.
+
+    Raises:
+        OutputError: ``out`` is an existing file, or its parent cannot be created or
+            written.
+    """
+    out = Path(out)
+    if out.exists() and not out.is_dir():
+        raise OutputError(f"--out {str(out)!r} exists and is not a directory")
+    try:
+        out.parent.mkdir(parents=True, exist_ok=True)
+        return Path(tempfile.mkdtemp(prefix=f".{out.name}.partial-", dir=out.parent))
+    except OSError as exc:
+        raise OutputError(f"--out {str(out)!r} is not writable: {exc.strerror or exc}") from exc
+
+
+def resolved_config(result: RunResult) -> dict[str, Any]:
+    """``config.json``: the settings as resolved, the arm's facts, and the versions."""
+    arm = result.arm
+    return {
+        **result.config.to_dict(),
+        "model_path": str(arm.path),
+        "joint_names": list(arm.joint_names),
+        "physics_timestep_s": arm.timestep_s,
+        "torque_saturation": result.config.scenario_spec.saturate,
+        "governor": result.config.scenario_spec.governor,
+        "joint_limits_rad": arm.joint_limits_rad.tolist(),
+        "torque_limits_nm": arm.torque_limits_nm.tolist(),
+        "versions": versions(),
+    }
+
+
+def recording_data(result: RunResult) -> Any:
+    """The rerun recording's input, built from a result."""
+    from refgov.recording import RecordingData
+
+    trace_fn = getattr(result.supervisor, "trace", None)
+    return RecordingData(
+        scenario=result.config.scenario,
+        joint_names=list(result.arm.joint_names),
+        t_s=result.t,
+        q_rad=result.q,
+        q_ref_rad=result.q_ref,
+        target_rad=result.target,
+        tau_cmd_nm=result.tau_cmd,
+        tau_applied_nm=result.tau_applied,
+        joint_limits_rad=result.arm.joint_limits_rad,
+        torque_limits_nm=result.arm.torque_limits_nm,
+        saturated=result.config.scenario_spec.saturate,
+        arm_points_m=result.arm.chain_points(result.q),
+        governor=trace_fn() if trace_fn is not None else None,
+    )
+
+
+def write_files(result: RunResult, folder: Path, *, recording: bool = True) -> None:
+    """Write the run's files into ``folder`` (which must exist)."""
+    (folder / METRICS_FILE).write_text(json.dumps(result.metrics, indent=2) + "\n")
+    (folder / CONFIG_FILE).write_text(json.dumps(resolved_config(result), indent=2) + "\n")
+    np.savez_compressed(folder / TRAJECTORY_FILE, **result.arrays())
+    if recording:
+        from refgov.recording import write_recording
+
+        write_recording(folder / RECORDING_FILE, recording_data(result))
+
+
+def commit(staging: Path, out: Path) -> None:
+    """Move a complete staging directory to ``out``, replacing an older run there."""
+    out = Path(out)
+    old: Path | None = None
+    if out.exists():
+        old = out.parent / f".{out.name}.old-{os.getpid()}"
+        out.rename(old)
+    staging.rename(out)
+    if old is not None:
+        shutil.rmtree(old, ignore_errors=True)
+
+
+def save(result: RunResult, out: Path, *, recording: bool = True) -> Path:
+    """Write ``result`` to the run directory ``out`` atomically; returns ``out``."""
+    staging = stage(out)
+    try:
+        write_files(result, staging, recording=recording)
+        commit(staging, Path(out))
+    except BaseException:
+        shutil.rmtree(staging, ignore_errors=True)
+        raise
+    return Path(out)

@@ -1,0 +1,302 @@
+"""Run a scenario end to end: the Python API that ``refgov run`` is a thin layer over.
+
+>>> from refgov.simulation import RunConfig, run
+>>> result = run(RunConfig("pd-unconstrained", duration_s=1.0))
+>>> result.metrics["peak_commanded_torque_nm"]   # doctest: +SKIP
+
+Timing: the physics step h comes from the model (1 ms for the paper's arm). The layer
+above the PD (the desired trajectory, or the governor) updates the PD's reference every
+``sample_time_s`` = Ts (0.05 s) and the PD holds it in between. Row k of every array is
+the state at t_k = k h, the torque commanded for the step [t_k, t_k + h] and the
+reference held during it.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import asdict, dataclass, field
+from typing import Any, Protocol
+
+import mujoco
+import numpy as np
+
+from refgov.arm import DEFAULT_MODEL, Arm, load_arm
+from refgov.errors import ConfigError
+from refgov.metrics import compute_metrics
+from refgov.pd import PDGains, PDLayer, PDMode
+from refgov.plant import Plant, control_callback
+from refgov.reference import Quintic, Reference, Step
+from refgov.scenarios import Scenario, get_scenario
+
+PAPER_TARGET_RAD = (1.0, 1.0)
+PAPER_INITIAL_RAD = (0.0, 0.0)
+
+
+@dataclass(frozen=True)
+class RunConfig:
+    """Everything that determines a run. Same config, same result.
+
+    Attributes:
+        scenario: a name from :data:`refgov.scenarios.SCENARIOS`.
+        target_rad: goal joint angles q_d (paper: [1, 1]).
+        initial_rad: rest position at t = 0 (paper: [0, 0]).
+        duration_s: simulated time.
+        model: MJCF file (path, or name under ``models/``).
+        reference: ``"step"`` (paper eq. 10) or ``"quintic"`` (Corke's jtraj).
+        quintic_time_s: duration of the quintic, when ``reference == "quintic"``.
+        sample_time_s: Ts, the period of the layer above the PD.
+        pd_mode: ``"physics"`` (PD at every physics step) or ``"zoh"`` (torque held over Ts).
+        kp, kd: PD gains (paper: diag(450, 60), diag(10, 0.7)).
+        solver: qpsolvers backend of the governor.
+        horizon: Np, governor prediction horizon in samples.
+        control_horizon: Nu, number of free reference increments.
+        psi, lam: governor weights on tracking error and on increments (per sample).
+        max_increment_rad: bound on each reference increment |delta r|, rad per sample.
+    """
+
+    scenario: str = "pd-unconstrained"
+    target_rad: tuple[float, ...] = PAPER_TARGET_RAD
+    initial_rad: tuple[float, ...] = PAPER_INITIAL_RAD
+    duration_s: float = 5.0
+    model: str = DEFAULT_MODEL
+    reference: str = "step"
+    quintic_time_s: float = 2.0
+    sample_time_s: float = 0.05
+    pd_mode: str = "physics"
+    kp: tuple[float, ...] = (450.0, 60.0)
+    kd: tuple[float, ...] = (10.0, 0.7)
+    solver: str = "clarabel"
+    horizon: int = 60
+    control_horizon: int = 4
+    psi: tuple[float, ...] = (18.0, 3.0)
+    lam: tuple[float, ...] = (0.003, 0.01)
+    max_increment_rad: float = 0.5
+    extra: dict[str, Any] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        get_scenario(self.scenario)
+        for name in ("target_rad", "initial_rad", "kp", "kd", "psi", "lam"):
+            value = getattr(self, name)
+            try:
+                arr = tuple(float(v) for v in value)
+            except (TypeError, ValueError):
+                raise ConfigError(f"{name}={value!r}: expected a sequence of numbers") from None
+            if not arr or not all(np.isfinite(arr)):
+                raise ConfigError(f"{name}={value!r}: expected finite numbers")
+            object.__setattr__(self, name, arr)
+        if not (np.isfinite(self.duration_s) and self.duration_s > 0):
+            raise ConfigError(f"duration {self.duration_s!r}: expected a positive time in s")
+        if not (np.isfinite(self.sample_time_s) and self.sample_time_s > 0):
+            raise ConfigError(f"sample time {self.sample_time_s!r}: expected a positive time in s")
+        if self.reference not in ("step", "quintic"):
+            raise ConfigError(f"reference {self.reference!r}: expected 'step' or 'quintic'")
+        if self.pd_mode not in {m.value for m in PDMode}:
+            raise ConfigError(f"pd_mode {self.pd_mode!r}: expected 'physics' or 'zoh'")
+        if not (np.isfinite(self.quintic_time_s) and self.quintic_time_s > 0):
+            raise ConfigError(f"quintic time {self.quintic_time_s!r}: expected a positive time in s")
+        if int(self.horizon) != self.horizon or self.horizon < 1:
+            raise ConfigError(f"horizon {self.horizon!r}: expected a positive integer")
+        if (
+            int(self.control_horizon) != self.control_horizon
+            or not 1 <= self.control_horizon <= self.horizon
+        ):
+            raise ConfigError(
+                f"control horizon {self.control_horizon!r}: expected an integer in [1, {self.horizon}]"
+            )
+        if not (np.isfinite(self.max_increment_rad) and self.max_increment_rad > 0):
+            raise ConfigError(
+                f"max increment {self.max_increment_rad!r}: expected a positive angle in rad"
+            )
+
+    @property
+    def scenario_spec(self) -> Scenario:
+        return get_scenario(self.scenario)
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-ready form (written as ``config.json``)."""
+        d = asdict(self)
+        return {k: (list(v) if isinstance(v, tuple) else v) for k, v in d.items()}
+
+
+class Supervisor(Protocol):
+    """The layer above the PD: called every Ts with the measured state."""
+
+    def update(
+        self, t_s: float, q: np.ndarray, qd: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Return the PD reference (q_ref rad, qd_ref rad/s, qdd_ref rad/s^2)."""
+        ...
+
+    def summary(self) -> dict[str, Any] | None:
+        """The ``governor`` entry of ``metrics.json`` (None for no governor)."""
+        ...
+
+
+@dataclass
+class TrajectorySupervisor:
+    """No governor: the PD is handed the desired trajectory itself, sampled every Ts."""
+
+    reference: Reference
+
+    def update(
+        self, t_s: float, q: np.ndarray, qd: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        return self.reference.sample(t_s)
+
+    def summary(self) -> dict[str, Any] | None:
+        return None
+
+
+@dataclass
+class RunResult:
+    """A finished run: per-physics-step arrays (SI units), metrics and provenance.
+
+    Arrays (row k at t_k = k h): ``t`` (T,), and (T, n): ``q``, ``qd``, ``q_ref``,
+    ``tau_cmd`` (PD output), ``tau_applied`` (after saturation), ``target`` (q_d(t)).
+    """
+
+    config: RunConfig
+    arm: Arm
+    t: np.ndarray
+    q: np.ndarray
+    qd: np.ndarray
+    q_ref: np.ndarray
+    tau_cmd: np.ndarray
+    tau_applied: np.ndarray
+    target: np.ndarray
+    metrics: dict[str, Any]
+    supervisor: Any = None
+
+    def arrays(self) -> dict[str, np.ndarray]:
+        """The ``trajectory.npz`` contract."""
+        return {
+            "t": self.t,
+            "q": self.q,
+            "qd": self.qd,
+            "q_ref": self.q_ref,
+            "tau_cmd": self.tau_cmd,
+            "tau_applied": self.tau_applied,
+            "target": self.target,
+        }
+
+
+def _reference(config: RunConfig, n: int) -> Reference:
+    goal = np.asarray(config.target_rad)
+    initial = np.asarray(config.initial_rad)
+    for name, vec in (("target", goal), ("initial", initial)):
+        if vec.size != n:
+            raise ConfigError(
+                f"{name} {vec.tolist()} has {vec.size} angles: expected {n} (one per joint)"
+            )
+    if config.reference == "quintic":
+        return Quintic(initial, goal, config.quintic_time_s)
+    return Step(initial, goal)
+
+
+def build_supervisor(config: RunConfig, arm: Arm, reference: Reference) -> Supervisor:
+    """The layer above the PD for this scenario."""
+    spec = config.scenario_spec
+    if spec.governor is None:
+        return TrajectorySupervisor(reference)
+    from refgov.governor import build_governor
+
+    return build_governor(config, arm, reference)
+
+
+def run(config: RunConfig, arm: Arm | None = None) -> RunResult:
+    """Simulate ``config`` and return the arrays and metrics (writes no file)."""
+    arm = arm if arm is not None else load_arm(config.model)
+    n = arm.n
+    for name in ("kp", "kd"):
+        if len(getattr(config, name)) != n:
+            raise ConfigError(
+                f"{name}={list(getattr(config, name))}: expected {n} gains for joints "
+                f"{list(arm.joint_names)}"
+            )
+    reference = _reference(config, n)
+    spec = config.scenario_spec
+    h = arm.timestep_s
+    substeps = config.sample_time_s / h
+    if abs(substeps - round(substeps)) > 1e-9 or round(substeps) < 1:
+        raise ConfigError(
+            f"sample time {config.sample_time_s} s is not a whole number of physics steps "
+            f"of {h} s"
+        )
+    n_sub = int(round(substeps))
+    steps = int(round(config.duration_s / h))
+    if steps < 2:
+        raise ConfigError(f"duration {config.duration_s} s: expected at least two physics steps")
+
+    plant = Plant(arm, saturate=spec.saturate, initial_rad=np.asarray(config.initial_rad))
+    pd = PDLayer(arm, PDGains(np.array(config.kp), np.array(config.kd)), PDMode(config.pd_mode))
+    supervisor = build_supervisor(config, arm, reference)
+
+    t = np.arange(steps) * h
+    q = np.empty((steps, n))
+    qd = np.empty((steps, n))
+    q_ref = np.empty((steps, n))
+    tau_cmd = np.empty((steps, n))
+    tau_applied = np.empty((steps, n))
+    data = plant.data
+    bad_qacc = int(mujoco.mjtWarning.mjWARN_BADQACC)
+    bad_ctrl = int(mujoco.mjtWarning.mjWARN_BADCTRL)
+    diverged_at: int | None = None
+    qpos_ids, dof_ids = arm.qpos_ids, arm.dof_ids
+    act_ids, gear = arm.actuator_ids, arm.gear
+
+    wall0 = time.perf_counter()
+    with control_callback(plant.pd_callback(pd)):
+        for k in range(steps):
+            tk = k * h
+            qk = data.qpos[qpos_ids]
+            qdk = data.qvel[dof_ids]
+            if k % n_sub == 0:
+                pd.set_reference(*supervisor.update(tk, qk.copy(), qdk.copy()))
+            q[k] = qk
+            qd[k] = qdk
+            q_ref[k] = pd.q_ref
+            plant.step()
+            tau_cmd[k] = pd.last_torque
+            tau_applied[k] = data.actuator_force[act_ids]
+            if data.warning[bad_qacc].number or data.warning[bad_ctrl].number:
+                # MuJoCo resets the state of a diverged simulation; stop here instead.
+                diverged_at = k
+                break
+    wall = time.perf_counter() - wall0
+    tau_applied *= gear
+    if diverged_at is not None:
+        steps = diverged_at + 1
+        t, q, qd, q_ref = t[:steps], q[:steps], qd[:steps], q_ref[:steps]
+        tau_cmd, tau_applied = tau_cmd[:steps], tau_applied[:steps]
+    target = reference.positions(t)
+
+    metrics = compute_metrics(
+        scenario=config.scenario,
+        t=t,
+        q=q,
+        tau_cmd=tau_cmd,
+        tau_applied=tau_applied,
+        target=target,
+        initial=np.asarray(config.initial_rad),
+        goal=np.asarray(config.target_rad),
+        joint_limits=arm.joint_limits_rad,
+        torque_limits=arm.torque_limits_nm,
+        duration_s=config.duration_s,
+        wall_s=wall,
+        governor=supervisor.summary(),
+    )
+    metrics["diverged"] = diverged_at is not None
+    metrics["diverged_at_s"] = None if diverged_at is None else float(t[-1])
+    return RunResult(
+        config=config,
+        arm=arm,
+        t=t,
+        q=q,
+        qd=qd,
+        q_ref=q_ref,
+        tau_cmd=tau_cmd,
+        tau_applied=tau_applied,
+        target=target,
+        metrics=metrics,
+        supervisor=supervisor,
+    )
