@@ -1,0 +1,108 @@
+"""Constraints of the governor's QP, as objects that return ``(G, h)`` with G z <= h.
+
+Each output constraint bounds one predicted output channel (joint angle or PD torque) at
+chosen physics steps of the horizon. The QP does not carry every physics step: the
+governor keeps a working set of rows and adds the rows a candidate plan violates
+(:mod:`refgov.governor.qp`). Rows are scaled to be dimensionless (torque rows by the
+torque limit), so that one slack and one tolerance fit all of them.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from refgov.errors import ConfigError
+from refgov.governor.prediction import Prediction
+
+
+@dataclass(frozen=True)
+class OutputBound:
+    """lo <= y_c(i, j) <= hi for output channels c, at any physics step of the horizon.
+
+    Attributes:
+        name: ``"joint"`` or ``"torque"``.
+        channels: indices into the prediction's outputs y = [q (n); tau (n)].
+        lo, hi: (len(channels),) bounds, in the channel's unit (rad or N m).
+        scale: (len(channels),) divisor making rows dimensionless.
+    """
+
+    name: str
+    channels: np.ndarray
+    lo: np.ndarray
+    hi: np.ndarray
+    scale: np.ndarray
+
+    def __post_init__(self) -> None:
+        if np.any(self.lo >= self.hi):
+            raise ConfigError(
+                f"{self.name} bounds lo={self.lo.tolist()} hi={self.hi.tolist()}: expected lo < hi"
+            )
+
+    def violation(self, outputs: np.ndarray) -> np.ndarray:
+        """Scaled violation of every (i, j, channel, side): (Np, m, 2 k); <= 0 is satisfied.
+
+        ``outputs`` is :meth:`Prediction.outputs`, (Np, m, ny). Sides: upper bounds
+        first (y - hi), then lower bounds (lo - y).
+        """
+        y = outputs[:, :, self.channels]
+        return np.concatenate([(y - self.hi) / self.scale, (self.lo - y) / self.scale], axis=2)
+
+    def rows(
+        self, prediction: Prediction, i: np.ndarray, j: np.ndarray, col: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """(G, h) for the selected (i, j, col) with col indexing :meth:`violation`'s last axis."""
+        k = self.channels.size
+        upper = col < k
+        chan_pos = np.where(upper, col, col - k)
+        g, G = prediction.rows(i, j, self.channels[chan_pos])
+        sign = np.where(upper, 1.0, -1.0)
+        bound = np.where(upper, self.hi[chan_pos], -self.lo[chan_pos])
+        s = self.scale[chan_pos]
+        return (sign[:, None] * G) / s[:, None], (bound - sign * g) / s
+
+
+def joint_limits(n: int, limits_rad: np.ndarray) -> OutputBound:
+    """Predicted joint angles within [lo, hi] (the model's ``jnt_range``)."""
+    return OutputBound(
+        name="joint",
+        channels=np.arange(n),
+        lo=limits_rad[:, 0].copy(),
+        hi=limits_rad[:, 1].copy(),
+        scale=np.ones(n),
+    )
+
+
+def torque_limits(n: int, limit_nm: np.ndarray, coulomb_nm: np.ndarray) -> OutputBound:
+    """|PD torque| <= limit - fs at every physics step.
+
+    The prediction leaves out the PD's Coulomb compensation fs sign(qdot), whose size is
+    at most fs, so bounding the predicted torque by limit - fs bounds the real one by the
+    limit (see :mod:`refgov.governor.linearization`).
+    """
+    bound = limit_nm - coulomb_nm
+    if np.any(bound <= 0):
+        raise ConfigError(
+            f"torque limits {limit_nm.tolist()} N m do not exceed the Coulomb levels "
+            f"{coulomb_nm.tolist()} N m"
+        )
+    return OutputBound(
+        name="torque",
+        channels=np.arange(n, 2 * n),
+        lo=-bound,
+        hi=bound.copy(),
+        scale=limit_nm.copy(),
+    )
+
+
+@dataclass(frozen=True)
+class IncrementBound:
+    """|dr_p| <= max_rad for every move p (box constraint on z)."""
+
+    max_rad: float
+
+    def box(self, nz: int) -> tuple[np.ndarray, np.ndarray]:
+        """(G, h) of the box: [I; -I] z <= max."""
+        eye = np.eye(nz)
+        return np.vstack([eye, -eye]), np.full(2 * nz, self.max_rad)

@@ -1,0 +1,392 @@
+"""The integrated MPC-NSL reference governor (paper Sec. 4, scenarios 3 and 4).
+
+Every Ts the governor
+
+1. reads the state x = [q; qdot] and updates the disturbance estimate v (paper eq. 4):
+   v <- v + alpha (x - x_pred), x_pred being last step's one-sample prediction;
+2. linearises the closed loop (arm + PD) about x with MuJoCo
+   (:mod:`refgov.governor.linearization`);
+3. predicts Np samples ahead, with every physics step inside them
+   (:mod:`refgov.governor.prediction`);
+4. solves the QP for Nu reference increments (:mod:`refgov.governor.qp`,
+   :mod:`refgov.governor.solver`) and applies the first one: r = r_prev + dr_0.
+
+The QP carries only a working set of the output rows. After each solve the plan is
+checked at every physics step of the horizon; the worst violated row of each sample and
+channel is added and the QP solved again (at most ``MAX_REFINEMENTS`` times). The
+returned plan therefore satisfies every modelled joint and torque row, not only those at
+the samples. Rows that were near-active are carried to the next step.
+
+Failures are events, never crashes: a failed hard solve falls back to the soft QP (one
+penalised slack on the output rows), then to the previous plan shifted by one sample,
+then to holding the reference. Each is counted and logged with its time.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from refgov.arm import Arm
+from refgov.errors import ConfigError
+from refgov.governor.constraints import IncrementBound, OutputBound, joint_limits, torque_limits
+from refgov.governor.linearization import Linearization, Linearizer
+from refgov.governor.prediction import Prediction, predict
+from refgov.governor.qp import WorkingSet, assemble, tracking_cost
+from refgov.governor.solver import FEASIBILITY_TOL, QPResult, check_solver, solve_qp
+from refgov.reference import Reference
+
+MAX_REFINEMENTS = 8
+"""Most re-solves per step while adding violated rows."""
+
+ACTIVE_TOL = 1e-5
+"""A working-set row whose slack is below this (dimensionless) counts as active."""
+
+KEEP_TOL = 0.05
+"""Rows within this (dimensionless) distance of their bound are kept for the next step."""
+
+
+@dataclass(frozen=True)
+class GovernorSettings:
+    """What defines a governor (the paper's values are the defaults for its arm).
+
+    Attributes:
+        sample_time_s: Ts.
+        horizon: Np samples.
+        control_horizon: Nu moves.
+        psi, lam: (n,) weights on tracking error and on increments, per sample.
+        max_increment_rad: the increment box |dr_p| <= max (the paper gives no value).
+        constrained: joint and torque rows in the QP (scenario 4) or not (scenario 3).
+        solver: qpsolvers backend.
+        disturbance_gain: alpha in v <- v + alpha (x - x_pred); 0 disables v.
+    """
+
+    sample_time_s: float = 0.05
+    horizon: int = 60
+    control_horizon: int = 4
+    psi: tuple[float, ...] = (18.0, 3.0)
+    lam: tuple[float, ...] = (0.003, 0.01)
+    max_increment_rad: float = 0.5
+    constrained: bool = True
+    solver: str = "clarabel"
+    disturbance_gain: float = 1.0
+
+    def __post_init__(self) -> None:
+        if not 0.0 <= self.disturbance_gain <= 1.0:
+            raise ConfigError(
+                f"disturbance gain {self.disturbance_gain!r}: expected a number in [0, 1]"
+            )
+        if any(p < 0 for p in self.psi) or any(w <= 0 for w in self.lam):
+            raise ConfigError(
+                f"weights psi={list(self.psi)} lambda={list(self.lam)}: expected psi >= 0, "
+                "lambda > 0"
+            )
+
+
+def _stats(values: list[float]) -> dict[str, float | None]:
+    if not values:
+        return {"median": None, "p99": None, "max": None}
+    a = np.asarray(values)
+    return {
+        "median": float(np.median(a)),
+        "p99": float(np.percentile(a, 99)),
+        "max": float(a.max()),
+    }
+
+
+@dataclass
+class Plan:
+    """A solved step: increments z, the prediction they were computed on, how."""
+
+    z: np.ndarray
+    prediction: Prediction
+    how: str  # "qp", "soft", "shifted", "hold"
+    active: int
+    refinements: int
+
+
+@dataclass
+class Governor:
+    """The MPC-NSL governor as the PD layer's supervisor (see module docstring)."""
+
+    arm: Arm
+    reference: Reference
+    settings: GovernorSettings
+    kp: np.ndarray
+    kd: np.ndarray
+    substeps: int
+    linearizer: Linearizer = field(init=False)
+    bounds: list[OutputBound] = field(init=False)
+    increment: IncrementBound = field(init=False)
+    # state between steps
+    r_prev: np.ndarray | None = field(init=False, default=None)
+    v: np.ndarray = field(init=False)
+    x_pred: np.ndarray | None = field(init=False, default=None)
+    last_plan: Plan | None = field(init=False, default=None)
+    working: WorkingSet = field(init=False, default_factory=WorkingSet)
+    # records
+    t_log: list[float] = field(init=False, default_factory=list)
+    r_log: list[np.ndarray] = field(init=False, default_factory=list)
+    pred_log: list[np.ndarray] = field(init=False, default_factory=list)
+    active_log: list[int] = field(init=False, default_factory=list)
+    events: list[tuple[float, str, str]] = field(init=False, default_factory=list)
+    timings: dict[str, list[float]] = field(init=False)
+    refinements: list[int] = field(init=False, default_factory=list)
+    qp_failures: int = field(init=False, default=0)
+    box_active_steps: int = field(init=False, default=0)
+    lin_first: Linearization | None = field(init=False, default=None)
+    lin_drift: dict[str, float] = field(init=False)
+
+    def __post_init__(self) -> None:
+        n = self.arm.n
+        s = self.settings
+        for name in ("psi", "lam"):
+            if len(getattr(s, name)) != n:
+                raise ConfigError(
+                    f"{name}={list(getattr(s, name))}: expected {n} weights for joints "
+                    f"{list(self.arm.joint_names)}"
+                )
+        check_solver(s.solver)
+        self.linearizer = Linearizer(self.arm, self.kp, self.kd)
+        self.bounds = (
+            [
+                joint_limits(n, self.arm.joint_limits_rad),
+                torque_limits(n, self.arm.torque_limits_nm, self.arm.coulomb_nm),
+            ]
+            if s.constrained
+            else []
+        )
+        self.increment = IncrementBound(s.max_increment_rad)
+        self.v = np.zeros(2 * n)
+        self.timings = {"step_ms": [], "linearize_ms": [], "build_ms": [], "solve_ms": []}
+        self.lin_drift = {"A_h": 0.0, "B_h": 0.0, "T_x": 0.0, "T_r": 0.0}
+        self._psi = np.asarray(s.psi, dtype=float)
+        self._lam = np.asarray(s.lam, dtype=float)
+        self._horizon_t = s.sample_time_s * np.arange(1, s.horizon + 1)
+
+    # ------------------------------------------------------------------ the step
+    def update(
+        self, t_s: float, q: np.ndarray, qd: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """One governor step at time ``t_s``; returns the PD reference (r, 0, 0)."""
+        t0 = time.perf_counter()
+        n = self.arm.n
+        x = np.concatenate([q, qd])
+        if self.r_prev is None:
+            self.r_prev = q.copy()  # the reference starts where the arm rests
+        if self.x_pred is not None and self.settings.disturbance_gain > 0:
+            self.v = self.v + self.settings.disturbance_gain * (x - self.x_pred)
+
+        lin = self.linearizer.linearize(x, self.r_prev)
+        t1 = time.perf_counter()
+        self._track_drift(lin)
+        s = self.settings
+        prediction = predict(
+            lin,
+            x0=x,
+            r_prev=self.r_prev,
+            v=self.v,
+            substeps=self.substeps,
+            horizon=s.horizon,
+            control_horizon=s.control_horizon,
+        )
+        q_des = self.reference.positions(t_s + self._horizon_t)
+        P, qv = tracking_cost(prediction, q_des, self._psi, self._lam)
+        box = self.increment.box(prediction.nz)
+        t2 = time.perf_counter()
+
+        plan, build_extra, solve_ms = self._solve(t_s, prediction, P, qv, box)
+        z = plan.z
+        dr0 = z[:n]
+        if np.any(np.abs(z) >= s.max_increment_rad - 1e-9):
+            self.box_active_steps += 1
+        r = self.r_prev + dr0
+        X = plan.prediction.states(z)
+        self.x_pred = X[1]
+        self.r_prev = r
+        self.last_plan = plan
+
+        self.t_log.append(t_s)
+        self.r_log.append(r.copy())
+        self.pred_log.append(X[1:, :n].copy())
+        self.active_log.append(plan.active)
+        self.refinements.append(plan.refinements)
+        t3 = time.perf_counter()
+        self.timings["linearize_ms"].append((t1 - t0) * 1e3)
+        self.timings["build_ms"].append((t2 - t1) * 1e3 + build_extra)
+        self.timings["solve_ms"].append(solve_ms)
+        self.timings["step_ms"].append((t3 - t0) * 1e3)
+        zero = np.zeros(n)
+        return r, zero, zero.copy()
+
+    def _track_drift(self, lin: Linearization) -> None:
+        if self.lin_first is None:
+            self.lin_first = lin
+            return
+        first = self.lin_first
+        for name in self.lin_drift:
+            a, b = getattr(lin, name), getattr(first, name)
+            rel = float(np.max(np.abs(a - b)) / max(np.max(np.abs(b)), 1e-12))
+            self.lin_drift[name] = max(self.lin_drift[name], rel)
+
+    # ------------------------------------------------------------ QP + fallbacks
+    def _solve(
+        self,
+        t_s: float,
+        prediction: Prediction,
+        P: np.ndarray,
+        qv: np.ndarray,
+        box: tuple[np.ndarray, np.ndarray],
+    ) -> tuple[Plan, float, float]:
+        """Hard QP, then soft QP, then shifted plan, then hold. Returns (plan, build ms, solve ms)."""
+        build_ms = 0.0
+        solve_ms = 0.0
+        for soft in (False, True):
+            plan, b_ms, s_ms, result = self._refine(prediction, P, qv, box, soft=soft)
+            build_ms += b_ms
+            solve_ms += s_ms
+            if plan is not None:
+                if soft:
+                    self.events.append((t_s, "soft", result.status if result else ""))
+                return plan, build_ms, solve_ms
+            self.qp_failures += 1
+            status = result.status if result is not None else "no result"
+            if not soft:
+                self.events.append((t_s, "qp_failed", status))
+        n = self.arm.n
+        nz = prediction.nz
+        if self.last_plan is not None and self.last_plan.how != "hold":
+            prev = self.last_plan.z.reshape(-1, n)
+            shifted = np.vstack([prev[1:], np.zeros((1, n))]).reshape(nz)
+            self.events.append((t_s, "shifted", "hard and soft QP failed"))
+            return Plan(shifted, prediction, "shifted", 0, 0), build_ms, solve_ms
+        self.events.append((t_s, "hold", "hard and soft QP failed, no plan to shift"))
+        return Plan(np.zeros(nz), prediction, "hold", 0, 0), build_ms, solve_ms
+
+    def _refine(
+        self,
+        prediction: Prediction,
+        P: np.ndarray,
+        qv: np.ndarray,
+        box: tuple[np.ndarray, np.ndarray],
+        *,
+        soft: bool,
+    ) -> tuple[Plan | None, float, float, QPResult | None]:
+        """Solve with the working set, add violated rows, repeat. None if a solve fails."""
+        working = self.working
+        nz = prediction.nz
+        build_ms = 0.0
+        solve_ms = 0.0
+        result: QPResult | None = None
+        for refinement in range(MAX_REFINEMENTS + 1):
+            tb = time.perf_counter()
+            rows = [
+                bound.rows(prediction, *working.get(bound.name).T)
+                for bound in self.bounds
+                if working.get(bound.name).size
+            ]
+            Pa, qa, G, h = assemble(P, qv, box, rows, soft=soft)
+            build_ms += (time.perf_counter() - tb) * 1e3
+            result = solve_qp(Pa, qa, G, h, self.settings.solver)
+            solve_ms += result.solve_ms
+            if not result.found or result.x is None:
+                return None, build_ms, solve_ms, result
+            z = result.x[:nz]
+            tb = time.perf_counter()
+            added = self._add_violated(prediction, z, slack=result.x[nz] if soft else 0.0)
+            build_ms += (time.perf_counter() - tb) * 1e3
+            if added == 0 or refinement == MAX_REFINEMENTS:
+                active = self._keep_active(prediction, z)
+                return (
+                    Plan(z, prediction, "soft" if soft else "qp", active, refinement),
+                    build_ms,
+                    solve_ms,
+                    result,
+                )
+        return None, build_ms, solve_ms, result  # pragma: no cover - loop always returns
+
+    def _add_violated(self, prediction: Prediction, z: np.ndarray, slack: float) -> int:
+        """Add, per sample and column, the worst violated physics step. Returns the count."""
+        if not self.bounds:
+            return 0
+        outputs = prediction.outputs(z)
+        added = 0
+        for bound in self.bounds:
+            viol = bound.violation(outputs)  # (Np, m, cols)
+            if bound.name == "joint":
+                viol[0, 0, :] = -np.inf  # the current angle: no reference can change it
+            worst_j = viol.argmax(axis=1)  # (Np, cols)
+            worst = np.take_along_axis(viol, worst_j[:, None, :], axis=1)[:, 0, :]
+            i_idx, c_idx = np.nonzero(worst > slack + FEASIBILITY_TOL)
+            if i_idx.size:
+                new = np.stack([i_idx, worst_j[i_idx, c_idx], c_idx], axis=1)
+                added += self.working.add(bound.name, new)
+        return added
+
+    def _keep_active(self, prediction: Prediction, z: np.ndarray) -> int:
+        """Count active rows; carry near-active ones to the next step."""
+        active = 0
+        keep: dict[str, np.ndarray] = {}
+        for bound in self.bounds:
+            rows = self.working.get(bound.name)
+            if not rows.size:
+                continue
+            G, h = bound.rows(prediction, *rows.T)
+            slack = h - G @ z
+            active += int(np.sum(slack <= ACTIVE_TOL))
+            keep[bound.name] = rows[slack <= KEEP_TOL]
+        self.working = self.working.shifted(keep)
+        return active
+
+    # ------------------------------------------------------------------ reports
+    def summary(self) -> dict[str, Any]:
+        """The ``governor`` entry of ``metrics.json``."""
+        counts: dict[str, int] = {}
+        for _, kind, _ in self.events:
+            if kind != "qp_failed":
+                counts[kind] = counts.get(kind, 0) + 1
+        return {
+            "solver": self.settings.solver,
+            "steps": len(self.t_log),
+            "qp_failures": self.qp_failures,
+            "fallbacks": counts,
+            "step_ms": _stats(self.timings["step_ms"]),
+            "linearize_ms": _stats(self.timings["linearize_ms"]),
+            "build_ms": _stats(self.timings["build_ms"]),
+            "solve_ms": _stats(self.timings["solve_ms"]),
+            "constrained": self.settings.constrained,
+            "max_increment_rad": self.settings.max_increment_rad,
+            "increment_bound_active_steps": self.box_active_steps,
+            "refinements": {
+                "median": float(np.median(self.refinements)) if self.refinements else None,
+                "max": int(max(self.refinements)) if self.refinements else None,
+            },
+            "max_active_constraints": int(max(self.active_log)) if self.active_log else 0,
+            "disturbance_gain": self.settings.disturbance_gain,
+            "linearization_drift_rel": dict(self.lin_drift),
+            "events": [
+                {"t_s": float(t), "kind": kind, "detail": detail}
+                for t, kind, detail in self.events[:100]
+            ],
+        }
+
+    def trace(self) -> Any:
+        """The governor's data for the rerun recording."""
+        from refgov.recording import GovernorTrace
+
+        n = self.arm.n
+        K = len(self.t_log)
+        t = np.asarray(self.t_log)
+        fallback = [(tt, kind) for tt, kind, _ in self.events if kind != "qp_failed"]
+        return GovernorTrace(
+            t_s=t,
+            reference_rad=np.asarray(self.r_log).reshape(K, n),
+            predicted_t_s=t[:, None] + self._horizon_t[None, :],
+            predicted_q_rad=np.asarray(self.pred_log).reshape(K, self.settings.horizon, n),
+            active_constraints=np.asarray(self.active_log, dtype=int),
+            fallback_t_s=np.asarray([tt for tt, _ in fallback], dtype=float),
+            fallback_kind=[kind for _, kind in fallback],
+        )

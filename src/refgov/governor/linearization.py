@@ -1,0 +1,180 @@
+"""Linearise the closed loop (arm under its PD layer) about the current state.
+
+The governor's prediction model is the arm *with* its PD law folded in (the paper's
+point: the integrated governor predicts what the PD will do with the reference it is
+given). Over one physics step h, with x = [q; qdot] and the PD reference r held
+(qd_ref = qdd_ref = 0), the closed loop is linearised as
+
+    x+  ~=  A_h x + B_h r + c_h
+    tau ~=  T_x x + T_r r + t_c           (the PD's commanded torque)
+
+from MuJoCo:
+
+* ``mjd_transitionFD`` gives the open-loop step derivatives A_o = dx+/dx and
+  B_o = dx+/dtau on a private scratch model and data (the plant's control callback is a
+  no-op for any data but the plant's, so it cannot overwrite the perturbed ctrl);
+* the PD law is MuJoCo's inverse dynamics at the PD's acceleration command, so
+  ``mjd_inverseFD`` differentiates it: T_x = dtau/dx, T_r = dtau/dr = M(q) Kp;
+* folding in: A_h = A_o + B_o T_x, B_h = B_o T_r, c_h = f(x0, r0) - A_h x0 - B_h r0,
+  where f is one ``mj_step`` of the scratch model at the linearisation point.
+
+Dry friction. The plant models Coulomb friction as ``frictionloss``, which MuJoCo
+implements as a soft constraint that holds the arm at rest (stiction). Differencing it
+across qdot = 0 gives a meaningless closed-loop A. The PD law compensates it with
+fs sign(qdot), so the prediction model cancels both: the scratch model has
+``frictionloss = 0`` and the torque map leaves out fs sign(qdot). The omitted
+compensation torque is bounded by fs, which the torque constraint subtracts from the
+limits (see :mod:`refgov.governor.constraints`).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import mujoco
+import numpy as np
+
+from refgov.arm import Arm
+
+FD_EPS = 1e-6
+"""Finite-difference step for ``mjd_transitionFD`` and the torque Jacobian."""
+
+
+@dataclass(frozen=True)
+class Linearization:
+    """A local linear model of the closed loop over one physics step.
+
+    Attributes (nx = 2n states [q; qdot], n references, n torques):
+        x0: linearisation state, (nx,).
+        r0: linearisation reference, (n,).
+        A_h: (nx, nx) closed-loop state transition over one physics step.
+        B_h: (nx, n) reference-to-state map over one physics step.
+        c_h: (nx,) affine term, so x+ = A_h x + B_h r + c_h holds at (x0, r0).
+        T_x: (n, nx) torque Jacobian dtau/dx, N m per state unit.
+        T_r: (n, n) torque Jacobian dtau/dr, N m/rad.
+        t_c: (n,) affine torque term, so tau = T_x x + T_r r + t_c holds at (x0, r0).
+        A_o, B_o: the open-loop step derivatives from ``mjd_transitionFD``.
+    """
+
+    x0: np.ndarray
+    r0: np.ndarray
+    A_h: np.ndarray
+    B_h: np.ndarray
+    c_h: np.ndarray
+    T_x: np.ndarray
+    T_r: np.ndarray
+    t_c: np.ndarray
+    A_o: np.ndarray
+    B_o: np.ndarray
+
+
+class Linearizer:
+    """Owns a scratch copy of the arm (Coulomb friction removed) and linearises on it.
+
+    Args:
+        arm: the governor's (nominal) model of the arm.
+        kp, kd: the PD gains the governor assumes, (n,) each.
+    """
+
+    def __init__(self, arm: Arm, kp: np.ndarray, kd: np.ndarray) -> None:
+        self.arm = arm
+        self.kp = np.asarray(kp, dtype=float)
+        self.kd = np.asarray(kd, dtype=float)
+        self.model = arm.new_model()
+        self.model.dof_frictionloss[:] = 0.0
+        self.model.actuator_ctrllimited[:] = 0  # the prediction model never saturates
+        self.data = mujoco.MjData(self.model)
+        nv, nu = self.model.nv, self.model.nu
+        self._A = np.zeros((2 * nv + self.model.na, 2 * nv + self.model.na))
+        self._B = np.zeros((2 * nv + self.model.na, nu))
+        self._mass = np.zeros((nv, nv))
+        self._dfdq = np.zeros((nv, nv))
+        self._dfdv = np.zeros((nv, nv))
+        self._dfda = np.zeros((nv, nv))
+        n = arm.n
+        # Map joint order <-> MuJoCo state order: x = [q (joint order); qdot (joint order)].
+        self._xsel = np.concatenate([arm.dof_ids, nv + arm.dof_ids])
+        self._n = n
+        self._damping = self.model.dof_damping[arm.dof_ids].copy()
+        self._contiguous = bool(
+            np.array_equal(arm.dof_ids, np.arange(nv))
+            and np.array_equal(arm.qpos_ids, np.arange(nv))
+            and np.array_equal(arm.actuator_ids, np.arange(nu))
+            and self.model.na == 0
+        )
+
+    def _set_state(self, x: np.ndarray) -> None:
+        n = self._n
+        self.data.qpos[self.arm.qpos_ids] = x[:n]
+        self.data.qvel[self.arm.dof_ids] = x[n:]
+
+    def _mass_bias(self) -> tuple[np.ndarray, np.ndarray]:
+        """M(q) and qfrc_bias of the scratch data (position/velocity stages computed)."""
+        mujoco.mj_fullM(self.model, self.data, self._mass)
+        if self._contiguous:
+            return self._mass, self.data.qfrc_bias
+        dof = self.arm.dof_ids
+        return self._mass[np.ix_(dof, dof)], self.data.qfrc_bias[dof]
+
+    def torque(self, x: np.ndarray, r: np.ndarray) -> np.ndarray:
+        """The PD torque without its Coulomb term at state x and held reference r, N m."""
+        n = self._n
+        self._set_state(x)
+        mujoco.mj_fwdPosition(self.model, self.data)
+        mujoco.mj_fwdVelocity(self.model, self.data)
+        mass, bias = self._mass_bias()
+        q, qd = x[:n], x[n:]
+        return mass @ (self.kp * (r - q) - self.kd * qd) + bias + self._damping * qd
+
+    def linearize(self, x0: np.ndarray, r0: np.ndarray) -> Linearization:
+        """Linearise the closed loop at state ``x0`` = [q; qdot] with reference ``r0``.
+
+        The PD torque (Coulomb term aside) is MuJoCo's inverse dynamics evaluated at the
+        PD's acceleration command v = Kp (r - q) - Kd qdot:
+        tau(x, r) = ID(q, qdot, v). So ``mjd_inverseFD`` gives its Jacobians in one call:
+        T_q = dID/dq - M Kp, T_qdot = dID/dqdot - M Kd, T_r = M Kp.
+        """
+        x0 = np.array(x0, dtype=float)
+        r0 = np.array(r0, dtype=float)
+        n = self._n
+        nx = 2 * n
+        arm, model, data = self.arm, self.model, self.data
+        self._set_state(x0)
+        q, qd = x0[:n], x0[n:]
+        accel = self.kp * (r0 - q) - self.kd * qd
+        data.qacc[arm.dof_ids] = accel
+        mujoco.mj_inverse(model, data)
+        tau0 = data.qfrc_inverse[arm.dof_ids].copy()
+        mujoco.mjd_inverseFD(
+            model, data, FD_EPS, False, self._dfdq, self._dfdv, self._dfda, None, None, None, None
+        )
+        if self._contiguous:
+            dfdq, dfdv, mass = self._dfdq.T, self._dfdv.T, self._dfda.T
+        else:
+            dof = arm.dof_ids
+            dfdq = self._dfdq.T[np.ix_(dof, dof)]
+            dfdv = self._dfdv.T[np.ix_(dof, dof)]
+            mass = self._dfda.T[np.ix_(dof, dof)]
+        T_x = np.hstack([dfdq - mass * self.kp[None, :], dfdv - mass * self.kd[None, :]])
+        T_r = mass * self.kp[None, :]
+
+        data.ctrl[arm.actuator_ids] = tau0 / arm.gear
+        data.time = 0.0
+        mujoco.mjd_transitionFD(model, data, FD_EPS, False, self._A, self._B, None, None)
+        if self._contiguous:
+            A_o = self._A[:nx, :nx].copy()
+            B_o = self._B[:nx] / arm.gear[None, :]
+        else:
+            A_o = self._A[np.ix_(self._xsel, self._xsel)]
+            B_o = self._B[np.ix_(self._xsel, arm.actuator_ids)] / arm.gear[None, :]
+
+        mujoco.mj_step(model, data)
+        f0 = np.concatenate([data.qpos[arm.qpos_ids], data.qvel[arm.dof_ids]])
+
+        A_h = A_o + B_o @ T_x
+        B_h = B_o @ T_r
+        c_h = f0 - A_h @ x0 - B_h @ r0
+        t_c = tau0 - T_x @ x0 - T_r @ r0
+        return Linearization(
+            x0=x0, r0=r0, A_h=A_h, B_h=B_h, c_h=c_h, T_x=T_x, T_r=T_r, t_c=t_c, A_o=A_o, B_o=B_o
+        )

@@ -1,0 +1,190 @@
+"""Predict the closed loop over the horizon as an affine function of the increments.
+
+Notation (n joints, nx = 2n, m = Ts / h physics steps per governor sample):
+
+* decision vector z = [dr_0; dr_1; ...; dr_{Nu-1}] (n Nu), the reference increments;
+  the reference is r_i = r_prev + sum_{p <= min(i, Nu-1)} dr_p = r_prev + E_i z, held
+  constant after Nu samples.
+* per physics step the closed loop is x+ = A_h x + B_h r + c_h (a
+  :class:`~refgov.governor.linearization.Linearization`). Powers of the augmented matrix
+  Z = [[A_h, B_h, c_h], [0, I, 0], [0, 0, 1]] give, j physics steps into a sample,
+  x(i, j) = Phi_j X_i + Gr_j r_i + Gc_j + (j/m) v.
+* per governor sample: X_{i+1} = A X_i + B r_i + c + v with A = Phi_m, B = Gr_m,
+  c = Gc_m, and v the disturbance estimate (the paper's v(k) in eq. 4), held constant over
+  the horizon. Hence X_i = F_i + S_i z with S_i[:, block p] = W_{i-p} B (W_k =
+  sum_{l<k} A^l, W_k = 0 for k <= 0).
+* outputs at every physics step y(i, j) = Cy x(i, j) + Dy r_i + ey: the joint angles
+  (Cy = [I 0]) and the PD's torque (Cy = T_x, Dy = T_r, ey = t_c). Their rows
+  y(i, j) = g(i, j) + G(i, j) z are built only for the (i, j) the QP needs
+  (:meth:`Prediction.rows`), while :meth:`Prediction.outputs` evaluates every physics
+  step of the horizon for a given z (to check a plan).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from refgov.governor.linearization import Linearization
+
+
+def _powers(M: np.ndarray, count: int) -> np.ndarray:
+    """M^0 .. M^{count-1}, shape (count, k, k), by doubling: block [f, 2f) = M^f [0, f)."""
+    k = M.shape[0]
+    out = np.empty((count, k, k))
+    out[0] = np.eye(k)
+    filled = 1
+    step = M  # M^filled
+    while filled < count:
+        take = min(filled, count - filled)
+        out[filled : filled + take] = step @ out[:take]
+        filled += take
+        if filled < count:
+            step = out[filled - 1] @ M
+    return out
+
+
+@dataclass
+class Prediction:
+    """The horizon's affine prediction for one linearisation.
+
+    Built by :func:`predict`. Shapes (Np samples, Nu moves, nz = n Nu):
+        F: (Np+1, nx) free response at samples 0..Np; S: (Np+1, nx, nz) forced response.
+        mask: (Np, Nu) with mask[i, p] = (p <= i) (so r_i = r_prev + E_i z).
+        Phi: (m, nx, nx), Gr: (m, nx, n), Gc: (m, nx) intra-sample propagators.
+        Cy: (ny, nx), Dy: (ny, n), ey: (ny,) output maps; ny = 2n (angles, then torques).
+    """
+
+    n: int
+    horizon: int
+    control_horizon: int
+    substeps: int
+    r_prev: np.ndarray
+    v: np.ndarray
+    F: np.ndarray
+    S: np.ndarray
+    mask: np.ndarray
+    Phi: np.ndarray
+    Gr: np.ndarray
+    Gc: np.ndarray
+    Cy: np.ndarray
+    Dy: np.ndarray
+    ey: np.ndarray
+    CPhi: np.ndarray
+    Dj: np.ndarray
+    dj: np.ndarray
+
+    @property
+    def nz(self) -> int:
+        return self.n * self.control_horizon
+
+    def sample_angles(self) -> tuple[np.ndarray, np.ndarray]:
+        """Joint angles at samples 1..Np: (f (Np, n), Sq (Np, n, nz)) with q = f + Sq z."""
+        n = self.n
+        return self.F[1:, :n], self.S[1:, :n, :]
+
+    def references(self, z: np.ndarray) -> np.ndarray:
+        """r_i for i = 0..Np-1, shape (Np, n)."""
+        dr = z.reshape(self.control_horizon, self.n)
+        cum = np.cumsum(dr, axis=0)
+        idx = np.minimum(np.arange(self.horizon), self.control_horizon - 1)
+        return self.r_prev[None, :] + cum[idx]
+
+    def states(self, z: np.ndarray) -> np.ndarray:
+        """Predicted states X_0..X_Np at the samples, shape (Np+1, nx)."""
+        return self.F + self.S @ z
+
+    def outputs(self, z: np.ndarray) -> np.ndarray:
+        """y(i, j) at every physics step of the horizon, shape (Np, m, ny)."""
+        X = self.states(z)[:-1]  # (Np, nx)
+        r = self.references(z)  # (Np, n)
+        m, ny, nx = self.CPhi.shape
+        flat = X @ self.CPhi.reshape(m * ny, nx).T + r @ self.Dj.reshape(m * ny, self.n).T
+        flat += self.dj.reshape(1, m * ny)
+        return flat.reshape(self.horizon, m, ny)
+
+    def rows(
+        self, i: np.ndarray, j: np.ndarray, y: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Rows of output y at physics step j of sample i: (g (k,), G (k, nz)), y = g + G z."""
+        nz = self.nz
+        n = self.n
+        cphi = self.CPhi[j, y]  # (k, nx)
+        G = np.einsum("kx,kxz->kz", cphi, self.S[i])
+        dj = self.Dj[j, y]  # (k, n)
+        m = self.mask[i].astype(float)  # (k, Nu)
+        G += (m[:, :, None] * dj[:, None, :]).reshape(len(i), nz)
+        g = np.einsum("kx,kx->k", cphi, self.F[i]) + dj @ self.r_prev + self.dj[j, y]
+        return g, G
+
+
+def predict(
+    lin: Linearization,
+    *,
+    x0: np.ndarray,
+    r_prev: np.ndarray,
+    v: np.ndarray,
+    substeps: int,
+    horizon: int,
+    control_horizon: int,
+) -> Prediction:
+    """Build the horizon's affine prediction from the current state ``x0``."""
+    n = lin.r0.size
+    nx = 2 * n
+    m, Np, Nu = substeps, horizon, control_horizon
+    # intra-sample propagators from powers of the augmented one-step matrix
+    k = nx + n + 1
+    Z = np.zeros((k, k))
+    Z[:nx, :nx] = lin.A_h
+    Z[:nx, nx : nx + n] = lin.B_h
+    Z[:nx, -1] = lin.c_h
+    Z[nx:, nx:] = np.eye(n + 1)
+    Zp = _powers(Z, m + 1)
+    Phi = Zp[:m, :nx, :nx]
+    Gr = Zp[:m, :nx, nx : nx + n]
+    Gc = Zp[:m, :nx, -1] + (np.arange(m) / m)[:, None] * v[None, :]
+    A = Zp[m, :nx, :nx]
+    B = Zp[m, :nx, nx : nx + n]
+    c = Zp[m, :nx, -1] + v
+    # sample-level powers: Y = [[A, I], [0, I]] -> Y^i = [[A^i, W_i], [0, I]]
+    Y = np.zeros((2 * nx, 2 * nx))
+    Y[:nx, :nx] = A
+    Y[:nx, nx:] = np.eye(nx)
+    Y[nx:, nx:] = np.eye(nx)
+    Yp = _powers(Y, Np + 1)
+    Apow = Yp[:, :nx, :nx]
+    W = Yp[:, :nx, nx:]
+    F = Apow @ x0 + W @ (c + B @ r_prev)
+    WB = W @ B  # (Np+1, nx, n)
+    lag = np.arange(Np + 1)[:, None] - np.arange(Nu)[None, :]  # (Np+1, Nu)
+    S = WB[np.maximum(lag, 0)]  # (Np+1, Nu, nx, n); W_0 = 0 covers lag <= 0
+    S = S.transpose(0, 2, 1, 3).reshape(Np + 1, nx, Nu * n)
+    mask = np.arange(Nu)[None, :] <= np.arange(Np)[:, None]
+    # outputs: joint angles then torques
+    Cy = np.vstack([np.hstack([np.eye(n), np.zeros((n, n))]), lin.T_x])
+    Dy = np.vstack([np.zeros((n, n)), lin.T_r])
+    ey = np.concatenate([np.zeros(n), lin.t_c])
+    CPhi = Cy @ Phi  # (m, ny, nx)
+    Dj = Cy @ Gr + Dy  # (m, ny, n)
+    dj = Gc @ Cy.T + ey  # (m, ny)
+    return Prediction(
+        n=n,
+        horizon=Np,
+        control_horizon=Nu,
+        substeps=m,
+        r_prev=np.asarray(r_prev, dtype=float),
+        v=v,
+        F=F,
+        S=S,
+        mask=mask,
+        Phi=Phi,
+        Gr=Gr,
+        Gc=Gc,
+        Cy=Cy,
+        Dy=Dy,
+        ey=ey,
+        CPhi=CPhi,
+        Dj=Dj,
+        dj=dj,
+    )

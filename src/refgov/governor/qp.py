@@ -1,0 +1,102 @@
+"""Build the governor's QP from a prediction: cost, working-set rows, optional slack.
+
+Cost (paper eq. 5, weights per sample):
+
+    J(z) = sum_{i=1..Np} || q_d(t + i Ts) - q_i ||^2_psi + sum_{p<Nu} || dr_p ||^2_lambda
+
+With q_i = f_i + Sq_i z this is 1/2 z' P z + q' z (+ const) with
+P = 2 (Sq' Psi Sq + Lambda) and q = -2 Sq' Psi (q_d - f).
+
+Constraints: the increment box |dr_p| <= dr_max, plus the working-set rows of the output
+bounds (joint angles and PD torque at chosen physics steps). A soft QP adds one slack
+s >= 0 on every output row (G z - s <= h) priced rho (s + s^2), which is always feasible.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from refgov.governor.prediction import Prediction
+
+SLACK_WEIGHT = 1e4
+"""rho: price of the soft QP's slack (rows are dimensionless)."""
+
+
+def tracking_cost(
+    prediction: Prediction, q_desired: np.ndarray, psi: np.ndarray, lam: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """(P, q) of J(z); ``q_desired`` is (Np, n), psi and lam are (n,) per-sample weights."""
+    f, Sq = prediction.sample_angles()
+    Np, n, nz = Sq.shape
+    S2 = Sq.reshape(Np * n, nz)
+    w = np.tile(psi, Np)
+    err = (q_desired - f).reshape(Np * n)
+    SW = S2.T * w
+    P = 2.0 * (SW @ S2)
+    P[np.diag_indices(nz)] += 2.0 * np.tile(lam, prediction.control_horizon)
+    return P, -2.0 * (SW @ err)
+
+
+@dataclass
+class WorkingSet:
+    """Rows (sample i, physics step j, violation column col) kept per output bound."""
+
+    rows: dict[str, np.ndarray] = field(default_factory=dict)
+
+    def get(self, name: str) -> np.ndarray:
+        return self.rows.get(name, np.zeros((0, 3), dtype=int))
+
+    def add(self, name: str, new: np.ndarray) -> int:
+        """Add rows (k, 3) not already present; return how many were added."""
+        if new.size == 0:
+            return 0
+        old = self.get(name)
+        both = np.unique(np.vstack([old, new]), axis=0) if old.size else np.unique(new, axis=0)
+        added = len(both) - len(old)
+        self.rows[name] = both
+        return added
+
+    def size(self) -> int:
+        return int(sum(len(r) for r in self.rows.values()))
+
+    def shifted(self, keep: dict[str, np.ndarray]) -> WorkingSet:
+        """The kept rows one governor sample later (i -> i - 1, dropping i = 0)."""
+        out = WorkingSet()
+        for name, rows in keep.items():
+            moved = rows.copy()
+            moved[:, 0] -= 1
+            out.rows[name] = moved[moved[:, 0] >= 0]
+        return out
+
+
+def assemble(
+    P: np.ndarray,
+    q: np.ndarray,
+    box: tuple[np.ndarray, np.ndarray],
+    output_rows: list[tuple[np.ndarray, np.ndarray]],
+    *,
+    soft: bool,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Stack the QP (P, q, G, h); with ``soft`` a last variable s >= 0 relaxes output rows."""
+    G_box, h_box = box
+    nz = P.shape[0]
+    if output_rows:
+        G_out = np.vstack([g for g, _ in output_rows])
+        h_out = np.concatenate([h for _, h in output_rows])
+    else:
+        G_out = np.zeros((0, nz))
+        h_out = np.zeros(0)
+    if not soft:
+        return P, q, np.vstack([G_box, G_out]), np.concatenate([h_box, h_out])
+    P2 = np.zeros((nz + 1, nz + 1))
+    P2[:nz, :nz] = P
+    P2[nz, nz] = 2.0 * SLACK_WEIGHT
+    q2 = np.append(q, SLACK_WEIGHT)
+    G = np.zeros((len(h_box) + len(h_out) + 1, nz + 1))
+    G[: len(h_box), :nz] = G_box
+    G[len(h_box) : -1, :nz] = G_out
+    G[len(h_box) : -1, nz] = -1.0
+    G[-1, nz] = -1.0
+    return P2, q2, G, np.concatenate([h_box, h_out, [0.0]])
