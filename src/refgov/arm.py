@@ -30,10 +30,11 @@ def model_path(name: str | Path = DEFAULT_MODEL) -> Path:
     candidate = Path(name)
     if candidate.is_file():
         return candidate.resolve()
-    for folder in (_PACKAGE_MODELS, _REPO_MODELS):
-        path = folder / candidate.name
-        if path.is_file():
-            return path
+    if candidate.parent == Path("."):  # a bare file name: look in the packaged models
+        for folder in (_PACKAGE_MODELS, _REPO_MODELS):
+            path = folder / candidate.name
+            if path.is_file():
+                return path
     raise ModelError(
         f"model {str(name)!r} not found: expected an MJCF file path or a file name in "
         f"{_REPO_MODELS}"

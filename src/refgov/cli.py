@@ -6,7 +6,6 @@ Exit codes: 0 on success, 2 on bad input (one line on stderr), 1 on an internal 
 from __future__ import annotations
 
 import argparse
-import shutil
 import sys
 from collections.abc import Sequence
 from pathlib import Path
@@ -43,7 +42,7 @@ def parse_angles(flag: str, text: str) -> tuple[float, ...]:
 def _build_parser() -> _Parser:
     parser = _Parser(
         prog="refgov",
-        description="MuJoCo testbed for a predictive reference governor over a robot arm's PD loop.",
+        description="MuJoCo testbed for a predictive reference governor over an arm's PD loop.",
     )
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
 
@@ -98,8 +97,8 @@ def _cmd_scenarios() -> int:
 
 def _cmd_run(args: argparse.Namespace) -> int:
     from refgov.arm import DEFAULT_MODEL, load_arm
-    from refgov.rundir import commit, stage, write_files
-    from refgov.simulation import RunConfig, run
+    from refgov.rundir import commit, staged, write_files
+    from refgov.simulation import RunConfig, run, validate
 
     duration = _float("--duration", args.duration)
     if not duration > 0 or duration == float("inf"):
@@ -116,15 +115,12 @@ def _cmd_run(args: argparse.Namespace) -> int:
         solver=args.solver,
     )
     arm = load_arm(config.model)
+    validate(config, arm)  # every bad-input error before anything touches the disk
     out = Path(args.out) if args.out else Path("runs") / config.scenario
-    staging = stage(out)
-    try:
+    with staged(out) as staging:
         result = run(config, arm)
         write_files(result, staging, recording=not args.no_recording)
         commit(staging, out)
-    except BaseException:
-        shutil.rmtree(staging, ignore_errors=True)
-        raise
     m = result.metrics
     print(f"{config.scenario}: wrote {out}")
     print(f"  peak commanded torque [N m]  {_fmt(m['peak_commanded_torque_nm'])}")

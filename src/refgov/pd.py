@@ -16,7 +16,7 @@ them on a live ``MjData`` and holds the reference between updates of the layer a
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from enum import Enum
+from enum import StrEnum
 
 import mujoco
 import numpy as np
@@ -25,7 +25,7 @@ from refgov.arm import Arm
 from refgov.errors import ConfigError
 
 
-class PDMode(str, Enum):
+class PDMode(StrEnum):
     """When the PD torque is computed.
 
     ``physics``: at every physics step (default). ``zoh``: once per reference update
@@ -103,6 +103,9 @@ class PDLayer:
     _mass: np.ndarray = field(init=False, repr=False)
     _hold_due: bool = field(init=False, repr=False)
     _contiguous: bool = field(init=False, repr=False)
+    _c0: np.ndarray = field(init=False, repr=False)
+    _fd: np.ndarray = field(init=False, repr=False)
+    _fs: np.ndarray = field(init=False, repr=False)
 
     def __post_init__(self) -> None:
         n = self.arm.n
@@ -118,6 +121,10 @@ class PDLayer:
         self.last_torque = np.zeros(n)
         self._mass = np.zeros((self.arm.model.nv, self.arm.model.nv))
         self._hold_due = True
+        self._c0 = np.zeros(n)
+        # F(qdot) constants of the controller's model (the arm's nominal model)
+        self._fd = self.arm.viscous_nms.copy()
+        self._fs = self.arm.coulomb_nm.copy()
         nv = self.arm.model.nv
         self._contiguous = bool(
             np.array_equal(self.arm.dof_ids, np.arange(nv))
@@ -129,24 +136,37 @@ class PDLayer:
         self.q_ref = np.array(q, dtype=float)
         self.qd_ref = np.array(qd, dtype=float)
         self.qdd_ref = np.array(qdd, dtype=float)
+        # accel = qdd_ref + Kp (q_ref - q) + Kd (qd_ref - qd) = c0 - Kp q - Kd qd
+        self._c0 = self.qdd_ref + self.gains.kp * self.q_ref + self.gains.kd * self.qd_ref
         self._hold_due = True
 
     def torque(self, model: mujoco.MjModel, data: mujoco.MjData) -> np.ndarray:
         """The commanded joint torque at the current state of ``data``, N m, ``(n,)``."""
         if self.mode is PDMode.ZOH and not self._hold_due:
             return self.last_torque
-        mujoco.mj_fullM(model, data, self._mass)
+        gains = self.gains
         if self._contiguous:  # the common case: every DoF is an actuated joint, in order
-            q, qd, mass, bias = data.qpos, data.qvel, self._mass, data.qfrc_bias
-            fd, fs = model.dof_damping, model.dof_frictionloss
+            q, qd = data.qpos, data.qvel
+            accel = self._c0 - gains.kp * q - gains.kd * qd
+            tau = np.empty(q.shape[0])
+            mujoco.mj_mulM(model, data, tau, accel)  # M(q) accel, without forming M
+            tau += data.qfrc_bias
+            tau += self._fd * qd
+            tau += self._fs * np.sign(qd)
         else:
+            mujoco.mj_fullM(model, data, self._mass)
             dof = self.arm.dof_ids
             q, qd = data.qpos[self.arm.qpos_ids], data.qvel[dof]
-            mass, bias = self._mass[np.ix_(dof, dof)], data.qfrc_bias[dof]
-            fd, fs = model.dof_damping[dof], model.dof_frictionloss[dof]
-        gains = self.gains
-        accel = self.qdd_ref + gains.kp * (self.q_ref - q) + gains.kd * (self.qd_ref - qd)
-        tau = mass @ accel + bias + (fd * qd + fs * np.sign(qd))
+            accel = self._c0 - gains.kp * q - gains.kd * qd
+            tau = computed_torque(
+                self._mass[np.ix_(dof, dof)],
+                data.qfrc_bias[dof],
+                friction_torque(qd, self._fd, self._fs),
+                self.q_ref - q,
+                self.qd_ref - qd,
+                self.qdd_ref,
+                gains,
+            )
         self.last_torque = tau
         self._hold_due = False
         return tau

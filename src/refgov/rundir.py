@@ -13,6 +13,8 @@ import os
 import platform
 import shutil
 import tempfile
+from collections.abc import Iterator
+from contextlib import contextmanager
 from importlib.metadata import PackageNotFoundError, version
 from pathlib import Path
 from typing import Any
@@ -39,8 +41,13 @@ def versions() -> dict[str, str]:
     return out
 
 
-def stage(out: Path) -> Path:
-    """Create the staging directory for ``out``; fail early if ``out`` is unwritable.
+@contextmanager
+def staged(out: Path) -> Iterator[Path]:
+    """A staging directory for the run directory ``out``; fails early if unwritable.
+
+    Inside the block, write the files and call :func:`commit`. If the block raises, the
+    staging directory and any parent folders this created are removed, so a failed run
+    leaves nothing behind.
 
     Raises:
         OutputError: ``out`` is an existing file, or its parent cannot be created or
@@ -49,11 +56,31 @@ def stage(out: Path) -> Path:
     out = Path(out)
     if out.exists() and not out.is_dir():
         raise OutputError(f"--out {str(out)!r} exists and is not a directory")
+    created: list[Path] = []
+    parent = out.parent.absolute()
+    while not parent.exists():
+        created.append(parent)
+        parent = parent.parent
     try:
         out.parent.mkdir(parents=True, exist_ok=True)
-        return Path(tempfile.mkdtemp(prefix=f".{out.name}.partial-", dir=out.parent))
+        staging = Path(tempfile.mkdtemp(prefix=f".{out.name}.partial-", dir=out.parent))
     except OSError as exc:
+        _remove_empty(created)
         raise OutputError(f"--out {str(out)!r} is not writable: {exc.strerror or exc}") from exc
+    try:
+        yield staging
+    except BaseException:
+        shutil.rmtree(staging, ignore_errors=True)
+        _remove_empty(created)
+        raise
+
+
+def _remove_empty(folders: list[Path]) -> None:
+    for folder in folders:  # deepest first
+        try:
+            folder.rmdir()
+        except OSError:
+            return
 
 
 def resolved_config(result: RunResult) -> dict[str, Any]:
@@ -119,11 +146,7 @@ def commit(staging: Path, out: Path) -> None:
 
 def save(result: RunResult, out: Path, *, recording: bool = True) -> Path:
     """Write ``result`` to the run directory ``out`` atomically; returns ``out``."""
-    staging = stage(out)
-    try:
+    with staged(out) as staging:
         write_files(result, staging, recording=recording)
         commit(staging, Path(out))
-    except BaseException:
-        shutil.rmtree(staging, ignore_errors=True)
-        raise
     return Path(out)

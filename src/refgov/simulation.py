@@ -17,7 +17,6 @@ import time
 from dataclasses import asdict, dataclass, field
 from typing import Any, Protocol
 
-import mujoco
 import numpy as np
 
 from refgov.arm import DEFAULT_MODEL, Arm, load_arm
@@ -93,7 +92,9 @@ class RunConfig:
         if self.pd_mode not in {m.value for m in PDMode}:
             raise ConfigError(f"pd_mode {self.pd_mode!r}: expected 'physics' or 'zoh'")
         if not (np.isfinite(self.quintic_time_s) and self.quintic_time_s > 0):
-            raise ConfigError(f"quintic time {self.quintic_time_s!r}: expected a positive time in s")
+            raise ConfigError(
+                f"quintic time {self.quintic_time_s!r}: expected a positive time in s"
+            )
         if int(self.horizon) != self.horizon or self.horizon < 1:
             raise ConfigError(f"horizon {self.horizon!r}: expected a positive integer")
         if (
@@ -101,7 +102,8 @@ class RunConfig:
             or not 1 <= self.control_horizon <= self.horizon
         ):
             raise ConfigError(
-                f"control horizon {self.control_horizon!r}: expected an integer in [1, {self.horizon}]"
+                f"control horizon {self.control_horizon!r}: "
+                f"expected an integer in [1, {self.horizon}]"
             )
         if not (np.isfinite(self.max_increment_rad) and self.max_increment_rad > 0):
             raise ConfigError(
@@ -203,29 +205,45 @@ def build_supervisor(config: RunConfig, arm: Arm, reference: Reference) -> Super
     return build_governor(config, arm, reference)
 
 
-def run(config: RunConfig, arm: Arm | None = None) -> RunResult:
-    """Simulate ``config`` and return the arrays and metrics (writes no file)."""
-    arm = arm if arm is not None else load_arm(config.model)
+def validate(config: RunConfig, arm: Arm) -> tuple[Reference, int, int]:
+    """Check ``config`` against ``arm``; returns (reference, substeps per Ts, steps).
+
+    Raises:
+        ConfigError: a vector has the wrong joint count, Ts is not a whole number of
+            physics steps, the run is shorter than two steps, or the governor's settings
+            do not fit the arm.
+    """
     n = arm.n
-    for name in ("kp", "kd"):
+    for name in ("kp", "kd", "psi", "lam"):
         if len(getattr(config, name)) != n:
             raise ConfigError(
-                f"{name}={list(getattr(config, name))}: expected {n} gains for joints "
+                f"{name}={list(getattr(config, name))}: expected {n} values for joints "
                 f"{list(arm.joint_names)}"
             )
     reference = _reference(config, n)
-    spec = config.scenario_spec
     h = arm.timestep_s
     substeps = config.sample_time_s / h
     if abs(substeps - round(substeps)) > 1e-9 or round(substeps) < 1:
         raise ConfigError(
-            f"sample time {config.sample_time_s} s is not a whole number of physics steps "
-            f"of {h} s"
+            f"sample time {config.sample_time_s} s is not a whole number of physics steps of {h} s"
         )
-    n_sub = int(round(substeps))
-    steps = int(round(config.duration_s / h))
+    steps = round(config.duration_s / h)
     if steps < 2:
         raise ConfigError(f"duration {config.duration_s} s: expected at least two physics steps")
+    if config.scenario_spec.governor is not None:
+        from refgov.governor.solver import check_solver
+
+        check_solver(config.solver)
+    return reference, round(substeps), steps
+
+
+def run(config: RunConfig, arm: Arm | None = None) -> RunResult:
+    """Simulate ``config`` and return the arrays and metrics (writes no file)."""
+    arm = arm if arm is not None else load_arm(config.model)
+    n = arm.n
+    reference, n_sub, steps = validate(config, arm)
+    spec = config.scenario_spec
+    h = arm.timestep_s
 
     plant = Plant(arm, saturate=spec.saturate, initial_rad=np.asarray(config.initial_rad))
     pd = PDLayer(arm, PDGains(np.array(config.kp), np.array(config.kd)), PDMode(config.pd_mode))
@@ -238,8 +256,6 @@ def run(config: RunConfig, arm: Arm | None = None) -> RunResult:
     tau_cmd = np.empty((steps, n))
     tau_applied = np.empty((steps, n))
     data = plant.data
-    bad_qacc = int(mujoco.mjtWarning.mjWARN_BADQACC)
-    bad_ctrl = int(mujoco.mjtWarning.mjWARN_BADCTRL)
     diverged_at: int | None = None
     qpos_ids, dof_ids = arm.qpos_ids, arm.dof_ids
     act_ids, gear = arm.actuator_ids, arm.gear
@@ -258,8 +274,8 @@ def run(config: RunConfig, arm: Arm | None = None) -> RunResult:
             plant.step()
             tau_cmd[k] = pd.last_torque
             tau_applied[k] = data.actuator_force[act_ids]
-            if data.warning[bad_qacc].number or data.warning[bad_ctrl].number:
-                # MuJoCo resets the state of a diverged simulation; stop here instead.
+            if data.time < tk:
+                # MuJoCo resets a diverged simulation (bad qacc/ctrl): time goes back to 0.
                 diverged_at = k
                 break
     wall = time.perf_counter() - wall0

@@ -31,9 +31,9 @@ def build_governor(config: RunConfig, arm: Arm, reference: Reference) -> Governo
         max_increment_rad=config.max_increment_rad,
         constrained=spec.governor == "constrained",
         solver=config.solver,
-        disturbance_gain=float(config.extra.get("disturbance_gain", 1.0)),
+        disturbance_gain=float(config.extra.get("disturbance_gain", 0.0)),
     )
-    substeps = int(round(config.sample_time_s / arm.timestep_s))
+    substeps = round(config.sample_time_s / arm.timestep_s)
     return Governor(
         arm=arm,
         reference=reference,

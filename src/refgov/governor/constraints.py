@@ -74,14 +74,21 @@ def joint_limits(n: int, limits_rad: np.ndarray) -> OutputBound:
     )
 
 
-def torque_limits(n: int, limit_nm: np.ndarray, coulomb_nm: np.ndarray) -> OutputBound:
-    """|PD torque| <= limit - fs at every physics step.
+TORQUE_MARGIN = 1e-3
+"""Fraction of each torque limit held back for solver tolerance and linearisation error."""
+
+
+def torque_limits(
+    n: int, limit_nm: np.ndarray, coulomb_nm: np.ndarray, margin: float = TORQUE_MARGIN
+) -> OutputBound:
+    """|PD torque| <= limit (1 - margin) - fs at every physics step.
 
     The prediction leaves out the PD's Coulomb compensation fs sign(qdot), whose size is
     at most fs, so bounding the predicted torque by limit - fs bounds the real one by the
-    limit (see :mod:`refgov.governor.linearization`).
+    limit (see :mod:`refgov.governor.linearization`). The small ``margin`` absorbs the
+    QP's feasibility tolerance and the change of M(q) within one sample.
     """
-    bound = limit_nm - coulomb_nm
+    bound = limit_nm * (1.0 - margin) - coulomb_nm
     if np.any(bound <= 0):
         raise ConfigError(
             f"torque limits {limit_nm.tolist()} N m do not exceed the Coulomb levels "

@@ -72,7 +72,7 @@ class GovernorSettings:
     max_increment_rad: float = 0.5
     constrained: bool = True
     solver: str = "clarabel"
-    disturbance_gain: float = 1.0
+    disturbance_gain: float = 0.0
 
     def __post_init__(self) -> None:
         if not 0.0 <= self.disturbance_gain <= 1.0:
@@ -241,7 +241,7 @@ class Governor:
         qv: np.ndarray,
         box: tuple[np.ndarray, np.ndarray],
     ) -> tuple[Plan, float, float]:
-        """Hard QP, then soft QP, then shifted plan, then hold. Returns (plan, build ms, solve ms)."""
+        """Hard QP, soft QP, shifted plan, hold. Returns (plan, build ms, solve ms)."""
         build_ms = 0.0
         solve_ms = 0.0
         for soft in (False, True):
@@ -296,7 +296,7 @@ class Governor:
                 return None, build_ms, solve_ms, result
             z = result.x[:nz]
             tb = time.perf_counter()
-            added = self._add_violated(prediction, z, slack=result.x[nz] if soft else 0.0)
+            added = self._add_violated(prediction, z)
             build_ms += (time.perf_counter() - tb) * 1e3
             if added == 0 or refinement == MAX_REFINEMENTS:
                 active = self._keep_active(prediction, z)
@@ -308,7 +308,7 @@ class Governor:
                 )
         return None, build_ms, solve_ms, result  # pragma: no cover - loop always returns
 
-    def _add_violated(self, prediction: Prediction, z: np.ndarray, slack: float) -> int:
+    def _add_violated(self, prediction: Prediction, z: np.ndarray) -> int:
         """Add, per sample and column, the worst violated physics step. Returns the count."""
         if not self.bounds:
             return 0
@@ -320,7 +320,7 @@ class Governor:
                 viol[0, 0, :] = -np.inf  # the current angle: no reference can change it
             worst_j = viol.argmax(axis=1)  # (Np, cols)
             worst = np.take_along_axis(viol, worst_j[:, None, :], axis=1)[:, 0, :]
-            i_idx, c_idx = np.nonzero(worst > slack + FEASIBILITY_TOL)
+            i_idx, c_idx = np.nonzero(worst > FEASIBILITY_TOL)
             if i_idx.size:
                 new = np.stack([i_idx, worst_j[i_idx, c_idx], c_idx], axis=1)
                 added += self.working.add(bound.name, new)

@@ -104,12 +104,9 @@ class Prediction:
         flat += self.dj.reshape(1, m * ny)
         return flat.reshape(self.horizon, m, ny)
 
-    def rows(
-        self, i: np.ndarray, j: np.ndarray, y: np.ndarray
-    ) -> tuple[np.ndarray, np.ndarray]:
+    def rows(self, i: np.ndarray, j: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Rows of output y at physics step j of sample i: (g (k,), G (k, nz)), y = g + G z."""
         nz = self.nz
-        n = self.n
         cphi = self.CPhi[j, y]  # (k, nx)
         G = np.einsum("kx,kxz->kz", cphi, self.S[i])
         dj = self.Dj[j, y]  # (k, n)

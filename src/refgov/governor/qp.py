@@ -8,8 +8,9 @@ With q_i = f_i + Sq_i z this is 1/2 z' P z + q' z (+ const) with
 P = 2 (Sq' Psi Sq + Lambda) and q = -2 Sq' Psi (q_d - f).
 
 Constraints: the increment box |dr_p| <= dr_max, plus the working-set rows of the output
-bounds (joint angles and PD torque at chosen physics steps). A soft QP adds one slack
-s >= 0 on every output row (G z - s <= h) priced rho (s + s^2), which is always feasible.
+bounds (joint angles and PD torque at chosen physics steps). A soft QP gives every
+output row its own slack s_k >= 0 (G_k z - s_k <= h_k) priced rho (s_k + s_k^2): it is
+always feasible and violates only the rows that cannot be met, by as little as it can.
 """
 
 from __future__ import annotations
@@ -79,7 +80,7 @@ def assemble(
     *,
     soft: bool,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """Stack the QP (P, q, G, h); with ``soft`` a last variable s >= 0 relaxes output rows."""
+    """Stack the QP (P, q, G, h); with ``soft`` each output row gets a slack variable."""
     G_box, h_box = box
     nz = P.shape[0]
     if output_rows:
@@ -90,13 +91,15 @@ def assemble(
         h_out = np.zeros(0)
     if not soft:
         return P, q, np.vstack([G_box, G_out]), np.concatenate([h_box, h_out])
-    P2 = np.zeros((nz + 1, nz + 1))
+    k = len(h_out)
+    nb = len(h_box)
+    P2 = np.zeros((nz + k, nz + k))
     P2[:nz, :nz] = P
-    P2[nz, nz] = 2.0 * SLACK_WEIGHT
-    q2 = np.append(q, SLACK_WEIGHT)
-    G = np.zeros((len(h_box) + len(h_out) + 1, nz + 1))
-    G[: len(h_box), :nz] = G_box
-    G[len(h_box) : -1, :nz] = G_out
-    G[len(h_box) : -1, nz] = -1.0
-    G[-1, nz] = -1.0
-    return P2, q2, G, np.concatenate([h_box, h_out, [0.0]])
+    P2[np.arange(nz, nz + k), np.arange(nz, nz + k)] = 2.0 * SLACK_WEIGHT
+    q2 = np.concatenate([q, np.full(k, SLACK_WEIGHT)])
+    G = np.zeros((nb + 2 * k, nz + k))
+    G[:nb, :nz] = G_box
+    G[nb : nb + k, :nz] = G_out
+    G[np.arange(nb, nb + k), np.arange(nz, nz + k)] = -1.0
+    G[np.arange(nb + k, nb + 2 * k), np.arange(nz, nz + k)] = -1.0
+    return P2, q2, G, np.concatenate([h_box, h_out, np.zeros(k)])

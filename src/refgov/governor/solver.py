@@ -24,6 +24,13 @@ DEFAULT_SOLVER = "clarabel"
 FEASIBILITY_TOL = 1e-6
 """Largest accepted violation of a (dimensionless) constraint row."""
 
+SOLVER_OPTIONS: dict[str, dict[str, object]] = {
+    # OSQP's defaults (eps 1e-3) leave violations of ~1e-4, far above FEASIBILITY_TOL.
+    "osqp": {"eps_abs": 1e-9, "eps_rel": 1e-9, "max_iter": 20000},
+    "scs": {"eps_abs": 1e-9, "eps_rel": 1e-9},
+}
+"""Backend options passed through qpsolvers, chosen so that results pass the checks."""
+
 
 @dataclass(frozen=True)
 class QPResult:
@@ -59,12 +66,55 @@ def check_solver(name: str) -> str:
     return name
 
 
-def _csc(M: np.ndarray) -> sp.csc_matrix:
-    """A dense matrix as CSC without scipy's element-wise conversion."""
+_INDEX_CACHE: dict[tuple[int, int], tuple[np.ndarray, np.ndarray]] = {}
+
+
+def _csc_checked(M: np.ndarray) -> sp.csc_matrix:
+    """A dense matrix as a (fully dense-pattern) CSC matrix, through scipy's constructor."""
     rows, cols = M.shape
-    indptr = np.arange(0, rows * cols + 1, rows, dtype=np.int32)
-    indices = np.tile(np.arange(rows, dtype=np.int32), cols)
-    return sp.csc_matrix((np.asfortranarray(M).ravel(order="F"), indices, indptr), shape=M.shape)
+    indices, indptr = _dense_pattern(rows, cols)
+    return sp.csc_matrix((M.ravel(order="F"), indices, indptr), shape=M.shape)
+
+
+def _dense_pattern(rows: int, cols: int) -> tuple[np.ndarray, np.ndarray]:
+    key = (rows, cols)
+    if key not in _INDEX_CACHE:
+        _INDEX_CACHE[key] = (
+            np.tile(np.arange(rows, dtype=np.int32), cols),
+            np.arange(0, rows * cols + 1, rows, dtype=np.int32),
+        )
+    return _INDEX_CACHE[key]
+
+
+def _csc_fast(M: np.ndarray) -> sp.csc_matrix:
+    """Like :func:`_csc_checked` without scipy's O(nnz) format checks (about 40 us here).
+
+    The pattern is dense and canonical by construction; :func:`_fast_csc_works` verifies
+    once per process that this scipy accepts it, else :func:`_csc_checked` is used.
+    """
+    rows, cols = M.shape
+    indices, indptr = _dense_pattern(rows, cols)
+    out = sp.csc_matrix.__new__(sp.csc_matrix)
+    out._shape = (rows, cols)
+    out.data = M.ravel(order="F")
+    out.indices = indices
+    out.indptr = indptr
+    out.maxprint = 50
+    return out
+
+
+def _fast_csc_works() -> bool:
+    probe = np.arange(6.0).reshape(3, 2)
+    try:
+        fast = _csc_fast(probe)
+        ok = bool(np.array_equal(fast.toarray(), probe)) and fast.has_canonical_format
+        fast.check_format(full_check=True)
+        return ok and bool(np.array_equal((fast @ np.ones(2)), probe @ np.ones(2)))
+    except Exception:
+        return False
+
+
+_csc = _csc_fast if _fast_csc_works() else _csc_checked
 
 
 def _status(solution: qpsolvers.Solution) -> str:
@@ -77,24 +127,25 @@ def _status(solution: qpsolvers.Solution) -> str:
     return "found" if solution.found else "not found"
 
 
-def solve_qp(
-    P: np.ndarray, q: np.ndarray, G: np.ndarray, h: np.ndarray, solver: str
-) -> QPResult:
+def solve_qp(P: np.ndarray, q: np.ndarray, G: np.ndarray, h: np.ndarray, solver: str) -> QPResult:
     """Solve the QP with ``solver``; never raises for a solver failure."""
     sparse = solver in qpsolvers.sparse_solvers
-    problem = qpsolvers.Problem(
-        _csc(P) if sparse else P, q, _csc(G) if sparse else G, h
-    )
+    problem = qpsolvers.Problem(_csc(P) if sparse else P, q, _csc(G) if sparse else G, h)
     start = time.perf_counter()
     try:
         with warnings.catch_warnings():
             # qpsolvers warns on every non-Solved status; the status is recorded instead.
             warnings.simplefilter("ignore")
-            solution = qpsolvers.solve_problem(problem, solver=solver)
+            solution = qpsolvers.solve_problem(
+                problem, solver=solver, **SOLVER_OPTIONS.get(solver, {})
+            )
     except Exception as exc:  # a backend error is a failed solve, not a crash
         return QPResult(
-            False, f"error: {type(exc).__name__}: {exc}", None,
-            (time.perf_counter() - start) * 1e3, solver,
+            False,
+            f"error: {type(exc).__name__}: {exc}",
+            None,
+            (time.perf_counter() - start) * 1e3,
+            solver,
         )
     solve_ms = (time.perf_counter() - start) * 1e3
     status = _status(solution)

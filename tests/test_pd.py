@@ -1,0 +1,251 @@
+"""The computed-torque PD layer (paper eq. 11) and its closed loop."""
+
+from __future__ import annotations
+
+import mujoco
+import numpy as np
+import pytest
+
+from refgov.errors import ConfigError
+from refgov.pd import PDGains, PDLayer, PDMode, computed_torque, friction_torque
+from refgov.simulation import RunConfig, run
+
+# Paper Sec. 5.1: Kp = diag(450, 60), Kd = diag(10, 0.7), Ts = 0.05 s.
+KP = np.array([450.0, 60.0])
+KD = np.array([10.0, 0.7])
+TS = 0.05
+# Paper eq. (8) parameters, for the PD law written out independently of the code.
+P1, P2, P3 = 3.473, 0.193, 0.242
+FD = np.array([1.3, 0.88])
+FS = np.array([1.519, 0.932])
+
+
+def paper_mass(q):
+    c = np.cos(q[1])
+    return np.array([[P1 + 2 * P3 * c, P2 + P3 * c], [P2 + P3 * c, P2]])
+
+
+def paper_bias(q, qd):
+    s = np.sin(q[1])
+    return np.array(
+        [-P3 * s * qd[1] * qd[0] - P3 * s * (qd[0] + qd[1]) * qd[1], P3 * s * qd[0] ** 2]
+    )
+
+
+# ---------------------------------------------------------------- the pure law
+
+
+def test_friction_torque_hand_numbers():
+    qd = np.array([2.0, -0.5])
+    np.testing.assert_allclose(
+        friction_torque(qd, FD, FS), [1.3 * 2 + 1.519, 0.88 * -0.5 - 0.932], rtol=0, atol=1e-15
+    )
+    # sign(0) = 0: no Coulomb term at rest
+    np.testing.assert_array_equal(friction_torque(np.zeros(2), FD, FS), [0.0, 0.0])
+
+
+def test_computed_torque_identity_mass_zero_bias():
+    e = np.array([0.1, -0.2])
+    edot = np.array([1.0, 2.0])
+    qdd_ref = np.array([0.5, 0.0])
+    tau = computed_torque(np.eye(2), np.zeros(2), np.zeros(2), e, edot, qdd_ref, PDGains.paper())
+    # qdd_ref + Kp e + Kd edot = [0.5 + 45 + 10, 0 - 12 + 1.4]
+    np.testing.assert_allclose(tau, [55.5, -10.6], rtol=0, atol=1e-12)
+
+
+def test_computed_torque_full_mass_bias_friction():
+    mass = np.array([[2.0, 1.0], [1.0, 3.0]])
+    bias = np.array([0.3, -0.1])
+    friction = np.array([0.05, 0.02])
+    e = np.array([0.1, -0.2])
+    edot = np.array([1.0, 2.0])
+    qdd_ref = np.array([0.5, 0.0])
+    tau = computed_torque(mass, bias, friction, e, edot, qdd_ref, PDGains.paper())
+    # M [55.5, -10.6] = [111 - 10.6, 55.5 - 31.8] = [100.4, 23.7]; + bias + friction
+    np.testing.assert_allclose(tau, [100.75, 23.62], rtol=0, atol=1e-12)
+
+
+def test_paper_gains():
+    gains = PDGains.paper()
+    np.testing.assert_array_equal(gains.kp, KP)
+    np.testing.assert_array_equal(gains.kd, KD)
+
+
+@pytest.mark.parametrize(
+    ("kp", "kd", "shown"),
+    [
+        ([-5.0, 60.0], [10.0, 0.7], "-5.0"),
+        ([0.0, 60.0], [10.0, 0.7], "0.0"),
+        ([float("nan"), 60.0], [10.0, 0.7], "nan"),
+        ([450.0, 60.0], [10.0, -0.25], "-0.25"),
+        ([450.0, 60.0], [10.0], "[10.0]"),
+    ],
+)
+def test_pd_gains_validation(kp, kd, shown):
+    with pytest.raises(ConfigError) as info:
+        PDGains(np.array(kp), np.array(kd))
+    assert shown in str(info.value)
+
+
+def test_pd_gains_zero_kd_is_allowed_and_copied():
+    kp = np.array([1.0, 2.0])
+    gains = PDGains(kp, np.zeros(2))
+    kp[0] = -1.0
+    assert gains.kp[0] == 1.0
+
+
+def test_pd_layer_rejects_wrong_gain_count(arm):
+    with pytest.raises(ConfigError, match="2 joints"):
+        PDLayer(arm, PDGains(np.ones(3), np.ones(3)))
+
+
+# ------------------------------------------------- the layer on a live MjData
+
+
+def test_pd_layer_torque_is_eq11_with_paper_model(arm):
+    """PDLayer.torque at random states equals eq. (11) built from the paper's M, N, F."""
+    model = arm.new_model()
+    data = mujoco.MjData(model)
+    pd = PDLayer(arm, PDGains.paper())
+    rng = np.random.default_rng(11)
+    for _ in range(100):
+        q, qd = rng.uniform(-np.pi, np.pi, 2), rng.uniform(-5, 5, 2)
+        q_ref, qd_ref, qdd_ref = rng.normal(size=(3, 2))
+        data.qpos[:], data.qvel[:] = q, qd
+        mujoco.mj_forward(model, data)
+        pd.set_reference(q_ref, qd_ref, qdd_ref)
+        tau = pd.torque(model, data)
+        expected = (
+            paper_mass(q) @ (qdd_ref + KP * (q_ref - q) + KD * (qd_ref - qd))
+            + paper_bias(q, qd)
+            + FD * qd
+            + FS * np.sign(qd)
+        )
+        np.testing.assert_allclose(tau, expected, rtol=0, atol=1e-9)
+        np.testing.assert_array_equal(pd.last_torque, tau)
+
+
+def test_pd_layer_zoh_holds_torque_until_next_reference(arm):
+    model = arm.new_model()
+    data = mujoco.MjData(model)
+    pd = PDLayer(arm, PDGains.paper(), PDMode.ZOH)
+    pd.set_reference(np.ones(2), np.zeros(2), np.zeros(2))
+    mujoco.mj_forward(model, data)
+    first = pd.torque(model, data).copy()
+    data.qpos[:] = [0.5, -0.3]
+    mujoco.mj_forward(model, data)
+    np.testing.assert_array_equal(pd.torque(model, data), first)
+    pd.set_reference(np.ones(2), np.zeros(2), np.zeros(2))
+    fresh = pd.torque(model, data)
+    assert not np.allclose(fresh, first)
+    expected = paper_mass(data.qpos) @ (KP * (1.0 - data.qpos))
+    np.testing.assert_allclose(fresh, expected, rtol=0, atol=1e-9)
+
+
+# ---------------------------------------------------------- closed-loop runs
+
+
+def test_first_command_of_paper_step(paper_step):
+    # At rest (qd = 0: N = 0, F = 0) the first torque is M(q0) Kp (q_d - q0), q0 = 0.
+    np.testing.assert_allclose(
+        paper_step.tau_cmd[0], paper_mass(np.zeros(2)) @ (KP * 1.0), rtol=0, atol=1e-9
+    )
+
+
+def test_pd_reaches_reachable_target_without_saturation():
+    result = run(
+        RunConfig(
+            "pd-saturated",
+            target_rad=(0.3, 0.4),
+            duration_s=4.0,
+            reference="quintic",
+            quintic_time_s=2.0,
+        )
+    )
+    m = result.metrics
+    assert m["diverged"] is False
+    assert m["torque_violation_nm"] == [0.0, 0.0]
+    assert np.all(np.abs(result.tau_cmd) <= result.arm.torque_limits_nm)
+    err = np.array(m["final_error_rad"])
+    np.testing.assert_allclose(err, np.array([0.3, 0.4]) - result.q[-1], rtol=0, atol=0)
+    assert abs(err[0]) < 1e-3
+    # Joint 2 sticks once the PD torque M22 kp2 |e2| drops below Coulomb fs2: the
+    # stiction band, with M22 = p2 read from MuJoCo at the final state.
+    model = result.arm.new_model()
+    data = mujoco.MjData(model)
+    data.qpos[:] = result.q[-1]
+    mujoco.mj_forward(model, data)
+    mass = np.zeros((2, 2))
+    mujoco.mj_fullM(model, data, mass)
+    band2 = model.dof_frictionloss[1] / (mass[1, 1] * KP[1])
+    assert abs(err[1]) <= band2 + 1e-6
+    # the arm has stopped
+    assert np.all(np.abs(result.qd[-1]) < 1e-2)
+
+
+def test_step_response_is_the_analytic_second_order(paper_step):
+    """Joint 1 under the exact computed-torque law: qdd = Kp e - Kd qd, a step at t = 0."""
+    k_end = round(0.3 / 0.001)
+    t = paper_step.t[:k_end]
+    q1 = paper_step.q[:k_end, 0]
+    w = np.sqrt(KP[0])
+    zeta = KD[0] / (2 * w)
+    wd = w * np.sqrt(1 - zeta**2)
+    analytic = 1 - np.exp(-zeta * w * t) * (np.cos(wd * t) + zeta * w / wd * np.sin(wd * t))
+    # Error budget (measured 9.8e-3): almost all of it is the semi-implicit Euler
+    # discretisation of this 21 rad/s loop at h = 1 ms (the ideal discrete loop below
+    # differs from the analytic curve by 1.0e-2); the rest is friction, see below.
+    assert np.abs(q1 - analytic).max() <= 1e-2
+
+    # The same ideal loop, discretised as MuJoCo's Euler step does (v += h a; q += h v):
+    # what remains is MuJoCo's soft dry-friction constraint vs the law's fs sign(qd)
+    # (at k = 0, qd = 0 so the law does not compensate it) and the implicit damping
+    # (measured 6.9e-4 rad).
+    h = paper_step.arm.timestep_s
+    q, v, ideal = 0.0, 0.0, np.empty(k_end)
+    for k in range(k_end):
+        ideal[k] = q
+        v += h * (KP[0] * (1.0 - q) - KD[0] * v)
+        q += h * v
+    assert np.abs(q1 - ideal).max() <= 1e-3
+
+
+def test_zoh_mode_diverges_physics_mode_does_not():
+    zoh = run(RunConfig("pd-unconstrained", pd_mode="zoh", duration_s=3.0))
+    assert zoh.metrics["diverged"] is True
+    assert zoh.metrics["diverged_at_s"] is not None
+    assert 0.0 < zoh.metrics["diverged_at_s"] < 3.0
+    assert len(zoh.t) < 3000
+    # before MuJoCo gave up, the torque was held over each Ts = 50 physics steps
+    n_sub = round(TS / 0.001)
+    held = zoh.tau_cmd[(np.arange(len(zoh.t)) // n_sub) * n_sub]
+    np.testing.assert_array_equal(zoh.tau_cmd, held)
+    physics = run(RunConfig("pd-unconstrained", pd_mode="physics", duration_s=3.0))
+    assert physics.metrics["diverged"] is False
+    assert len(physics.t) == 3000
+    assert np.all(np.isfinite(physics.q))
+
+
+def _double_integrator_zoh(kp, kd, period):
+    phi = np.array([[1.0, period], [0.0, 1.0]])
+    gamma = np.array([[period**2 / 2], [period]])
+    return phi - gamma @ np.array([[kp, kd]])
+
+
+def test_zoh_closed_loop_spectral_radius_above_one():
+    rho = [
+        max(abs(np.linalg.eigvals(_double_integrator_zoh(kp, kd, TS))))
+        for kp, kd in zip(KP, KD, strict=True)
+    ]
+    assert rho[0] == pytest.approx(1.031, abs=1e-3)
+    assert rho[1] == pytest.approx(1.020, abs=1e-3)
+    assert min(rho) > 1.0
+
+
+def test_per_physics_step_closed_loop_is_stable(arm):
+    # PD at every physics step h = 1 ms, semi-implicit Euler: v' = v + h a, q' = q + h v'.
+    h = arm.timestep_s
+    for kp, kd in zip(KP, KD, strict=True):
+        step_v = np.array([[1.0, 0.0], [-h * kp, 1.0 - h * kd]])
+        step_q = np.array([[1.0, h], [0.0, 1.0]])
+        assert max(abs(np.linalg.eigvals(step_q @ step_v))) < 1.0
