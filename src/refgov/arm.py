@@ -107,6 +107,44 @@ class Arm:
         return out
 
 
+def varied_arm(arm: Arm, *, inertia_scale: float = 1.0, payload_kg: float = 0.0) -> Arm:
+    """A physically different arm: every link's mass and inertia (and joint armature)
+    scaled by ``inertia_scale``, and a point mass ``payload_kg`` at the last body's first
+    site (the tool tip). Used as the *plant* against a nominal controller/governor model.
+    """
+    if not (np.isfinite(inertia_scale) and inertia_scale > 0):
+        raise ModelError(f"inertia scale {inertia_scale!r}: expected a positive factor")
+    if not (np.isfinite(payload_kg) and payload_kg >= 0):
+        raise ModelError(f"payload {payload_kg!r} kg: expected a non-negative mass")
+    model = arm.new_model()
+    moving = [b for b in range(1, model.nbody)]
+    model.body_mass[moving] *= inertia_scale
+    model.body_inertia[moving] *= inertia_scale
+    model.dof_armature[:] *= inertia_scale
+    if payload_kg > 0:
+        last = int(model.jnt_bodyid[model.joint(arm.joint_names[-1]).id])
+        sites = [s for s in range(model.nsite) if int(model.site_bodyid[s]) == last]
+        if not sites:
+            raise ModelError(f"body {model.body(last).name!r} has no site to carry a payload")
+        tip = model.site_pos[sites[0]].copy()
+        m0 = float(model.body_mass[last])
+        c0 = model.body_ipos[last].copy()
+        if not np.allclose(model.body_iquat[last], [1, 0, 0, 0]):
+            raise ModelError("payload needs a body inertial frame aligned with the body frame")
+        m1 = m0 + payload_kg
+        c1 = (m0 * c0 + payload_kg * tip) / m1
+
+        # parallel-axis theorem about the new CoM (diagonal inertia in the body frame)
+        def shift(mass: float, d: np.ndarray) -> np.ndarray:
+            return mass * (np.dot(d, d) - d * d)
+
+        inertia = model.body_inertia[last] + shift(m0, c0 - c1) + shift(payload_kg, tip - c1)
+        model.body_mass[last] = m1
+        model.body_ipos[last] = c1
+        model.body_inertia[last] = inertia
+    return arm_from_model(model, arm.path)
+
+
 def _copy_model(model: mujoco.MjModel) -> mujoco.MjModel:
     import copy
 

@@ -45,13 +45,26 @@ class Plant:
         initial_rad: rest position at t = 0, ``(n,)``.
     """
 
-    def __init__(self, arm: Arm, *, saturate: bool, initial_rad: np.ndarray) -> None:
+    def __init__(
+        self,
+        arm: Arm,
+        *,
+        saturate: bool,
+        initial_rad: np.ndarray,
+        controller_arm: Arm | None = None,
+    ) -> None:
         self.arm = arm
         self.saturate = bool(saturate)
         self.model = arm.new_model()
         if not self.saturate:
             self.model.actuator_ctrllimited[arm.actuator_ids] = 0
         self.data = mujoco.MjData(self.model)
+        # The PD layer's own model of the arm. By default it is the plant itself (exact
+        # computed-torque cancellation); a nominal model different from the plant gives
+        # the model-mismatch cases.
+        self.controller_arm = controller_arm
+        self._ctrl_model = controller_arm.new_model() if controller_arm is not None else None
+        self._ctrl_data = mujoco.MjData(self._ctrl_model) if self._ctrl_model is not None else None
         q0 = np.asarray(initial_rad, dtype=float)
         if q0.shape != (arm.n,) or not np.all(np.isfinite(q0)):
             raise ConfigError(
@@ -87,13 +100,26 @@ class Plant:
         data = self.data
         act = self.arm.actuator_ids
         gear = self.arm.gear
+        cmodel, cdata = self._ctrl_model, self._ctrl_data
+        if cmodel is None or cdata is None:
 
-        def callback(model: mujoco.MjModel, d: mujoco.MjData) -> None:
+            def callback(model: mujoco.MjModel, d: mujoco.MjData) -> None:
+                if d is not data:
+                    return
+                d.ctrl[act] = pd.torque(model, d) / gear
+
+            return callback
+
+        def nominal_callback(model: mujoco.MjModel, d: mujoco.MjData) -> None:
             if d is not data:
                 return
-            d.ctrl[act] = pd.torque(model, d) / gear
+            cdata.qpos[:] = d.qpos
+            cdata.qvel[:] = d.qvel
+            mujoco.mj_fwdPosition(cmodel, cdata)
+            mujoco.mj_fwdVelocity(cmodel, cdata)
+            d.ctrl[act] = pd.torque(cmodel, cdata) / gear
 
-        return callback
+        return nominal_callback
 
     def step(self) -> None:
         """Advance one physics step (the control callback runs inside)."""

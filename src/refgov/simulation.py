@@ -14,12 +14,13 @@ reference held during it.
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
 from typing import Any, Protocol
 
 import numpy as np
 
-from refgov.arm import DEFAULT_MODEL, Arm, load_arm
+from refgov.arm import DEFAULT_MODEL, Arm, load_arm, varied_arm
 from refgov.errors import ConfigError
 from refgov.metrics import compute_metrics
 from refgov.pd import PDGains, PDLayer, PDMode
@@ -51,6 +52,13 @@ class RunConfig:
         control_horizon: Nu, number of free reference increments.
         psi, lam: governor weights on tracking error and on increments (per sample).
         max_increment_rad: bound on each reference increment |delta r|, rad per sample.
+        plant_inertia_scale: the plant's link masses/inertias (and armature) times this
+            factor, against the nominal model that the PD layer and the governor use.
+        payload_kg: a point mass at the tool tip of the plant only.
+        noise_q_rad, noise_qd_rad_s: standard deviations of Gaussian noise on the state
+            that the layer above the PD measures (the PD reads its own encoders).
+        seed: seed of the measurement noise.
+        extra: advanced settings (e.g. ``disturbance_gain`` of the governor).
     """
 
     scenario: str = "pd-unconstrained"
@@ -70,6 +78,11 @@ class RunConfig:
     psi: tuple[float, ...] = (18.0, 3.0)
     lam: tuple[float, ...] = (0.003, 0.01)
     max_increment_rad: float = 0.5
+    plant_inertia_scale: float = 1.0
+    payload_kg: float = 0.0
+    noise_q_rad: float = 0.0
+    noise_qd_rad_s: float = 0.0
+    seed: int = 0
     extra: dict[str, Any] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
@@ -104,6 +117,14 @@ class RunConfig:
             raise ConfigError(
                 f"control horizon {self.control_horizon!r}: "
                 f"expected an integer in [1, {self.horizon}]"
+            )
+        for name in ("noise_q_rad", "noise_qd_rad_s", "payload_kg"):
+            value = getattr(self, name)
+            if not (np.isfinite(value) and value >= 0):
+                raise ConfigError(f"{name}={value!r}: expected a non-negative number")
+        if not (np.isfinite(self.plant_inertia_scale) and self.plant_inertia_scale > 0):
+            raise ConfigError(
+                f"plant_inertia_scale={self.plant_inertia_scale!r}: expected a positive factor"
             )
         if not (np.isfinite(self.max_increment_rad) and self.max_increment_rad > 0):
             raise ConfigError(
@@ -237,17 +258,50 @@ def validate(config: RunConfig, arm: Arm) -> tuple[Reference, int, int]:
     return reference, round(substeps), steps
 
 
-def run(config: RunConfig, arm: Arm | None = None) -> RunResult:
-    """Simulate ``config`` and return the arrays and metrics (writes no file)."""
+SupervisorFactory = Callable[[RunConfig, Arm, Reference], Supervisor]
+
+
+def run(
+    config: RunConfig,
+    arm: Arm | None = None,
+    *,
+    supervisor: SupervisorFactory | None = None,
+) -> RunResult:
+    """Simulate ``config`` and return the arrays and metrics (writes no file).
+
+    Args:
+        config: the settings.
+        arm: the nominal arm (compiled from ``config.model`` when None). The PD layer and
+            the governor use it; the plant is the same arm unless ``config`` varies it.
+        supervisor: build a different layer above the PD (e.g. a baseline governor)
+            instead of the scenario's own; it is called as ``factory(config, arm, ref)``.
+    """
     arm = arm if arm is not None else load_arm(config.model)
     n = arm.n
     reference, n_sub, steps = validate(config, arm)
     spec = config.scenario_spec
     h = arm.timestep_s
+    varied = config.plant_inertia_scale != 1.0 or config.payload_kg > 0
+    plant_arm = (
+        varied_arm(arm, inertia_scale=config.plant_inertia_scale, payload_kg=config.payload_kg)
+        if varied
+        else arm
+    )
+    rng = np.random.default_rng(config.seed)
+    noisy = config.noise_q_rad > 0 or config.noise_qd_rad_s > 0
 
-    plant = Plant(arm, saturate=spec.saturate, initial_rad=np.asarray(config.initial_rad))
+    plant = Plant(
+        plant_arm,
+        saturate=spec.saturate,
+        initial_rad=np.asarray(config.initial_rad),
+        controller_arm=arm if varied else None,
+    )
     pd = PDLayer(arm, PDGains(np.array(config.kp), np.array(config.kd)), PDMode(config.pd_mode))
-    supervisor = build_supervisor(config, arm, reference)
+    layer = (
+        supervisor(config, arm, reference)
+        if supervisor is not None
+        else build_supervisor(config, arm, reference)
+    )
 
     t = np.arange(steps) * h
     q = np.empty((steps, n))
@@ -267,7 +321,11 @@ def run(config: RunConfig, arm: Arm | None = None) -> RunResult:
             qk = data.qpos[qpos_ids]
             qdk = data.qvel[dof_ids]
             if k % n_sub == 0:
-                pd.set_reference(*supervisor.update(tk, qk.copy(), qdk.copy()))
+                qm, qdm = qk.copy(), qdk.copy()
+                if noisy:
+                    qm += rng.normal(0.0, config.noise_q_rad, n)
+                    qdm += rng.normal(0.0, config.noise_qd_rad_s, n)
+                pd.set_reference(*layer.update(tk, qm, qdm))
             q[k] = qk
             qd[k] = qdk
             q_ref[k] = pd.q_ref
@@ -299,7 +357,7 @@ def run(config: RunConfig, arm: Arm | None = None) -> RunResult:
         torque_limits=arm.torque_limits_nm,
         duration_s=config.duration_s,
         wall_s=wall,
-        governor=supervisor.summary(),
+        governor=layer.summary(),
     )
     metrics["diverged"] = diverged_at is not None
     metrics["diverged_at_s"] = None if diverged_at is None else float(t[-1])
@@ -314,5 +372,5 @@ def run(config: RunConfig, arm: Arm | None = None) -> RunResult:
         tau_applied=tau_applied,
         target=target,
         metrics=metrics,
-        supervisor=supervisor,
+        supervisor=layer,
     )
