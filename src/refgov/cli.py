@@ -11,7 +11,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import NoReturn
 
-from refgov.errors import ConfigError, RefgovError
+from refgov.errors import ConfigError, OutputError, RefgovError
 from refgov.scenarios import SCENARIOS
 
 EXIT_BAD_INPUT = 2
@@ -78,6 +78,17 @@ def _build_parser() -> _Parser:
         "--solver", default="clarabel", help="qpsolvers backend of the governor (default clarabel)"
     )
     run.add_argument("--model", default=None, help="MJCF file (default models/two_link_arm.xml)")
+
+    bench = sub.add_parser(
+        "bench",
+        help="time the governor per installed qpsolvers backend",
+        description="Per-step and closed-loop timings of the governor on the paper's case.",
+    )
+    bench.add_argument("--json", default=None, help="also write the rows as JSON to PATH")
+    bench.add_argument("--repeats", default="3", help="interleaved repeats per method (default 3)")
+    bench.add_argument(
+        "--quick", action="store_true", help="short mode: one repeat of 1 s runs (for CI)"
+    )
     return parser
 
 
@@ -134,6 +145,42 @@ def _cmd_run(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_bench(args: argparse.Namespace) -> int:
+    import json
+
+    from refgov.arm import load_arm
+    from refgov.bench import format_table, mj_step_floor_us, rows, run_methods, solver_methods
+    from refgov.governor.solver import available_solvers
+
+    repeats = 1 if args.quick else int(_float("--repeats", args.repeats))
+    if repeats < 1:
+        raise ConfigError(f"--repeats {args.repeats!r}: expected a positive integer")
+    json_path = Path(args.json) if args.json else None
+    if json_path is not None and json_path.exists() and json_path.is_dir():
+        raise ConfigError(f"--json {args.json!r} is a directory: expected a file path")
+    arm = load_arm()
+    duration = 1.0 if args.quick else 5.0
+    methods = solver_methods(available_solvers(), duration_s=duration)
+    run_methods(
+        methods,
+        repeats=repeats,
+        arm=arm,
+        progress=lambda msg: print(f"  {msg}", file=sys.stderr),
+    )
+    table = rows(methods, reference="refgov/clarabel")
+    floor = {"mj_step_us": mj_step_floor_us(arm)}
+    print(f"governor-constrained, paper case, {duration:g} s runs, {repeats} repeat(s)")
+    print(format_table(table))
+    print(f"floor: one bare mj_step = {floor['mj_step_us']:.2f} us")
+    if json_path is not None:
+        try:
+            json_path.parent.mkdir(parents=True, exist_ok=True)
+            json_path.write_text(json.dumps({"rows": table, "floor": floor}, indent=2) + "\n")
+        except OSError as exc:
+            raise OutputError(f"--json {args.json!r} is not writable: {exc}") from exc
+    return 0
+
+
 def _fmt(values: Sequence[float]) -> str:
     return "[" + ", ".join(f"{v:.4g}" for v in values) + "]"
 
@@ -146,6 +193,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             return _cmd_scenarios()
         if args.command == "run":
             return _cmd_run(args)
+        if args.command == "bench":
+            return _cmd_bench(args)
     except RefgovError as exc:
         sys.stderr.write(f"refgov: error: {exc}\n")
         return EXIT_BAD_INPUT

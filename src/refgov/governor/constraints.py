@@ -35,6 +35,8 @@ class OutputBound:
     scale: np.ndarray
 
     def __post_init__(self) -> None:
+        if not np.array_equal(self.channels, np.arange(self.channels[0], self.channels[-1] + 1)):
+            raise ConfigError(f"{self.name} channels {self.channels.tolist()}: expected a range")
         if np.any(self.lo >= self.hi):
             raise ConfigError(
                 f"{self.name} bounds lo={self.lo.tolist()} hi={self.hi.tolist()}: expected lo < hi"
@@ -48,6 +50,22 @@ class OutputBound:
         """
         y = outputs[:, :, self.channels]
         return np.concatenate([(y - self.hi) / self.scale, (self.lo - y) / self.scale], axis=2)
+
+    def worst(self, outputs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Per sample and column, the worst physics step and its scaled violation.
+
+        Same columns as :meth:`violation`; returns (value (Np, 2k), j (Np, 2k)). Cheaper
+        than reducing :meth:`violation` (no full-size temporaries).
+        """
+        c0 = int(self.channels[0])
+        y = outputs[:, :, c0 : c0 + self.channels.size]  # (Np, m, k), channels are contiguous
+        value = np.concatenate(
+            [(y.max(axis=1) - self.hi) / self.scale, (self.lo - y.min(axis=1)) / self.scale], 1
+        )
+        j = np.zeros(value.shape, dtype=int)
+        if np.any(value > 0):  # locate the worst steps only where something is violated
+            j = np.concatenate([y.argmax(axis=1), y.argmin(axis=1)], axis=1)
+        return value, j
 
     def rows(
         self, prediction: Prediction, i: np.ndarray, j: np.ndarray, col: np.ndarray

@@ -315,11 +315,14 @@ class Governor:
         outputs = prediction.outputs(z)
         added = 0
         for bound in self.bounds:
-            viol = bound.violation(outputs)  # (Np, m, cols)
             if bound.name == "joint":
-                viol[0, 0, :] = -np.inf  # the current angle: no reference can change it
-            worst_j = viol.argmax(axis=1)  # (Np, cols)
-            worst = np.take_along_axis(viol, worst_j[:, None, :], axis=1)[:, 0, :]
+                # the current angle y(0, 0): no reference can change it, so leave it out
+                first = outputs[0, 0].copy()
+                outputs[0, 0] = outputs[0, 1]
+                worst, worst_j = bound.worst(outputs)
+                outputs[0, 0] = first
+            else:
+                worst, worst_j = bound.worst(outputs)
             i_idx, c_idx = np.nonzero(worst > FEASIBILITY_TOL)
             if i_idx.size:
                 new = np.stack([i_idx, worst_j[i_idx, c_idx], c_idx], axis=1)

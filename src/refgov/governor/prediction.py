@@ -74,6 +74,7 @@ class Prediction:
     CPhi: np.ndarray
     Dj: np.ndarray
     dj: np.ndarray
+    E: np.ndarray
 
     @property
     def nz(self) -> int:
@@ -86,10 +87,7 @@ class Prediction:
 
     def references(self, z: np.ndarray) -> np.ndarray:
         """r_i for i = 0..Np-1, shape (Np, n)."""
-        dr = z.reshape(self.control_horizon, self.n)
-        cum = np.cumsum(dr, axis=0)
-        idx = np.minimum(np.arange(self.horizon), self.control_horizon - 1)
-        return self.r_prev[None, :] + cum[idx]
+        return self.r_prev + (self.E @ z).reshape(self.horizon, self.n)
 
     def states(self, z: np.ndarray) -> np.ndarray:
         """Predicted states X_0..X_Np at the samples, shape (Np+1, nx)."""
@@ -100,9 +98,10 @@ class Prediction:
         X = self.states(z)[:-1]  # (Np, nx)
         r = self.references(z)  # (Np, n)
         m, ny, nx = self.CPhi.shape
-        flat = X @ self.CPhi.reshape(m * ny, nx).T + r @ self.Dj.reshape(m * ny, self.n).T
-        flat += self.dj.reshape(1, m * ny)
-        return flat.reshape(self.horizon, m, ny)
+        # (m ny, nx) @ (nx, Np) is much faster here than the transposed product
+        flat = self.CPhi.reshape(m * ny, nx) @ X.T + self.Dj.reshape(m * ny, self.n) @ r.T
+        flat += self.dj.reshape(m * ny, 1)
+        return flat.T.reshape(self.horizon, m, ny)
 
     def rows(self, i: np.ndarray, j: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Rows of output y at physics step j of sample i: (g (k,), G (k, nz)), y = g + G z."""
@@ -184,4 +183,19 @@ def predict(
         CPhi=CPhi,
         Dj=Dj,
         dj=dj,
+        E=_move_matrix(Np, Nu, n),
     )
+
+
+_MOVE_CACHE: dict[tuple[int, int, int], np.ndarray] = {}
+
+
+def _move_matrix(Np: int, Nu: int, n: int) -> np.ndarray:
+    """E with r_i - r_prev = (E z)[i n:(i+1) n], shape (Np n, Nu n) (cached, read-only)."""
+    key = (Np, Nu, n)
+    if key not in _MOVE_CACHE:
+        mask = (np.arange(Nu)[None, :] <= np.arange(Np)[:, None]).astype(float)
+        E = np.kron(mask, np.eye(n))
+        E.setflags(write=False)
+        _MOVE_CACHE[key] = E
+    return _MOVE_CACHE[key]

@@ -1,0 +1,156 @@
+"""Speed benchmark of the governor: per-step time and closed-loop wall time per method.
+
+``refgov bench`` runs the paper's constrained case (target [1, 1], 5 s, 1 ms physics) with
+refgov's governor on every installed qpsolvers backend. Methods are interleaved across
+repeats so that machine drift affects all of them alike. Targets (measured here, not
+asserted in tests): median governor step <= 0.5 ms and p99 <= 2 ms with clarabel, and a
+5 s closed-loop run in <= 0.25 s wall.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+import mujoco
+import numpy as np
+
+from refgov.arm import Arm, load_arm
+from refgov.simulation import RunConfig, SupervisorFactory, run
+
+
+@dataclass
+class Method:
+    """One benchmarked method: a label, a config and (optionally) a supervisor factory."""
+
+    name: str
+    config: RunConfig
+    factory: SupervisorFactory | None = None
+    steps_ms: list[float] = field(default_factory=list)
+    wall_s: list[float] = field(default_factory=list)
+    parts_ms: dict[str, list[float]] = field(default_factory=dict)
+    metrics: dict[str, Any] | None = None
+
+
+def _step_times(summary: dict[str, Any] | None, supervisor: Any) -> dict[str, list[float]]:
+    timings = getattr(supervisor, "timings", None)
+    if isinstance(timings, dict):
+        return {k: list(v) for k, v in timings.items()}
+    return {}
+
+
+def _percentiles(values: list[float]) -> dict[str, float | None]:
+    if not values:
+        return {"median": None, "p99": None, "max": None}
+    a = np.asarray(values)
+    return {
+        "median": float(np.median(a)),
+        "p99": float(np.percentile(a, 99)),
+        "max": float(a.max()),
+    }
+
+
+def mj_step_floor_us(arm: Arm, repeats: int = 20000) -> float:
+    """Median-free mean time of one bare ``mj_step`` of the arm (no callback), us."""
+    model = arm.new_model()
+    data = mujoco.MjData(model)
+    mujoco.mj_step(model, data)
+    start = time.perf_counter()
+    for _ in range(repeats):
+        mujoco.mj_step(model, data)
+    return (time.perf_counter() - start) / repeats * 1e6
+
+
+def run_methods(
+    methods: list[Method],
+    *,
+    repeats: int,
+    arm: Arm | None = None,
+    progress: Callable[[str], None] | None = None,
+) -> list[Method]:
+    """Run every method ``repeats`` times, interleaved, after one warm-up run each."""
+    arm = arm if arm is not None else load_arm()
+    for method in methods:  # warm-up: imports, caches, first-call costs
+        run(
+            method.config.__class__(**{**method.config.__dict__, "duration_s": 0.2}),
+            arm,
+            supervisor=method.factory,
+        )
+    for rep in range(repeats):
+        for method in methods:
+            if progress is not None:
+                progress(f"repeat {rep + 1}/{repeats}: {method.name}")
+            result = run(method.config, arm, supervisor=method.factory)
+            times = _step_times(result.metrics.get("governor"), result.supervisor)
+            method.steps_ms.extend(times.get("step_ms", []))
+            for key, values in times.items():
+                method.parts_ms.setdefault(key, []).extend(values)
+            method.wall_s.append(float(result.metrics["wall_s"]))
+            method.metrics = result.metrics
+    return methods
+
+
+def rows(methods: list[Method], reference: str | None = None) -> list[dict[str, Any]]:
+    """One JSON-ready row per method."""
+    out: list[dict[str, Any]] = []
+    base = next((m for m in methods if m.name == reference), methods[0] if methods else None)
+    base_median = _percentiles(base.steps_ms)["median"] if base else None
+    for m in methods:
+        step = _percentiles(m.steps_ms)
+        metrics = m.metrics or {}
+        out.append(
+            {
+                "method": m.name,
+                "step_ms": step,
+                "ratio_to_default": (
+                    step["median"] / base_median
+                    if step["median"] is not None and base_median
+                    else None
+                ),
+                "parts_ms": {k: _percentiles(v) for k, v in m.parts_ms.items() if k != "step_ms"},
+                "wall_s": _percentiles(m.wall_s),
+                "iae_rad_s": metrics.get("iae_rad_s"),
+                "peak_commanded_torque_nm": metrics.get("peak_commanded_torque_nm"),
+                "torque_violation_nm": metrics.get("torque_violation_nm"),
+                "joint_violation_rad": metrics.get("joint_violation_rad"),
+                "runs": len(m.wall_s),
+            }
+        )
+    return out
+
+
+def solver_methods(solvers: list[str], duration_s: float = 5.0) -> list[Method]:
+    """refgov's constrained governor on the paper's case, one method per backend."""
+    return [
+        Method(f"refgov/{s}", RunConfig("governor-constrained", duration_s=duration_s, solver=s))
+        for s in solvers
+    ]
+
+
+def format_table(table: list[dict[str, Any]]) -> str:
+    """A fixed-width text table of :func:`rows`."""
+    header = (
+        f"{'method':<22} {'step med ms':>11} {'step p99 ms':>11} {'x default':>9} "
+        f"{'5 s run s':>9} {'IAE rad s':>16} {'peak tau N m':>16} {'viol tau/q':>12}"
+    )
+    lines = [header, "-" * len(header)]
+    for r in table:
+        med = r["step_ms"]["median"]
+        p99 = r["step_ms"]["p99"]
+        ratio = r["ratio_to_default"]
+        iae = r["iae_rad_s"] or []
+        peak = r["peak_commanded_torque_nm"] or []
+        tv = max(r["torque_violation_nm"] or [0.0])
+        jv = max(r["joint_violation_rad"] or [0.0])
+        lines.append(
+            f"{r['method']:<22} {med if med is not None else float('nan'):>11.3f} "
+            f"{p99 if p99 is not None else float('nan'):>11.3f} "
+            f"{ratio if ratio is not None else float('nan'):>9.2f} "
+            f"{r['wall_s']['median'] or float('nan'):>9.3f} "
+            f"{', '.join(f'{v:.3f}' for v in iae):>16} "
+            f"{', '.join(f'{v:.1f}' for v in peak):>16} "
+            f"{tv:>5.2g}/{jv:<6.2g}"
+        )
+    return "\n".join(lines)
