@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import mujoco
@@ -34,7 +34,7 @@ class Method:
     metrics: dict[str, Any] | None = None
 
 
-def _step_times(summary: dict[str, Any] | None, supervisor: Any) -> dict[str, list[float]]:
+def _step_times(supervisor: Any) -> dict[str, list[float]]:
     timings = getattr(supervisor, "timings", None)
     if isinstance(timings, dict):
         return {k: list(v) for k, v in timings.items()}
@@ -74,7 +74,7 @@ def run_methods(
     arm = arm if arm is not None else load_arm()
     for method in methods:  # warm-up: imports, caches, first-call costs
         run(
-            method.config.__class__(**{**method.config.__dict__, "duration_s": 0.2}),
+            replace(method.config, duration_s=0.2),
             arm,
             supervisor=method.factory,
         )
@@ -83,7 +83,7 @@ def run_methods(
             if progress is not None:
                 progress(f"repeat {rep + 1}/{repeats}: {method.name}")
             result = run(method.config, arm, supervisor=method.factory)
-            times = _step_times(result.metrics.get("governor"), result.supervisor)
+            times = _step_times(result.supervisor)
             method.steps_ms.extend(times.get("step_ms", []))
             for key, values in times.items():
                 method.parts_ms.setdefault(key, []).extend(values)
