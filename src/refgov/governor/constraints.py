@@ -81,13 +81,21 @@ class OutputBound:
         return (sign[:, None] * G) / s[:, None], (bound - sign * g) / s
 
 
-def joint_limits(n: int, limits_rad: np.ndarray) -> OutputBound:
-    """Predicted joint angles within [lo, hi] (the model's ``jnt_range``)."""
+JOINT_MARGIN_RAD = 1e-3
+"""Back-off from each joint limit, rad. Near rest MuJoCo's soft ``frictionloss`` lets the
+arm creep while the PD's Coulomb compensation fs sign(qdot) pushes it along; measured
+creep past an unguarded limit was up to 3.5e-4 rad. The margin keeps the real limit."""
+
+
+def joint_limits(
+    n: int, limits_rad: np.ndarray, margin_rad: float = JOINT_MARGIN_RAD
+) -> OutputBound:
+    """Predicted joint angles within [lo + margin, hi - margin] (the model's ``jnt_range``)."""
     return OutputBound(
         name="joint",
         channels=np.arange(n),
-        lo=limits_rad[:, 0].copy(),
-        hi=limits_rad[:, 1].copy(),
+        lo=limits_rad[:, 0] + margin_rad,
+        hi=limits_rad[:, 1] - margin_rad,
         scale=np.ones(n),
     )
 

@@ -1,0 +1,186 @@
+"""CasadiNMPC: the reference governor's problem as a nonlinear program, solved by IPOPT.
+
+The problem (refgov's governor's, without linearisation; see :mod:`refgov.peers.model`
+for the closed-loop model f and the torque map tau):
+
+    min over dr_0..dr_{Nu-1}, X_1..X_Np
+        sum_{i=1..Np} ||q_d(t + i Ts) - q(X_i)||^2_psi + sum_{p<Nu} ||dr_p||^2_lambda
+    s.t. X_0 = x (measured),  X_{i+1} = F(X_i, r_i)          (i = 0..Np-1)
+         r_i = r_prev + dr_0 + ... + dr_{min(i, Nu-1)}       (r held after Nu)
+         |tau(x(i, j), r_i)| <= limit (1 - 1e-3) - fs        every physics step j = 0..m-1
+         q_lo <= q(x(i, j)) <= q_hi                           every physics step j = 1..m
+         |dr_p| <= 0.5 rad
+
+where F is m = Ts / h = 50 semi-implicit Euler physics steps of the closed loop and
+x(i, j) the state j physics steps into sample i. Multiple shooting at the sample level:
+the sample states X_1..X_Np are decision variables and the 50 substeps live inside one
+SX Function (``sample``), mapped over the Np samples (``Function.map``), so the graph
+holds one copy of the substep chain. The torque rows are scaled by the torque limit
+(dimensionless, as in refgov's governor). Exact Hessian of the Lagrangian.
+
+Warm start: the previous increments shifted by one sample (last one 0); the sample
+states are a rollout of the model from the measured state under those increments (so
+the guess satisfies the dynamics), and the constraint and bound multipliers are the
+previous ones shifted by one sample.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from refgov.peers.base import PeerGovernor, Solution
+from refgov.peers.model import import_casadi, references_mx, sample_function
+
+SUCCESS = ("Solve_Succeeded",)
+ACCEPTABLE = ("Solved_To_Acceptable_Level",)
+
+IPOPT_OPTIONS: dict[str, Any] = {
+    "print_level": 0,
+    "sb": "yes",
+    "tol": 1e-6,
+    "acceptable_tol": 1e-4,
+    "acceptable_iter": 5,
+    "constr_viol_tol": 1e-6,
+    "mu_strategy": "adaptive",
+    "warm_start_init_point": "yes",
+    "warm_start_bound_push": 1e-6,
+    "warm_start_mult_bound_push": 1e-6,
+}
+
+
+@dataclass
+class CasadiNMPC(PeerGovernor):
+    """Nonlinear MPC reference governor in CasADi + IPOPT (see module docstring)."""
+
+    ipopt_options: dict[str, Any] = field(default_factory=dict)
+    max_plan_violation: dict[str, float] = field(
+        init=False, default_factory=lambda: {"torque_nm": 0.0, "joint_rad": 0.0}
+    )
+
+    def _build(self) -> None:
+        ca = import_casadi()
+        self.solver_name = "casadi-ipopt"
+        s, par = self.settings, self.par
+        n, nx = 2, 4
+        Np, Nu, m = s.horizon, s.control_horizon, s.substeps
+        F = sample_function(par, s)
+        self._rollout = F.mapaccum("rollout", Np)  # (x0, R (n, Np)) -> X_1..X_Np, tau, q
+
+        x0 = ca.MX.sym("x0", nx)
+        r_prev = ca.MX.sym("r_prev", n)
+        q_des = ca.MX.sym("q_des", n, Np)
+        dr = ca.MX.sym("dr", n, Nu)
+        X = ca.MX.sym("X", nx, Np)
+        R = references_mx(ca, r_prev, dr, Np)
+        X_start = ca.horzcat(x0, X[:, : Np - 1])
+        X_next, TAU, Q = F.map(Np, "serial")(X_start, R)
+
+        err = q_des - X[:n, :]
+        cost = ca.sum2(ca.mtimes(ca.DM(s.psi).T, err**2)) + ca.sum2(
+            ca.mtimes(ca.DM(s.lam).T, dr**2)
+        )
+        inv_lim = ca.DM(1.0 / par.torque_limit)
+        g = ca.vertcat(
+            ca.vec(X_next - X),
+            ca.vec(TAU * ca.repmat(inv_lim, 1, m * Np)),
+            ca.vec(Q),
+        )
+        w = ca.vertcat(ca.vec(dr), ca.vec(X))
+        p = ca.vertcat(x0, r_prev, ca.vec(q_des))
+        opts = {f"ipopt.{k}": v for k, v in {**IPOPT_OPTIONS, "max_iter": s.max_iter}.items()}
+        opts.update({f"ipopt.{k}": v for k, v in self.ipopt_options.items()})
+        opts["print_time"] = False
+        opts["error_on_fail"] = False
+        self._solver = ca.nlpsol("peer_nmpc", "ipopt", {"x": w, "p": p, "f": cost, "g": g}, opts)
+
+        bound = par.torque_bound / par.torque_limit
+        tau_lo = np.tile(-bound, m * Np)
+        q_lo = np.tile(par.joint_limits[:, 0], m * Np)
+        q_hi = np.tile(par.joint_limits[:, 1], m * Np)
+        self._lbg = np.concatenate([np.zeros(nx * Np), tau_lo, q_lo])
+        self._ubg = np.concatenate([np.zeros(nx * Np), -tau_lo, q_hi])
+        inf = np.full(nx * Np, np.inf)
+        dmax = np.full(n * Nu, s.max_increment_rad)
+        self._lbx = np.concatenate([-dmax, -inf])
+        self._ubx = np.concatenate([dmax, inf])
+        # per-sample block sizes of g and w, to shift multipliers by one sample
+        self._g_blocks = [(nx * Np, nx), (n * m * Np, n * m), (n * m * Np, n * m)]
+        self._w_blocks = [(n * Nu, n), (nx * Np, nx)]
+        self._lam_g: np.ndarray | None = None
+        self._lam_x: np.ndarray | None = None
+        self._nz = n * Nu
+
+    @staticmethod
+    def _shift(vec: np.ndarray, blocks: list[tuple[int, int]]) -> np.ndarray:
+        out = []
+        start = 0
+        for size, per in blocks:
+            b = vec[start : start + size]
+            out.append(np.concatenate([b[per:], b[-per:]]))
+            start += size
+        return np.concatenate(out)
+
+    def _solve(
+        self, x: np.ndarray, r_prev: np.ndarray, q_des: np.ndarray, guess: np.ndarray
+    ) -> Solution:
+        s = self.settings
+        Np = s.horizon
+        idx = np.minimum(np.arange(Np), s.control_horizon - 1)
+        R0 = (r_prev[None, :] + np.cumsum(guess, axis=0)[idx]).T  # (n, Np)
+        X0 = np.asarray(self._rollout(x, R0)[0])  # (nx, Np)
+        w0 = np.concatenate([guess.reshape(-1), X0.reshape(-1, order="F")])
+        p = np.concatenate([x, r_prev, q_des.T.reshape(-1, order="F")])
+        args: dict[str, Any] = {
+            "x0": w0,
+            "p": p,
+            "lbx": self._lbx,
+            "ubx": self._ubx,
+            "lbg": self._lbg,
+            "ubg": self._ubg,
+        }
+        if self._lam_g is not None and self._lam_x is not None:
+            args["lam_g0"] = self._shift(self._lam_g, self._g_blocks)
+            args["lam_x0"] = self._shift(self._lam_x, self._w_blocks)
+        t0 = time.perf_counter()
+        res = self._solver(**args)
+        solve_ms = (time.perf_counter() - t0) * 1e3
+        st = self._solver.stats()
+        status = str(st.get("return_status", "unknown"))
+        iters = int(st.get("iter_count", -1))
+        ok = status in SUCCESS or status in ACCEPTABLE
+        if not ok:
+            self._lam_g = self._lam_x = None  # cold multipliers next time
+            return Solution(None, status, iters, solve_ms)
+        w = np.asarray(res["x"]).ravel()
+        self._lam_g = np.asarray(res["lam_g"]).ravel()
+        self._lam_x = np.asarray(res["lam_x"]).ravel()
+        self._record_violation(np.asarray(res["g"]).ravel())
+        dr = w[: self._nz].reshape(s.control_horizon, 2)
+        return Solution(dr, status, iters, solve_ms, acceptable=status in ACCEPTABLE)
+
+    def _record_violation(self, g: np.ndarray) -> None:
+        """Worst excess of the returned plan over its torque (N m) and joint (rad) rows."""
+        nx_np = self._g_blocks[0][0]
+        ntau = self._g_blocks[1][0]
+        lim = np.tile(self.par.torque_limit, ntau // 2)
+        tau_excess = (
+            np.maximum(g[nx_np : nx_np + ntau] - self._ubg[nx_np : nx_np + ntau], 0)
+            + np.maximum(self._lbg[nx_np : nx_np + ntau] - g[nx_np : nx_np + ntau], 0)
+        ) * lim
+        sl = slice(nx_np + ntau, None)
+        q_excess = np.maximum(g[sl] - self._ubg[sl], 0) + np.maximum(self._lbg[sl] - g[sl], 0)
+        v = self.max_plan_violation
+        v["torque_nm"] = max(v["torque_nm"], float(tau_excess.max(initial=0.0)))
+        v["joint_rad"] = max(v["joint_rad"], float(q_excess.max(initial=0.0)))
+
+    def summary(self) -> dict[str, Any]:
+        out = super().summary()
+        out["max_plan_violation"] = dict(self.max_plan_violation)
+        out["shooting"] = "multiple (sample level), 50-step SX substep chain mapped"
+        out["joint_rows"] = "every physics step"
+        out["torque_rows"] = "every physics step"
+        return out
