@@ -79,6 +79,19 @@ def _build_parser() -> _Parser:
     )
     run.add_argument("--model", default=None, help="MJCF file (default models/two_link_arm.xml)")
 
+    compare = sub.add_parser(
+        "compare",
+        help="the paper's study: 4 scenarios + baselines on hard cases, report and figures",
+        description="Run every method on every case; write DIR/report.md and DIR/figures.",
+    )
+    compare.add_argument(
+        "--out", default="runs/compare", help="output folder (default runs/compare)"
+    )
+    compare.add_argument("--no-recording", action="store_true", help="skip the .rrd files")
+    compare.add_argument(
+        "--quick", action="store_true", help="short mode: 2 s runs of the paper case only"
+    )
+
     bench = sub.add_parser(
         "bench",
         help="time the governor per installed qpsolvers backend",
@@ -145,6 +158,22 @@ def _cmd_run(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_compare(args: argparse.Namespace) -> int:
+    from refgov.comparison import CASES, compare
+
+    out = Path(args.out)
+    cases = CASES[:1] if args.quick else CASES
+    report = compare(
+        out,
+        cases=cases,
+        duration_s=2.0 if args.quick else 5.0,
+        recording=not args.no_recording,
+        progress=lambda msg: print(msg, file=sys.stderr, flush=True),
+    )
+    print(f"wrote {report} and {out / 'figures'}")
+    return 0
+
+
 def _cmd_bench(args: argparse.Namespace) -> int:
     import json
 
@@ -193,6 +222,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             return _cmd_scenarios()
         if args.command == "run":
             return _cmd_run(args)
+        if args.command == "compare":
+            return _cmd_compare(args)
         if args.command == "bench":
             return _cmd_bench(args)
     except RefgovError as exc:

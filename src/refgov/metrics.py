@@ -103,6 +103,10 @@ def compute_metrics(
         "overshoot_deg": lst(np.degrees(overshoot_rad(q, initial, goal))),
         "settling_time_s": settling_time_s(t, q, initial, goal),
         "final_error_rad": lst(goal - q[-1]),
+        "admissible_target_rad": lst(np.clip(goal, joint_limits[:, 0], joint_limits[:, 1])),
+        "final_admissible_error_rad": lst(
+            np.clip(goal, joint_limits[:, 0], joint_limits[:, 1]) - q[-1]
+        ),
         "iae_rad_s": lst(iae_rad_s(t, q, target)),
         "wall_s": float(wall_s),
         "governor": governor,

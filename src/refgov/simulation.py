@@ -266,6 +266,7 @@ def run(
     arm: Arm | None = None,
     *,
     supervisor: SupervisorFactory | None = None,
+    label: str | None = None,
 ) -> RunResult:
     """Simulate ``config`` and return the arrays and metrics (writes no file).
 
@@ -275,6 +276,7 @@ def run(
             the governor use it; the plant is the same arm unless ``config`` varies it.
         supervisor: build a different layer above the PD (e.g. a baseline governor)
             instead of the scenario's own; it is called as ``factory(config, arm, ref)``.
+        label: the method's name in ``metrics.json`` (``method``); default the scenario.
     """
     arm = arm if arm is not None else load_arm(config.model)
     n = arm.n
@@ -359,6 +361,7 @@ def run(
         wall_s=wall,
         governor=layer.summary(),
     )
+    metrics["method"] = label if label is not None else config.scenario
     metrics["diverged"] = diverged_at is not None
     metrics["diverged_at_s"] = None if diverged_at is None else float(t[-1])
     return RunResult(

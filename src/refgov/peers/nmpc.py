@@ -33,7 +33,7 @@ from typing import Any
 import numpy as np
 
 from refgov.peers.base import PeerGovernor, Solution
-from refgov.peers.model import import_casadi, references_mx, sample_function
+from refgov.peers.model import import_casadi, sample_function
 
 SUCCESS = ("Solve_Succeeded",)
 ACCEPTABLE = ("Solved_To_Acceptable_Level",)
@@ -57,6 +57,7 @@ class CasadiNMPC(PeerGovernor):
     """Nonlinear MPC reference governor in CasADi + IPOPT (see module docstring)."""
 
     ipopt_options: dict[str, Any] = field(default_factory=dict)
+    casadi_options: dict[str, Any] = field(default_factory=dict)
     max_plan_violation: dict[str, float] = field(
         init=False, default_factory=lambda: {"torque_nm": 0.0, "joint_rad": 0.0}
     )
@@ -74,10 +75,13 @@ class CasadiNMPC(PeerGovernor):
         r_prev = ca.MX.sym("r_prev", n)
         q_des = ca.MX.sym("q_des", n, Np)
         dr = ca.MX.sym("dr", n, Nu)
-        X = ca.MX.sym("X", nx, Np)
-        R = references_mx(ca, r_prev, dr, Np)
+        # per sample i: [r_i; X_{i+1}], the held reference lifted (banded KKT)
+        Z = ca.MX.sym("Z", n + nx, Np)
+        R, X = Z[:n, :], Z[n:, :]
         X_start = ca.horzcat(x0, X[:, : Np - 1])
         X_next, TAU, Q = F.map(Np, "serial")(X_start, R)
+        R_before = ca.horzcat(r_prev, R[:, : Np - 1])
+        moves = ca.horzcat(dr, ca.MX.zeros(n, Np - Nu))  # r_i - r_{i-1} = dr_i, 0 after Nu
 
         err = q_des - X[:n, :]
         cost = ca.sum2(ca.mtimes(ca.DM(s.psi).T, err**2)) + ca.sum2(
@@ -85,31 +89,34 @@ class CasadiNMPC(PeerGovernor):
         )
         inv_lim = ca.DM(1.0 / par.torque_limit)
         g = ca.vertcat(
-            ca.vec(X_next - X),
+            ca.vec(ca.vertcat(X_next - X, R - R_before - moves)),
             ca.vec(TAU * ca.repmat(inv_lim, 1, m * Np)),
             ca.vec(Q),
         )
-        w = ca.vertcat(ca.vec(dr), ca.vec(X))
+        w = ca.vertcat(ca.vec(dr), ca.vec(Z))
         p = ca.vertcat(x0, r_prev, ca.vec(q_des))
         opts = {f"ipopt.{k}": v for k, v in {**IPOPT_OPTIONS, "max_iter": s.max_iter}.items()}
         opts.update({f"ipopt.{k}": v for k, v in self.ipopt_options.items()})
         opts["print_time"] = False
         opts["error_on_fail"] = False
+        opts["expand"] = True
+        opts.update(self.casadi_options)
         self._solver = ca.nlpsol("peer_nmpc", "ipopt", {"x": w, "p": p, "f": cost, "g": g}, opts)
 
+        nd = nx + n  # equality rows per sample: dynamics defect, reference update
         bound = par.torque_bound / par.torque_limit
         tau_lo = np.tile(-bound, m * Np)
         q_lo = np.tile(par.joint_limits[:, 0], m * Np)
         q_hi = np.tile(par.joint_limits[:, 1], m * Np)
-        self._lbg = np.concatenate([np.zeros(nx * Np), tau_lo, q_lo])
-        self._ubg = np.concatenate([np.zeros(nx * Np), -tau_lo, q_hi])
-        inf = np.full(nx * Np, np.inf)
+        self._lbg = np.concatenate([np.zeros(nd * Np), tau_lo, q_lo])
+        self._ubg = np.concatenate([np.zeros(nd * Np), -tau_lo, q_hi])
+        inf = np.full(nd * Np, np.inf)
         dmax = np.full(n * Nu, s.max_increment_rad)
         self._lbx = np.concatenate([-dmax, -inf])
         self._ubx = np.concatenate([dmax, inf])
         # per-sample block sizes of g and w, to shift multipliers by one sample
-        self._g_blocks = [(nx * Np, nx), (n * m * Np, n * m), (n * m * Np, n * m)]
-        self._w_blocks = [(n * Nu, n), (nx * Np, nx)]
+        self._g_blocks = [(nd * Np, nd), (n * m * Np, n * m), (n * m * Np, n * m)]
+        self._w_blocks = [(n * Nu, n), (nd * Np, nd)]
         self._lam_g: np.ndarray | None = None
         self._lam_x: np.ndarray | None = None
         self._nz = n * Nu
@@ -132,7 +139,7 @@ class CasadiNMPC(PeerGovernor):
         idx = np.minimum(np.arange(Np), s.control_horizon - 1)
         R0 = (r_prev[None, :] + np.cumsum(guess, axis=0)[idx]).T  # (n, Np)
         X0 = np.asarray(self._rollout(x, R0)[0])  # (nx, Np)
-        w0 = np.concatenate([guess.reshape(-1), X0.reshape(-1, order="F")])
+        w0 = np.concatenate([guess.reshape(-1), np.vstack([R0, X0]).reshape(-1, order="F")])
         p = np.concatenate([x, r_prev, q_des.T.reshape(-1, order="F")])
         args: dict[str, Any] = {
             "x0": w0,
