@@ -133,7 +133,7 @@ def format_table(table: list[dict[str, Any]]) -> str:
     """A fixed-width text table of :func:`rows`."""
     header = (
         f"{'method':<22} {'step med ms':>11} {'step p99 ms':>11} {'x default':>9} "
-        f"{'5 s run s':>9} {'IAE rad s':>16} {'peak tau N m':>16} {'viol tau/q':>12}"
+        f"{'run wall s':>10} {'IAE rad s':>16} {'peak tau N m':>16} {'viol tau/q':>12}"
     )
     lines = [header, "-" * len(header)]
     for r in table:
@@ -148,7 +148,7 @@ def format_table(table: list[dict[str, Any]]) -> str:
             f"{r['method']:<22} {med if med is not None else float('nan'):>11.3f} "
             f"{p99 if p99 is not None else float('nan'):>11.3f} "
             f"{ratio if ratio is not None else float('nan'):>9.2f} "
-            f"{r['wall_s']['median'] or float('nan'):>9.3f} "
+            f"{r['wall_s']['median'] or float('nan'):>10.3f} "
             f"{', '.join(f'{v:.3f}' for v in iae):>16} "
             f"{', '.join(f'{v:.1f}' for v in peak):>16} "
             f"{tv:>5.2g}/{jv:<6.2g}"

@@ -1,0 +1,104 @@
+"""`refgov compare`: the report is produced, read from the runs' metrics.json, deterministic."""
+
+from __future__ import annotations
+
+import json
+import re
+from pathlib import Path
+
+import pytest
+
+from refgov.comparison import (
+    CASES,
+    COLUMNS,
+    METHODS,
+    compare,
+    format_value,
+    load_metrics,
+    write_report,
+)
+from refgov.rundir import METRICS_FILE
+
+NOMINAL = tuple(c for c in CASES if c.nominal)
+
+
+@pytest.fixture(scope="module")
+def study(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """The nominal cases (exact governor model) with every method, 3 s runs."""
+    out = tmp_path_factory.mktemp("compare")
+    compare(out, cases=NOMINAL, methods=METHODS, duration_s=3.0, recording=False)
+    return out
+
+
+def _tables(report: str) -> dict[str, list[list[str]]]:
+    """Case name -> table rows (cells) parsed from the markdown report."""
+    tables: dict[str, list[list[str]]] = {}
+    case = None
+    for line in report.splitlines():
+        heading = re.match(r"^## (.+)$", line)
+        if heading:
+            case = heading.group(1)
+            continue
+        if case and line.startswith("| ") and not line.startswith("| method"):
+            tables.setdefault(case, []).append([c.strip() for c in line.strip("|").split("|")])
+    return tables
+
+
+def test_report_and_figures_are_produced(study: Path) -> None:
+    report = (study / "report.md").read_text()
+    tables = _tables(report)
+    assert set(tables) == {c.name for c in NOMINAL}
+    for case in NOMINAL:
+        assert [row[0] for row in tables[case.name]] == [m.name for m in METHODS]
+        assert (study / "figures" / f"{case.name}.png").stat().st_size > 10_000
+        for method in METHODS:
+            assert (study / "runs" / case.name / method.name / METRICS_FILE).is_file()
+
+
+def test_every_table_value_comes_from_metrics_json(study: Path, tmp_path: Path) -> None:
+    tables = _tables((study / "report.md").read_text())
+    for case in NOMINAL:
+        for row in tables[case.name]:
+            metrics = load_metrics(study, case.name, row[0])
+            assert metrics["method"] == row[0]
+            expected = [format_value(metrics[key], fmt) for key, _, fmt in COLUMNS]
+            assert row[1 : 1 + len(COLUMNS)] == expected
+    # and the report follows the files: change one metrics.json, rebuild, see it move
+    path = study / "runs" / "paper" / "scalar" / METRICS_FILE
+    original = path.read_text()
+    try:
+        edited = json.loads(original)
+        edited["iae_rad_s"] = [123.456, 654.321]
+        path.write_text(json.dumps(edited))
+        write_report(study, cases=NOMINAL, methods=METHODS)
+        rows = {r[0]: r for r in _tables((study / "report.md").read_text())["paper"]}
+        iae_col = 1 + [k for k, _, _ in COLUMNS].index("iae_rad_s")
+        assert rows["scalar"][iae_col] == "123.456 / 654.321"
+    finally:
+        path.write_text(original)
+        write_report(study, cases=NOMINAL, methods=METHODS)
+
+
+def test_integrated_constrained_governor_has_no_violation_in_nominal_cases(study: Path) -> None:
+    for case in NOMINAL:
+        m = load_metrics(study, case.name, "governor-constrained")
+        assert m["torque_violation_nm"] == [0.0, 0.0], case.name
+        assert m["joint_violation_rad"] == [0.0, 0.0], case.name
+
+
+def test_the_comparison_is_not_vacuous(study: Path) -> None:
+    """The baselines it is compared with do violate, so zero above is a real result."""
+    pd = load_metrics(study, "paper", "pd-saturated")
+    conventional = load_metrics(study, "paper", "conventional")
+    assert max(pd["torque_violation_nm"]) > 100.0
+    assert max(conventional["torque_violation_nm"]) > 1.0
+
+
+def test_two_compares_give_identical_tables_apart_from_timings(tmp_path: Path) -> None:
+    reports = []
+    for name in ("a", "b"):
+        out = tmp_path / name
+        compare(out, cases=CASES[:1], methods=METHODS, duration_s=1.0, recording=False)
+        rows = _tables((out / "report.md").read_text())["paper"]
+        reports.append([row[:-1] for row in rows])  # last column: governor step time (wall)
+    assert reports[0] == reports[1]
