@@ -34,6 +34,7 @@ import mujoco
 import numpy as np
 
 from refgov.arm import Arm
+from refgov.governor import increment_bound
 from refgov.governor.constraints import joint_limits, torque_limits
 from refgov.governor.governor import _stats
 from refgov.governor.linearization import Linearizer
@@ -85,7 +86,7 @@ class ConventionalGovernor:
         qv = -2.0 * self._E.T @ (self._psi * err)
         nz = n * Nu
         rows: list[np.ndarray] = [np.eye(nz), -np.eye(nz)]
-        bounds: list[np.ndarray] = [np.full(2 * nz, cfg.max_increment_rad)] * 1
+        bounds: list[np.ndarray] = [np.full(2 * nz, increment_bound(cfg))]
         # joint limits on r_i (= the predicted angles)
         lo = np.tile(arm.joint_limits_rad[:, 0], len(self._t)) - np.tile(r_prev, len(self._t))
         hi = np.tile(arm.joint_limits_rad[:, 1], len(self._t)) - np.tile(r_prev, len(self._t))

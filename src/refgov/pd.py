@@ -65,9 +65,30 @@ class PDGains:
         return cls(kp=np.array([450.0, 60.0]), kd=np.array([10.0, 0.7]))
 
 
-def friction_torque(qd: np.ndarray, viscous: np.ndarray, coulomb: np.ndarray) -> np.ndarray:
-    """F(qdot) = fd * qdot + fs * sign(qdot), N m (paper eq. 8)."""
-    return viscous * qd + coulomb * np.sign(qd)
+COULOMB_DEADBAND_RAD_S = 0.01
+"""|qdot| below which the PD's Coulomb compensation fs sign(qdot) is off, rad/s.
+
+The paper writes sign(qdot). On MuJoCo's soft ``frictionloss`` a compensation that is
+on at any velocity keeps pushing a resting joint in the direction of its last tiny
+motion, so the arm creeps (measured: up to 5 mrad past a joint limit that the governor
+holds, and stick-slip hunting). A velocity deadband, as any real drive has, removes the
+creep. 0 restores the paper's law exactly (``RunConfig(extra={"coulomb_deadband_rad_s": 0})``).
+"""
+
+
+def coulomb_sign(qd: np.ndarray, deadband: float = 0.0) -> np.ndarray:
+    """sign(qdot), zero inside |qdot| <= deadband."""
+    s = np.sign(qd)
+    if deadband > 0.0:
+        s[np.abs(qd) <= deadband] = 0.0
+    return s
+
+
+def friction_torque(
+    qd: np.ndarray, viscous: np.ndarray, coulomb: np.ndarray, deadband: float = 0.0
+) -> np.ndarray:
+    """F(qdot) = fd * qdot + fs * sign(qdot), N m (paper eq. 8); see :func:`coulomb_sign`."""
+    return viscous * qd + coulomb * coulomb_sign(qd, deadband)
 
 
 def computed_torque(
@@ -96,6 +117,7 @@ class PDLayer:
     arm: Arm
     gains: PDGains
     mode: PDMode = PDMode.PHYSICS
+    coulomb_deadband: float = COULOMB_DEADBAND_RAD_S
     q_ref: np.ndarray = field(init=False)
     qd_ref: np.ndarray = field(init=False)
     qdd_ref: np.ndarray = field(init=False)
@@ -152,7 +174,7 @@ class PDLayer:
             mujoco.mj_mulM(model, data, tau, accel)  # M(q) accel, without forming M
             tau += data.qfrc_bias
             tau += self._fd * qd
-            tau += self._fs * np.sign(qd)
+            tau += self._fs * coulomb_sign(qd, self.coulomb_deadband)
         else:
             mujoco.mj_fullM(model, data, self._mass)
             dof = self.arm.dof_ids
@@ -161,7 +183,7 @@ class PDLayer:
             tau = computed_torque(
                 self._mass[np.ix_(dof, dof)],
                 data.qfrc_bias[dof],
-                friction_torque(qd, self._fd, self._fs),
+                friction_torque(qd, self._fd, self._fs, self.coulomb_deadband),
                 self.q_ref - q,
                 self.qd_ref - qd,
                 self.qdd_ref,

@@ -23,7 +23,7 @@ import numpy as np
 from refgov.arm import DEFAULT_MODEL, Arm, load_arm, varied_arm
 from refgov.errors import ConfigError
 from refgov.metrics import compute_metrics
-from refgov.pd import PDGains, PDLayer, PDMode
+from refgov.pd import COULOMB_DEADBAND_RAD_S, PDGains, PDLayer, PDMode
 from refgov.plant import Plant, control_callback
 from refgov.reference import Quintic, Reference, Step
 from refgov.scenarios import Scenario, get_scenario
@@ -51,7 +51,8 @@ class RunConfig:
         horizon: Np, governor prediction horizon in samples.
         control_horizon: Nu, number of free reference increments.
         psi, lam: governor weights on tracking error and on increments (per sample).
-        max_increment_rad: bound on each reference increment |delta r|, rad per sample.
+        max_increment_rad: bound on each reference increment |delta r|, rad per sample;
+            None picks the scenario's default (:func:`refgov.governor.increment_bound`).
         plant_inertia_scale: the plant's link masses/inertias (and armature) times this
             factor, against the nominal model that the PD layer and the governor use.
         payload_kg: a point mass at the tool tip of the plant only.
@@ -77,7 +78,7 @@ class RunConfig:
     control_horizon: int = 4
     psi: tuple[float, ...] = (18.0, 3.0)
     lam: tuple[float, ...] = (0.003, 0.01)
-    max_increment_rad: float = 0.5
+    max_increment_rad: float | None = None
     plant_inertia_scale: float = 1.0
     payload_kg: float = 0.0
     noise_q_rad: float = 0.0
@@ -126,7 +127,9 @@ class RunConfig:
             raise ConfigError(
                 f"plant_inertia_scale={self.plant_inertia_scale!r}: expected a positive factor"
             )
-        if not (np.isfinite(self.max_increment_rad) and self.max_increment_rad > 0):
+        if self.max_increment_rad is not None and not (
+            np.isfinite(self.max_increment_rad) and self.max_increment_rad > 0
+        ):
             raise ConfigError(
                 f"max increment {self.max_increment_rad!r}: expected a positive angle in rad"
             )
@@ -298,7 +301,12 @@ def run(
         initial_rad=np.asarray(config.initial_rad),
         controller_arm=arm if varied else None,
     )
-    pd = PDLayer(arm, PDGains(np.array(config.kp), np.array(config.kd)), PDMode(config.pd_mode))
+    pd = PDLayer(
+        arm,
+        PDGains(np.array(config.kp), np.array(config.kd)),
+        PDMode(config.pd_mode),
+        coulomb_deadband=float(config.extra.get("coulomb_deadband_rad_s", COULOMB_DEADBAND_RAD_S)),
+    )
     layer = (
         supervisor(config, arm, reference)
         if supervisor is not None

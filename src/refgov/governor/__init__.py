@@ -16,7 +16,27 @@ if TYPE_CHECKING:
     from refgov.reference import Reference
     from refgov.simulation import RunConfig
 
-__all__ = ["Governor", "GovernorSettings", "build_governor"]
+__all__ = ["Governor", "GovernorSettings", "build_governor", "increment_bound"]
+
+
+CONSTRAINED_INCREMENT_RAD = 1.0
+"""Default |dr_p| bound of the constrained governor, rad per sample (20 rad/s): a safety
+rate limit on the reference. Measured on the paper's case it never binds (the torque rows
+do); 0.5 rad bound 3 steps and raised joint 2's IAE from 0.244 to 0.332 rad s."""
+
+UNCONSTRAINED_GUARD_RAD = 2 * np.pi
+"""The unconstrained governor's box, rad per sample: a numerical guard that never binds
+(qpsolvers sends a QP without any constraint to LSQR, which rejects an ill-conditioned
+P). Scenario 3 has no constraints in the QP."""
+
+
+def increment_bound(config: RunConfig) -> float:
+    """The increment bound in force: the configured one, else the scenario's default."""
+    if config.max_increment_rad is not None:
+        return float(config.max_increment_rad)
+    if config.scenario_spec.governor == "unconstrained":
+        return UNCONSTRAINED_GUARD_RAD
+    return CONSTRAINED_INCREMENT_RAD
 
 
 def build_governor(config: RunConfig, arm: Arm, reference: Reference) -> Governor:
@@ -28,7 +48,7 @@ def build_governor(config: RunConfig, arm: Arm, reference: Reference) -> Governo
         control_horizon=int(config.control_horizon),
         psi=tuple(config.psi),
         lam=tuple(config.lam),
-        max_increment_rad=config.max_increment_rad,
+        max_increment_rad=increment_bound(config),
         constrained=spec.governor == "constrained",
         solver=config.solver,
         disturbance_gain=float(config.extra.get("disturbance_gain", 0.0)),

@@ -17,8 +17,10 @@ channel is added and the QP solved again (at most ``MAX_REFINEMENTS`` times). Th
 returned plan therefore satisfies every modelled joint and torque row, not only those at
 the samples. Rows that were near-active are carried to the next step.
 
-Failures are events, never crashes: a failed hard solve falls back to the soft QP (one
-penalised slack on the output rows), then to the previous plan shifted by one sample,
+Failures are events, never crashes: a failed hard solve falls back to the *relaxed* QP
+(the same hard QP without the joint rows of the first sample, which the reference can
+barely move: typically the arm creeping over the margin at rest), then to the soft QP
+(one penalised slack per output row), then to the previous plan shifted by one sample,
 then to holding the reference. Each is counted and logged with its time.
 """
 
@@ -69,7 +71,7 @@ class GovernorSettings:
     control_horizon: int = 4
     psi: tuple[float, ...] = (18.0, 3.0)
     lam: tuple[float, ...] = (0.003, 0.01)
-    max_increment_rad: float = 0.5
+    max_increment_rad: float = 1.0
     constrained: bool = True
     solver: str = "clarabel"
     disturbance_gain: float = 0.0
@@ -103,7 +105,7 @@ class Plan:
 
     z: np.ndarray
     prediction: Prediction
-    how: str  # "qp", "soft", "shifted", "hold"
+    how: str  # "qp", "relaxed", "soft", "shifted", "hold"
     active: int
     refinements: int
 
@@ -137,6 +139,7 @@ class Governor:
     refinements: list[int] = field(init=False, default_factory=list)
     qp_failures: int = field(init=False, default=0)
     box_active_steps: int = field(init=False, default=0)
+    box_applied_steps: int = field(init=False, default=0)
     lin_first: Linearization | None = field(init=False, default=None)
     lin_drift: dict[str, float] = field(init=False)
 
@@ -201,8 +204,11 @@ class Governor:
         plan, build_extra, solve_ms = self._solve(t_s, prediction, P, qv, box)
         z = plan.z
         dr0 = z[:n]
-        if np.any(np.abs(z) >= s.max_increment_rad - 1e-9):
+        at_bound = s.max_increment_rad * (1 - 1e-6)
+        if np.any(np.abs(z) >= at_bound):
             self.box_active_steps += 1
+        if np.any(np.abs(dr0) >= at_bound):
+            self.box_applied_steps += 1
         r = self.r_prev + dr0
         X = plan.prediction.states(z)
         self.x_pred = X[1]
@@ -244,17 +250,20 @@ class Governor:
         """Hard QP, soft QP, shifted plan, hold. Returns (plan, build ms, solve ms)."""
         build_ms = 0.0
         solve_ms = 0.0
-        for soft in (False, True):
-            plan, b_ms, s_ms, result = self._refine(prediction, P, qv, box, soft=soft)
+        for stage in ("qp", "relaxed", "soft"):
+            plan, b_ms, s_ms, result = self._refine(
+                prediction, P, qv, box, soft=stage == "soft", skip_first=stage != "qp"
+            )
             build_ms += b_ms
             solve_ms += s_ms
             if plan is not None:
-                if soft:
-                    self.events.append((t_s, "soft", result.status if result else ""))
+                if stage != "qp":
+                    plan.how = stage
+                    self.events.append((t_s, stage, result.status if result else ""))
                 return plan, build_ms, solve_ms
-            self.qp_failures += 1
             status = result.status if result is not None else "no result"
-            if not soft:
+            if stage == "qp":
+                self.qp_failures += 1
                 self.events.append((t_s, "qp_failed", status))
         n = self.arm.n
         nz = prediction.nz
@@ -274,9 +283,19 @@ class Governor:
         box: tuple[np.ndarray, np.ndarray],
         *,
         soft: bool,
+        skip_first: bool = False,
     ) -> tuple[Plan | None, float, float, QPResult | None]:
-        """Solve with the working set, add violated rows, repeat. None if a solve fails."""
+        """Solve with the working set, add violated rows, repeat. None if a solve fails.
+
+        ``skip_first`` leaves out the joint rows of the first sample (the next Ts), which
+        the reference can barely influence: the relaxed stage of the fallback chain.
+        """
         working = self.working
+        if skip_first and "joint" in working.rows:
+            joint = working.rows["joint"]
+            working = WorkingSet(dict(working.rows))
+            working.rows["joint"] = joint[joint[:, 0] > 0]
+            self.working = working
         nz = prediction.nz
         build_ms = 0.0
         solve_ms = 0.0
@@ -296,7 +315,7 @@ class Governor:
                 return None, build_ms, solve_ms, result
             z = result.x[:nz]
             tb = time.perf_counter()
-            added = self._add_violated(prediction, z)
+            added = self._add_violated(prediction, z, skip_first=skip_first)
             build_ms += (time.perf_counter() - tb) * 1e3
             if added == 0 or refinement == MAX_REFINEMENTS:
                 active = self._keep_active(prediction, z)
@@ -308,7 +327,7 @@ class Governor:
                 )
         return None, build_ms, solve_ms, result  # pragma: no cover - loop always returns
 
-    def _add_violated(self, prediction: Prediction, z: np.ndarray) -> int:
+    def _add_violated(self, prediction: Prediction, z: np.ndarray, skip_first: bool) -> int:
         """Add, per sample and column, the worst violated physics step. Returns the count."""
         if not self.bounds:
             return 0
@@ -321,6 +340,8 @@ class Governor:
                 outputs[0, 0] = outputs[0, 1]
                 worst, worst_j = bound.worst(outputs)
                 outputs[0, 0] = first
+                if skip_first:
+                    worst[0, :] = -np.inf
             else:
                 worst, worst_j = bound.worst(outputs)
             i_idx, c_idx = np.nonzero(worst > FEASIBILITY_TOL)
@@ -363,6 +384,7 @@ class Governor:
             "constrained": self.settings.constrained,
             "max_increment_rad": self.settings.max_increment_rad,
             "increment_bound_active_steps": self.box_active_steps,
+            "increment_bound_applied_steps": self.box_applied_steps,
             "refinements": {
                 "median": float(np.median(self.refinements)) if self.refinements else None,
                 "max": int(max(self.refinements)) if self.refinements else None,
