@@ -7,7 +7,9 @@
 M is MuJoCo's joint-space inertia (``mj_fullM``, armature included), N is
 ``qfrc_bias`` (Coriolis/centrifugal, and gravity G(q) for arms where gravity acts), and
 fd, fs are ``dof_damping`` and ``dof_frictionloss``. With an exact model the closed loop
-is qdd = qdd_ref + Kp e + Kd edot, joint by joint.
+is qdd = qdd_ref + Kp e + Kd edot, joint by joint, in continuous time (MuJoCo's Euler
+integrates the joint damping implicitly, so one 1 ms step differs from explicit Euler of
+that law by h D / M, 0.46 % of the velocity update on joint 2).
 
 :func:`computed_torque` and :func:`friction_torque` are pure; :class:`PDLayer` evaluates
 them on a live ``MjData`` and holds the reference between updates of the layer above.

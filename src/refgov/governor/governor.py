@@ -247,7 +247,7 @@ class Governor:
         qv: np.ndarray,
         box: tuple[np.ndarray, np.ndarray],
     ) -> tuple[Plan, float, float]:
-        """Hard QP, soft QP, shifted plan, hold. Returns (plan, build ms, solve ms)."""
+        """Hard, relaxed, soft QP, shifted plan, hold. Returns (plan, build ms, solve ms)."""
         build_ms = 0.0
         solve_ms = 0.0
         for stage in ("qp", "relaxed", "soft"):
@@ -363,6 +363,10 @@ class Governor:
             active += int(np.sum(slack <= ACTIVE_TOL))
             keep[bound.name] = rows[slack <= KEEP_TOL]
         self.working = self.working.shifted(keep)
+        joint = self.working.rows.get("joint")
+        if joint is not None and joint.size:
+            # (0, 0) is the next step's current angle: no reference can change it
+            self.working.rows["joint"] = joint[~((joint[:, 0] == 0) & (joint[:, 1] == 0))]
         return active
 
     # ------------------------------------------------------------------ reports

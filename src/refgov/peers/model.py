@@ -44,6 +44,10 @@ TORQUE_MARGIN = 1e-3
 """Fraction of each torque limit held back (same as refgov's governor)."""
 
 
+DEFAULT_INCREMENT_RAD = 0.5
+"""The peers' |dr_p| bound when the RunConfig leaves ``max_increment_rad`` unset (None)."""
+
+
 @dataclass(frozen=True)
 class ArmParameters:
     """What the peers' model reads from the arm.
@@ -155,9 +159,11 @@ class PeerSettings:
         sample_time_s: Ts. substeps: m = Ts / h physics steps per sample.
         horizon: Np samples. control_horizon: Nu increments (r held after Nu).
         psi, lam: (n,) weights on tracking error (per sample) and on increments.
-        max_increment_rad: |dr_p| <= this.
+        max_increment_rad: |dr_p| <= this (the config's, else :data:`DEFAULT_INCREMENT_RAD`).
         kp, kd: (n,) PD gains assumed by the model.
         implicit_damping: state update with MuJoCo's implicit damping (see module doc).
+        joint_rows: where the joint limits are imposed: ``"physics"`` (after every physics
+            step of the horizon) or ``"sample"`` (at the Np samples only).
         max_iter: iteration cap of the NLP solver.
     """
 
@@ -171,7 +177,15 @@ class PeerSettings:
     kp: np.ndarray
     kd: np.ndarray
     implicit_damping: bool = False
+    joint_rows: str = "physics"
     max_iter: int = 200
+
+    def __post_init__(self) -> None:
+        if self.joint_rows not in ("physics", "sample"):
+            raise ConfigError(
+                f"joint_rows {self.joint_rows!r}: expected 'physics' (every physics step) "
+                "or 'sample' (every governor sample)"
+            )
 
     @classmethod
     def from_config(cls, config: Any, arm: Arm) -> PeerSettings:
@@ -201,10 +215,15 @@ class PeerSettings:
             control_horizon=int(config.control_horizon),
             psi=np.asarray(config.psi, dtype=float),
             lam=np.asarray(config.lam, dtype=float),
-            max_increment_rad=float(config.max_increment_rad),
+            max_increment_rad=(
+                DEFAULT_INCREMENT_RAD
+                if getattr(config, "max_increment_rad", None) is None
+                else float(config.max_increment_rad)
+            ),
             kp=np.asarray(config.kp, dtype=float),
             kd=np.asarray(config.kd, dtype=float),
             implicit_damping=bool(extra.get("peer_implicit_damping", False)),
+            joint_rows=str(extra.get("peer_joint_rows", "physics")),
             max_iter=int(extra.get("peer_max_iter", 200)),
         )
 
@@ -252,7 +271,9 @@ def import_casadi() -> Any:
     return casadi
 
 
-def sample_function(par: ArmParameters, s: PeerSettings) -> Any:
+def sample_function(
+    par: ArmParameters, s: PeerSettings, options: dict[str, Any] | None = None
+) -> Any:
     """CasADi Function F(x (4), r (2)) -> (x_next (4), tau (2, m), q (2, m)).
 
     One governor sample: m physics steps of the closed loop with r held, unrolled in SX.
@@ -299,6 +320,7 @@ def sample_function(par: ArmParameters, s: PeerSettings) -> Any:
         [ca.vertcat(q1, q2, w1, w2), ca.horzcat(*taus), ca.horzcat(*qs)],
         ["x", "r"],
         ["x_next", "tau", "q"],
+        dict(options or {}),
     )
 
 

@@ -58,6 +58,8 @@ class CasadiNMPC(PeerGovernor):
 
     ipopt_options: dict[str, Any] = field(default_factory=dict)
     casadi_options: dict[str, Any] = field(default_factory=dict)
+    sample_options: dict[str, Any] = field(default_factory=dict)
+    warm_multipliers: bool = True
     max_plan_violation: dict[str, float] = field(
         init=False, default_factory=lambda: {"torque_nm": 0.0, "joint_rad": 0.0}
     )
@@ -68,7 +70,7 @@ class CasadiNMPC(PeerGovernor):
         s, par = self.settings, self.par
         n, nx = 2, 4
         Np, Nu, m = s.horizon, s.control_horizon, s.substeps
-        F = sample_function(par, s)
+        F = sample_function(par, s, self.sample_options)
         self._rollout = F.mapaccum("rollout", Np)  # (x0, R (n, Np)) -> X_1..X_Np, tau, q
 
         x0 = ca.MX.sym("x0", nx)
@@ -91,7 +93,7 @@ class CasadiNMPC(PeerGovernor):
         g = ca.vertcat(
             ca.vec(ca.vertcat(X_next - X, R - R_before - moves)),
             ca.vec(TAU * ca.repmat(inv_lim, 1, m * Np)),
-            ca.vec(Q),
+            ca.vec(Q if s.joint_rows == "physics" else X[:n, :]),
         )
         w = ca.vertcat(ca.vec(dr), ca.vec(Z))
         p = ca.vertcat(x0, r_prev, ca.vec(q_des))
@@ -106,8 +108,9 @@ class CasadiNMPC(PeerGovernor):
         nd = nx + n  # equality rows per sample: dynamics defect, reference update
         bound = par.torque_bound / par.torque_limit
         tau_lo = np.tile(-bound, m * Np)
-        q_lo = np.tile(par.joint_limits[:, 0], m * Np)
-        q_hi = np.tile(par.joint_limits[:, 1], m * Np)
+        mq = m if s.joint_rows == "physics" else 1  # joint rows per sample
+        q_lo = np.tile(par.joint_limits[:, 0], mq * Np)
+        q_hi = np.tile(par.joint_limits[:, 1], mq * Np)
         self._lbg = np.concatenate([np.zeros(nd * Np), tau_lo, q_lo])
         self._ubg = np.concatenate([np.zeros(nd * Np), -tau_lo, q_hi])
         inf = np.full(nd * Np, np.inf)
@@ -115,7 +118,7 @@ class CasadiNMPC(PeerGovernor):
         self._lbx = np.concatenate([-dmax, -inf])
         self._ubx = np.concatenate([dmax, inf])
         # per-sample block sizes of g and w, to shift multipliers by one sample
-        self._g_blocks = [(nd * Np, nd), (n * m * Np, n * m), (n * m * Np, n * m)]
+        self._g_blocks = [(nd * Np, nd), (n * m * Np, n * m), (n * mq * Np, n * mq)]
         self._w_blocks = [(n * Nu, n), (nd * Np, nd)]
         self._lam_g: np.ndarray | None = None
         self._lam_x: np.ndarray | None = None
@@ -149,7 +152,7 @@ class CasadiNMPC(PeerGovernor):
             "lbg": self._lbg,
             "ubg": self._ubg,
         }
-        if self._lam_g is not None and self._lam_x is not None:
+        if self.warm_multipliers and self._lam_g is not None and self._lam_x is not None:
             args["lam_g0"] = self._shift(self._lam_g, self._g_blocks)
             args["lam_x0"] = self._shift(self._lam_x, self._w_blocks)
         t0 = time.perf_counter()
@@ -166,7 +169,9 @@ class CasadiNMPC(PeerGovernor):
         self._lam_g = np.asarray(res["lam_g"]).ravel()
         self._lam_x = np.asarray(res["lam_x"]).ravel()
         self._record_violation(np.asarray(res["g"]).ravel())
-        dr = w[: self._nz].reshape(s.control_horizon, 2)
+        # IPOPT relaxes bounds by 1e-8 (bound_relax_factor): clip back into the box
+        dr = np.clip(w[: self._nz], -s.max_increment_rad, s.max_increment_rad)
+        dr = dr.reshape(s.control_horizon, 2)
         return Solution(dr, status, iters, solve_ms, acceptable=status in ACCEPTABLE)
 
     def _record_violation(self, g: np.ndarray) -> None:
@@ -188,6 +193,8 @@ class CasadiNMPC(PeerGovernor):
         out = super().summary()
         out["max_plan_violation"] = dict(self.max_plan_violation)
         out["shooting"] = "multiple (sample level), 50-step SX substep chain mapped"
-        out["joint_rows"] = "every physics step"
+        out["joint_rows"] = (
+            "every physics step" if self.settings.joint_rows == "physics" else "every sample"
+        )
         out["torque_rows"] = "every physics step"
         return out
