@@ -331,23 +331,31 @@ class Governor:
         """Add, per sample and column, the worst violated physics step. Returns the count."""
         if not self.bounds:
             return 0
-        outputs = prediction.outputs(z)
+        Y = prediction.outputs_by_step(z)  # (m, ny, Np)
+        n = self.arm.n
+        # the current angle y(0, 0) cannot be changed by any reference: leave it out
+        Y[0, :n, 0] = Y[1, :n, 0]
+        y_max = Y.max(axis=0)  # (ny, Np)
+        y_min = Y.min(axis=0)
         added = 0
         for bound in self.bounds:
-            if bound.name == "joint":
-                # the current angle y(0, 0): no reference can change it, so leave it out
-                first = outputs[0, 0].copy()
-                outputs[0, 0] = outputs[0, 1]
-                worst, worst_j = bound.worst(outputs)
-                outputs[0, 0] = first
-                if skip_first:
-                    worst[0, :] = -np.inf
-            else:
-                worst, worst_j = bound.worst(outputs)
-            i_idx, c_idx = np.nonzero(worst > FEASIBILITY_TOL)
-            if i_idx.size:
-                new = np.stack([i_idx, worst_j[i_idx, c_idx], c_idx], axis=1)
-                added += self.working.add(bound.name, new)
+            c0, k = int(bound.channels[0]), bound.channels.size
+            over = np.concatenate(
+                [
+                    (y_max[c0 : c0 + k] - bound.hi[:, None]) / bound.scale[:, None],
+                    (bound.lo[:, None] - y_min[c0 : c0 + k]) / bound.scale[:, None],
+                ]
+            )  # (2k, Np), columns as in OutputBound.violation
+            if skip_first and bound.name == "joint":
+                over[:, 0] = -np.inf
+            c_idx, i_idx = np.nonzero(over > FEASIBILITY_TOL)
+            if not i_idx.size:
+                continue
+            chan = c0 + np.where(c_idx < k, c_idx, c_idx - k)
+            steps = Y[:, chan, i_idx]  # (m, hits)
+            j_idx = np.where(c_idx < k, steps.argmax(axis=0), steps.argmin(axis=0))
+            new = np.stack([i_idx, j_idx, c_idx], axis=1)
+            added += self.working.add(bound.name, new)
         return added
 
     def _keep_active(self, prediction: Prediction, z: np.ndarray) -> int:

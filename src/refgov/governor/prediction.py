@@ -103,6 +103,15 @@ class Prediction:
         flat += self.dj.reshape(m * ny, 1)
         return flat.T.reshape(self.horizon, m, ny)
 
+    def outputs_by_step(self, z: np.ndarray) -> np.ndarray:
+        """y(i, j) for every physics step, laid out (m, ny, Np): cheap to reduce over j."""
+        X = self.states(z)[:-1]
+        r = self.references(z)
+        m, ny, nx = self.CPhi.shape
+        flat = self.CPhi.reshape(m * ny, nx) @ X.T + self.Dj.reshape(m * ny, self.n) @ r.T
+        flat += self.dj.reshape(m * ny, 1)
+        return flat.reshape(m, ny, self.horizon)
+
     def rows(self, i: np.ndarray, j: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Rows of output y at physics step j of sample i: (g (k,), G (k, nz)), y = g + G z."""
         nz = self.nz
