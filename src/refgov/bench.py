@@ -38,6 +38,9 @@ def _step_times(supervisor: Any) -> dict[str, list[float]]:
     timings = getattr(supervisor, "timings", None)
     if isinstance(timings, dict):
         return {k: list(v) for k, v in timings.items()}
+    steps = getattr(supervisor, "step_ms", None)  # the peers keep a plain list
+    if isinstance(steps, list):
+        return {"step_ms": list(steps)}
     return {}
 
 
@@ -127,6 +130,25 @@ def solver_methods(solvers: list[str], duration_s: float = 5.0) -> list[Method]:
         Method(f"refgov/{s}", RunConfig("governor-constrained", duration_s=duration_s, solver=s))
         for s in solvers
     ]
+
+
+def peer_methods(duration_s: float = 5.0) -> list[Method]:
+    """The nonlinear-MPC peers on the same problem (needs the ``peers`` extra)."""
+    from refgov.peers import casadi_nmpc, slsqp_nmpc
+
+    config = RunConfig("governor-constrained", duration_s=duration_s)
+    return [
+        Method("casadi-ipopt", config, casadi_nmpc),
+        Method("scipy-slsqp", config, slsqp_nmpc),
+    ]
+
+
+def qp_floor_ms(methods: list[Method], name: str = "refgov/clarabel") -> float | None:
+    """Median time of the QP solve alone inside refgov's default governor, ms."""
+    for m in methods:
+        if m.name == name and m.parts_ms.get("solve_ms"):
+            return float(np.median(m.parts_ms["solve_ms"]))
+    return None
 
 
 def format_table(table: list[dict[str, Any]]) -> str:

@@ -102,6 +102,11 @@ def _build_parser() -> _Parser:
     bench.add_argument(
         "--quick", action="store_true", help="short mode: one repeat of 1 s runs (for CI)"
     )
+    bench.add_argument(
+        "--peers",
+        action="store_true",
+        help="also run the CasADi/IPOPT and scipy-SLSQP nonlinear MPC peers (extra 'peers')",
+    )
     return parser
 
 
@@ -178,7 +183,15 @@ def _cmd_bench(args: argparse.Namespace) -> int:
     import json
 
     from refgov.arm import load_arm
-    from refgov.bench import format_table, mj_step_floor_us, rows, run_methods, solver_methods
+    from refgov.bench import (
+        format_table,
+        mj_step_floor_us,
+        peer_methods,
+        qp_floor_ms,
+        rows,
+        run_methods,
+        solver_methods,
+    )
     from refgov.governor.solver import available_solvers
 
     repeats = 1 if args.quick else int(_float("--repeats", args.repeats))
@@ -190,6 +203,8 @@ def _cmd_bench(args: argparse.Namespace) -> int:
     arm = load_arm()
     duration = 1.0 if args.quick else 5.0
     methods = solver_methods(available_solvers(), duration_s=duration)
+    if args.peers:
+        methods += peer_methods(duration_s=duration)
     run_methods(
         methods,
         repeats=repeats,
@@ -197,10 +212,15 @@ def _cmd_bench(args: argparse.Namespace) -> int:
         progress=lambda msg: print(f"  {msg}", file=sys.stderr),
     )
     table = rows(methods, reference="refgov/clarabel")
-    floor = {"mj_step_us": mj_step_floor_us(arm)}
+    floor = {"mj_step_us": mj_step_floor_us(arm), "qp_solve_ms": qp_floor_ms(methods)}
     print(f"governor-constrained, paper case, {duration:g} s runs, {repeats} repeat(s)")
     print(format_table(table))
-    print(f"floor: one bare mj_step = {floor['mj_step_us']:.2f} us")
+    qp = floor["qp_solve_ms"]
+    print(
+        f"floor: one bare mj_step = {floor['mj_step_us']:.2f} us; "
+        f"QP solve alone (refgov/clarabel, median) = "
+        + (f"{qp:.3f} ms" if qp is not None else "n/a")
+    )
     if json_path is not None:
         try:
             json_path.parent.mkdir(parents=True, exist_ok=True)
