@@ -11,6 +11,11 @@ Both are supervisors for :func:`refgov.simulation.run`::
     from refgov.peers import casadi_nmpc
     result = run(RunConfig("governor-constrained"), supervisor=casadi_nmpc)
 
+Settings come from the RunConfig (Ts, Np, Nu, psi, lambda, Kp, Kd; ``max_increment_rad``,
+0.5 rad when None). Advanced keys of ``config.extra``: ``peer_joint_rows`` ("physics",
+default, or "sample"), ``peer_implicit_damping`` (False; True models MuJoCo's implicit
+damping in the state update), ``peer_max_iter`` (200).
+
 casadi is imported lazily: ``import refgov.peers`` works without it, and the factories
 raise :class:`refgov.errors.ConfigError` naming the ``peers`` extra when it is missing.
 """

@@ -68,6 +68,8 @@ class PeerGovernor:
     box_active_steps: int = field(init=False, default=0)
     events: list[tuple[float, str, str]] = field(init=False, default_factory=list)
     build_s: float = field(init=False, default=0.0)
+    x_pred: np.ndarray | None = field(init=False, default=None)
+    prediction_error: list[np.ndarray] = field(init=False, default_factory=list)
 
     def __post_init__(self) -> None:
         self.par = arm_parameters(self.arm)
@@ -79,6 +81,7 @@ class PeerGovernor:
 
     # subclasses -------------------------------------------------------------
     def _build(self) -> None:  # pragma: no cover - abstract
+        """Build the solver; must set ``self._sample`` (the model's one-sample map)."""
         raise NotImplementedError
 
     def _solve(
@@ -105,6 +108,8 @@ class PeerGovernor:
         if self.r_prev is None:
             self.r_prev = q.copy()  # the reference starts where the arm rests
         x = np.concatenate([q, qd])
+        if self.x_pred is not None:
+            self.prediction_error.append(x - self.x_pred)
         q_des = self.reference.positions(t_s + self._horizon_t)  # (Np, n)
         sol = self._solve(x, self.r_prev, q_des, self.warm_guess())
         self.solve_ms.append(sol.solve_ms)
@@ -122,6 +127,7 @@ class PeerGovernor:
             r = self.r_prev + sol.dr[0]
         self.last = sol
         self.r_prev = r
+        self.x_pred = np.asarray(self._sample(x, r)[0]).ravel()
         self.t_log.append(float(t_s))
         self.r_log.append(r.copy())
         self.step_ms.append((time.perf_counter() - t0) * 1e3)
@@ -131,6 +137,8 @@ class PeerGovernor:
     def summary(self) -> dict[str, Any]:
         """The ``governor`` entry of ``metrics.json``."""
         s = self.settings
+        n = self.arm.n
+        err = np.abs(np.asarray(self.prediction_error)).reshape(-1, 2 * n)
         return {
             "solver": self.solver_name,
             "steps": len(self.t_log),
@@ -150,6 +158,11 @@ class PeerGovernor:
             "increment_bound_active_steps": self.box_active_steps,
             "implicit_damping": s.implicit_damping,
             "model_p": [float(v) for v in self.par.p],
+            # measured minus predicted state one sample later (plant vs model)
+            "one_step_error_max": {
+                "q_rad": [float(v) for v in err[:, :n].max(axis=0)] if err.size else None,
+                "qd_rad_s": [float(v) for v in err[:, n:].max(axis=0)] if err.size else None,
+            },
             "events": [
                 {"t_s": float(t), "kind": kind, "detail": detail}
                 for t, kind, detail in self.events[:100]

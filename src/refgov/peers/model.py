@@ -39,13 +39,14 @@ import numpy as np
 
 from refgov.arm import Arm
 from refgov.errors import ConfigError, ModelError
+from refgov.governor import increment_bound
 
 TORQUE_MARGIN = 1e-3
 """Fraction of each torque limit held back (same as refgov's governor)."""
 
-
-DEFAULT_INCREMENT_RAD = 0.5
-"""The peers' |dr_p| bound when the RunConfig leaves ``max_increment_rad`` unset (None)."""
+PLAN_FEAS_TOL = 1e-6
+"""A returned plan whose re-checked excess (torque / limit, or rad) is above this is a
+failure (the margin above is 1e-3 of the limit)."""
 
 
 @dataclass(frozen=True)
@@ -159,7 +160,8 @@ class PeerSettings:
         sample_time_s: Ts. substeps: m = Ts / h physics steps per sample.
         horizon: Np samples. control_horizon: Nu increments (r held after Nu).
         psi, lam: (n,) weights on tracking error (per sample) and on increments.
-        max_increment_rad: |dr_p| <= this (the config's, else :data:`DEFAULT_INCREMENT_RAD`).
+        max_increment_rad: |dr_p| <= this: the same bound as refgov's governor
+            (:func:`refgov.governor.increment_bound`).
         kp, kd: (n,) PD gains assumed by the model.
         implicit_damping: state update with MuJoCo's implicit damping (see module doc).
         joint_rows: where the joint limits are imposed: ``"physics"`` (after every physics
@@ -215,11 +217,7 @@ class PeerSettings:
             control_horizon=int(config.control_horizon),
             psi=np.asarray(config.psi, dtype=float),
             lam=np.asarray(config.lam, dtype=float),
-            max_increment_rad=(
-                DEFAULT_INCREMENT_RAD
-                if getattr(config, "max_increment_rad", None) is None
-                else float(config.max_increment_rad)
-            ),
+            max_increment_rad=increment_bound(config),
             kp=np.asarray(config.kp, dtype=float),
             kd=np.asarray(config.kd, dtype=float),
             implicit_damping=bool(extra.get("peer_implicit_damping", False)),
