@@ -6,6 +6,7 @@ Exit codes: 0 on success, 2 on bad input (one line on stderr), 1 on an internal 
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 from collections.abc import Sequence
 from pathlib import Path
@@ -237,6 +238,11 @@ def _fmt(values: Sequence[float]) -> str:
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``refgov`` console script."""
     args = _build_parser().parse_args(argv)
+    if args.command == "bench" and "numpy" not in sys.modules:
+        # One BLAS thread per process, so that every method is timed on one core alike
+        # (multithreaded BLAS made SLSQP's median step 63 ms instead of 37 ms here).
+        for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS"):
+            os.environ.setdefault(var, "1")
     try:
         if args.command == "scenarios":
             return _cmd_scenarios()
