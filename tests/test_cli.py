@@ -13,6 +13,7 @@ import mujoco
 import numpy as np
 import pytest
 
+from helpers import call
 from refgov.cli import main
 
 SCENARIO_NAMES = [
@@ -45,16 +46,6 @@ ARRAY_KEYS = {"t", "q", "qd", "q_ref", "tau_cmd", "tau_applied", "target"}
 TAU_MAX = [225.2, 36.4]  # paper eq. (9)
 Q_LIMITS_DEG = [[-25.0, 60.0], [-170.0, 170.0]]  # paper Table 1
 H = 0.001
-
-
-def call(argv, capsys):
-    """Run ``main(argv)``; return (exit code, stdout, stderr). argparse errors exit."""
-    try:
-        code = main([str(a) for a in argv])
-    except SystemExit as exc:
-        code = exc.code
-    out, err = capsys.readouterr()
-    return code, out, err
 
 
 def console_script() -> Path:

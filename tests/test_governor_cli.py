@@ -4,16 +4,12 @@ from __future__ import annotations
 
 import json
 import math
-import os
-import shutil
-import subprocess
-import sys
-from pathlib import Path
 
 import mujoco
 import pytest
 from rerun.chunk import RrdReader
 
+from helpers import call, run_rerun
 from refgov.cli import main
 from refgov.governor.solver import available_solvers
 
@@ -28,36 +24,6 @@ GOVERNOR_KEYS = {
     "solve_ms",
 }
 TIMING_KEYS = ("step_ms", "linearize_ms", "build_ms", "solve_ms")
-
-
-def call(argv, capsys):
-    """Run ``main(argv)``; return (exit code, stdout, stderr). argparse errors exit."""
-    try:
-        code = main([str(a) for a in argv])
-    except SystemExit as exc:
-        code = exc.code
-    out, err = capsys.readouterr()
-    return code, out, err
-
-
-def _rerun_exe() -> Path | None:
-    beside = Path(sys.executable).parent / "rerun"
-    if beside.is_file() and os.access(beside, os.X_OK):
-        return beside
-    found = shutil.which("rerun")
-    return Path(found) if found else None
-
-
-def _run_rerun(*args: str) -> subprocess.CompletedProcess[str]:
-    exe = _rerun_exe()
-    if exe is None:
-        pytest.skip("rerun CLI not found next to sys.executable nor on PATH")
-    # The rerun CLI records usage analytics unless `CI` is set; set it for the child only.
-    env = dict(os.environ)
-    env.setdefault("CI", "1")
-    return subprocess.run(
-        [str(exe), *args], capture_output=True, text=True, timeout=120, env=env, check=False
-    )
 
 
 @pytest.fixture(scope="module")
@@ -108,7 +74,7 @@ def test_recording_with_governor_verifies(constrained_run):
     assert code == 0
     rrd = out / "recording.rrd"
     assert rrd.is_file() and rrd.stat().st_size > 0
-    verify = _run_rerun("rrd", "verify", str(rrd))
+    verify = run_rerun("rrd", "verify", str(rrd))
     assert verify.returncode == 0, verify.stdout + verify.stderr
     paths = {chunk.entity_path for chunk in RrdReader(rrd).stream()}
     for path in (

@@ -3,10 +3,6 @@
 from __future__ import annotations
 
 import dataclasses
-import os
-import shutil
-import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
@@ -14,6 +10,7 @@ import pytest
 import rerun as rr
 from rerun.chunk import RrdReader
 
+from helpers import run_rerun
 from refgov.errors import OutputError
 from refgov.recording import (
     GovernorTrace,
@@ -24,27 +21,6 @@ from refgov.recording import (
 
 T = 500
 JOINT_NAMES = ["shoulder", "elbow", "wrist"]
-
-
-def _rerun_exe() -> Path | None:
-    beside = Path(sys.executable).parent / "rerun"
-    if beside.is_file() and os.access(beside, os.X_OK):
-        return beside
-    found = shutil.which("rerun")
-    return Path(found) if found else None
-
-
-def _run_rerun(*args: str) -> subprocess.CompletedProcess[str]:
-    exe = _rerun_exe()
-    if exe is None:
-        pytest.skip("rerun CLI not found next to sys.executable nor on PATH")
-    # The rerun CLI records usage analytics unless `CI` is set; set it for the
-    # child process only (this process's environment is left alone).
-    env = dict(os.environ)
-    env.setdefault("CI", "1")
-    return subprocess.run(
-        [str(exe), *args], capture_output=True, text=True, timeout=120, env=env, check=False
-    )
 
 
 def _governor(n: int, k: int = 40, n_pred: int = 15) -> GovernorTrace:
@@ -110,7 +86,7 @@ def test_write_recording_verifies(tmp_path: Path, n: int, with_governor: bool) -
     assert out.stat().st_size > 0
     assert not list(tmp_path.glob(".*partial")), "temporary file left behind"
 
-    verify = _run_rerun("rrd", "verify", str(out))
+    verify = run_rerun("rrd", "verify", str(out))
     assert verify.returncode == 0, verify.stdout + verify.stderr
 
     reader = RrdReader(out)
@@ -150,7 +126,7 @@ def test_write_recording_verifies(tmp_path: Path, n: int, with_governor: bool) -
 def test_rrd_print_mentions_entities(tmp_path: Path) -> None:
     out = tmp_path / "run.rrd"
     write_recording(out, _data(2, governor=True))
-    printed = _run_rerun("rrd", "print", str(out))
+    printed = run_rerun("rrd", "print", str(out))
     assert printed.returncode == 0, printed.stderr
     for path in (
         "/joints/shoulder/q",

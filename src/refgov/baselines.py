@@ -36,10 +36,10 @@ import numpy as np
 from refgov.arm import Arm
 from refgov.governor import increment_bound
 from refgov.governor.constraints import joint_limits, torque_limits
-from refgov.governor.governor import _stats
 from refgov.governor.linearization import Linearizer
 from refgov.governor.prediction import predict
 from refgov.governor.solver import check_solver, solve_qp
+from refgov.metrics import percentiles
 from refgov.reference import Reference
 from refgov.simulation import RunConfig
 
@@ -124,8 +124,8 @@ class ConventionalGovernor:
             "steps": len(self.timings["step_ms"]),
             "qp_failures": self.failures,
             "fallbacks": {"hold": self.failures} if self.failures else {},
-            "step_ms": _stats(self.timings["step_ms"]),
-            "solve_ms": _stats(self.timings["solve_ms"]),
+            "step_ms": percentiles(self.timings["step_ms"]),
+            "solve_ms": percentiles(self.timings["solve_ms"]),
         }
 
 
@@ -219,9 +219,9 @@ class ScalarGovernor:
             "steps": len(self.timings["step_ms"]),
             "qp_failures": 0,
             "fallbacks": {},
-            "step_ms": _stats(self.timings["step_ms"]),
-            "linearize_ms": _stats(self.timings["linearize_ms"]),
-            "build_ms": _stats(self.timings["build_ms"]),
+            "step_ms": percentiles(self.timings["step_ms"]),
+            "linearize_ms": percentiles(self.timings["linearize_ms"]),
+            "build_ms": percentiles(self.timings["build_ms"]),
             "kappa": {"median": float(np.median(k)), "min": float(k.min())},
         }
 

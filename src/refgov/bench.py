@@ -18,6 +18,7 @@ import mujoco
 import numpy as np
 
 from refgov.arm import Arm, load_arm
+from refgov.metrics import percentiles
 from refgov.simulation import RunConfig, SupervisorFactory, run
 
 
@@ -42,17 +43,6 @@ def _step_times(supervisor: Any) -> dict[str, list[float]]:
     if isinstance(steps, list):
         return {"step_ms": list(steps)}
     return {}
-
-
-def _percentiles(values: list[float]) -> dict[str, float | None]:
-    if not values:
-        return {"median": None, "p99": None, "max": None}
-    a = np.asarray(values)
-    return {
-        "median": float(np.median(a)),
-        "p99": float(np.percentile(a, 99)),
-        "max": float(a.max()),
-    }
 
 
 def mj_step_floor_us(arm: Arm, repeats: int = 20000) -> float:
@@ -99,9 +89,9 @@ def rows(methods: list[Method], reference: str | None = None) -> list[dict[str, 
     """One JSON-ready row per method."""
     out: list[dict[str, Any]] = []
     base = next((m for m in methods if m.name == reference), methods[0] if methods else None)
-    base_median = _percentiles(base.steps_ms)["median"] if base else None
+    base_median = percentiles(base.steps_ms)["median"] if base else None
     for m in methods:
-        step = _percentiles(m.steps_ms)
+        step = percentiles(m.steps_ms)
         metrics = m.metrics or {}
         out.append(
             {
@@ -112,8 +102,8 @@ def rows(methods: list[Method], reference: str | None = None) -> list[dict[str, 
                     if step["median"] is not None and base_median
                     else None
                 ),
-                "parts_ms": {k: _percentiles(v) for k, v in m.parts_ms.items() if k != "step_ms"},
-                "wall_s": _percentiles(m.wall_s),
+                "parts_ms": {k: percentiles(v) for k, v in m.parts_ms.items() if k != "step_ms"},
+                "wall_s": percentiles(m.wall_s),
                 "iae_rad_s": metrics.get("iae_rad_s"),
                 "peak_commanded_torque_nm": metrics.get("peak_commanded_torque_nm"),
                 "torque_violation_nm": metrics.get("torque_violation_nm"),

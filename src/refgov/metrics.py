@@ -17,6 +17,18 @@ SETTLING_FLOOR_RAD = 1e-3
 """Band used for a joint whose step is zero (goal == initial), rad."""
 
 
+def percentiles(values: list[float] | np.ndarray) -> dict[str, float | None]:
+    """{median, p99, max} of a sample (e.g. step times in ms); None entries when empty."""
+    if len(values) == 0:
+        return {"median": None, "p99": None, "max": None}
+    a = np.asarray(values, dtype=float)
+    return {
+        "median": float(np.median(a)),
+        "p99": float(np.percentile(a, 99)),
+        "max": float(a.max()),
+    }
+
+
 def overshoot_rad(q: np.ndarray, initial: np.ndarray, goal: np.ndarray) -> np.ndarray:
     """Largest excursion past the goal in the direction of travel, floored at 0, rad.
 

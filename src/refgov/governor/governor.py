@@ -39,6 +39,7 @@ from refgov.governor.linearization import Linearization, Linearizer
 from refgov.governor.prediction import Prediction, predict
 from refgov.governor.qp import WorkingSet, assemble, tracking_cost
 from refgov.governor.solver import FEASIBILITY_TOL, QPResult, check_solver, solve_qp
+from refgov.metrics import percentiles
 from refgov.reference import Reference
 
 MAX_REFINEMENTS = 8
@@ -86,17 +87,6 @@ class GovernorSettings:
                 f"weights psi={list(self.psi)} lambda={list(self.lam)}: expected psi >= 0, "
                 "lambda > 0"
             )
-
-
-def _stats(values: list[float]) -> dict[str, float | None]:
-    if not values:
-        return {"median": None, "p99": None, "max": None}
-    a = np.asarray(values)
-    return {
-        "median": float(np.median(a)),
-        "p99": float(np.percentile(a, 99)),
-        "max": float(a.max()),
-    }
 
 
 @dataclass
@@ -389,10 +379,10 @@ class Governor:
             "steps": len(self.t_log),
             "qp_failures": self.qp_failures,
             "fallbacks": counts,
-            "step_ms": _stats(self.timings["step_ms"]),
-            "linearize_ms": _stats(self.timings["linearize_ms"]),
-            "build_ms": _stats(self.timings["build_ms"]),
-            "solve_ms": _stats(self.timings["solve_ms"]),
+            "step_ms": percentiles(self.timings["step_ms"]),
+            "linearize_ms": percentiles(self.timings["linearize_ms"]),
+            "build_ms": percentiles(self.timings["build_ms"]),
+            "solve_ms": percentiles(self.timings["solve_ms"]),
             "constrained": self.settings.constrained,
             "max_increment_rad": self.settings.max_increment_rad,
             "increment_bound_active_steps": self.box_active_steps,

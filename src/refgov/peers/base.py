@@ -16,20 +16,9 @@ from typing import Any
 import numpy as np
 
 from refgov.arm import Arm
+from refgov.metrics import percentiles
 from refgov.peers.model import ArmParameters, PeerSettings, arm_parameters
 from refgov.reference import Reference
-
-
-def stats(values: list[float]) -> dict[str, float | None]:
-    """median / p99 / max of a list (None when empty)."""
-    if not values:
-        return {"median": None, "p99": None, "max": None}
-    a = np.asarray(values, dtype=float)
-    return {
-        "median": float(np.median(a)),
-        "p99": float(np.percentile(a, 99)),
-        "max": float(a.max()),
-    }
 
 
 @dataclass
@@ -144,8 +133,8 @@ class PeerGovernor:
             "steps": len(self.t_log),
             "failures": self.failures,
             "acceptable": self.acceptable,
-            "step_ms": stats(self.step_ms),
-            "solve_ms": stats(self.solve_ms),
+            "step_ms": percentiles(self.step_ms),
+            "solve_ms": percentiles(self.solve_ms),
             "iterations": {
                 "median": float(np.median(self.iterations)) if self.iterations else None,
                 "max": int(max(self.iterations)) if self.iterations else None,
