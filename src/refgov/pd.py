@@ -176,7 +176,7 @@ class PDLayer:
             mujoco.mj_mulM(model, data, tau, accel)  # M(q) accel, without forming M
             tau += data.qfrc_bias
             tau += self._fd * qd
-            tau += self._fs * coulomb_sign(qd, self.coulomb_deadband)
+            tau += np.copysign(self._fs, qd) * (np.abs(qd) > self.coulomb_deadband)
         else:
             mujoco.mj_fullM(model, data, self._mass)
             dof = self.arm.dof_ids

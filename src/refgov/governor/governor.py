@@ -219,14 +219,23 @@ class Governor:
         return r, zero, zero.copy()
 
     def _track_drift(self, lin: Linearization) -> None:
+        """Largest relative change of A_h, B_h, T_x, T_r since the first step."""
+        flat = np.concatenate([lin.A_h.ravel(), lin.B_h.ravel(), lin.T_x.ravel(), lin.T_r.ravel()])
         if self.lin_first is None:
             self.lin_first = lin
+            self._drift_ref = flat
+            sizes = [lin.A_h.size, lin.B_h.size, lin.T_x.size, lin.T_r.size]
+            self._drift_idx = np.concatenate([[0], np.cumsum(sizes)[:-1]])
+            self._drift_scale = np.maximum(
+                np.maximum.reduceat(np.abs(flat), self._drift_idx), 1e-12
+            )
+            self._drift_max = np.zeros(4)
             return
-        first = self.lin_first
-        for name in self.lin_drift:
-            a, b = getattr(lin, name), getattr(first, name)
-            rel = float(np.max(np.abs(a - b)) / max(np.max(np.abs(b)), 1e-12))
-            self.lin_drift[name] = max(self.lin_drift[name], rel)
+        change = np.maximum.reduceat(np.abs(flat - self._drift_ref), self._drift_idx)
+        np.maximum(self._drift_max, change / self._drift_scale, out=self._drift_max)
+        self.lin_drift = dict(
+            zip(("A_h", "B_h", "T_x", "T_r"), self._drift_max.tolist(), strict=True)
+        )
 
     # ------------------------------------------------------------ QP + fallbacks
     def _solve(

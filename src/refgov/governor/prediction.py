@@ -22,6 +22,7 @@ Notation (n joints, nx = 2n, m = Ts / h physics steps per governor sample):
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -148,28 +149,26 @@ def predict(
     Zp = _powers(Z, m + 1)
     Phi = Zp[:m, :nx, :nx]
     Gr = Zp[:m, :nx, nx : nx + n]
-    Gc = Zp[:m, :nx, -1] + (np.arange(m) / m)[:, None] * v[None, :]
-    A = Zp[m, :nx, :nx]
-    B = Zp[m, :nx, nx : nx + n]
-    c = Zp[m, :nx, -1] + v
-    # sample-level powers: Y = [[A, I], [0, I]] -> Y^i = [[A^i, W_i], [0, I]]
-    Y = np.zeros((2 * nx, 2 * nx))
-    Y[:nx, :nx] = A
-    Y[:nx, nx:] = np.eye(nx)
-    Y[nx:, nx:] = np.eye(nx)
-    Yp = _powers(Y, Np + 1)
-    Apow = Yp[:, :nx, :nx]
-    W = Yp[:, :nx, nx:]
-    F = Apow @ x0 + W @ (c + B @ r_prev)
-    WB = W @ B  # (Np+1, nx, n)
-    lag = np.arange(Np + 1)[:, None] - np.arange(Nu)[None, :]  # (Np+1, Nu)
-    S = WB[np.maximum(lag, 0)]  # (Np+1, Nu, nx, n); W_0 = 0 covers lag <= 0
+    Gc = Zp[:m, :nx, -1] + _ramp(m)[:, None] * v[None, :]
+    # sample-level: Zs = Z^m with the disturbance added to its affine column; its powers
+    # Zs^i = [[A^i, W_i B, W_i c], [0, I, 0], [0, 0, 1]] with W_i = sum_{l<i} A^l
+    Zs = Zp[m].copy()
+    Zs[:nx, -1] += v
+    Zsp = _powers(Zs, Np + 1)
+    WB = Zsp[:, :nx, nx : nx + n]  # (Np+1, nx, n)
+    F = Zsp[:, :nx, :nx] @ x0 + WB @ r_prev + Zsp[:, :nx, -1]
+    lag = _lags(Np, Nu)
+    S = WB[lag]  # (Np+1, Nu, nx, n); W_0 = 0 covers lag <= 0
     S = S.transpose(0, 2, 1, 3).reshape(Np + 1, nx, Nu * n)
-    mask = np.arange(Nu)[None, :] <= np.arange(Np)[:, None]
+    mask = _mask(Np, Nu)
     # outputs: joint angles then torques
-    Cy = np.vstack([np.hstack([np.eye(n), np.zeros((n, n))]), lin.T_x])
-    Dy = np.vstack([np.zeros((n, n)), lin.T_r])
-    ey = np.concatenate([np.zeros(n), lin.t_c])
+    Cy = np.empty((2 * n, nx))
+    Cy[:n] = _select(n)
+    Cy[n:] = lin.T_x
+    Dy = np.zeros((2 * n, n))
+    Dy[n:] = lin.T_r
+    ey = np.zeros(2 * n)
+    ey[n:] = lin.t_c
     CPhi = Cy @ Phi  # (m, ny, nx)
     Dj = Cy @ Gr + Dy  # (m, ny, n)
     dj = Gc @ Cy.T + ey  # (m, ny)
@@ -194,6 +193,40 @@ def predict(
         dj=dj,
         E=_move_matrix(Np, Nu, n),
     )
+
+
+_CACHE: dict[tuple[str, int, int], np.ndarray] = {}
+
+
+def _cached(key: tuple[str, int, int], build: Callable[[], np.ndarray]) -> np.ndarray:
+    if key not in _CACHE:
+        value = build()
+        value.setflags(write=False)
+        _CACHE[key] = value
+    return _CACHE[key]
+
+
+def _ramp(m: int) -> np.ndarray:
+    """j / m for j = 0..m-1: how much of a sample's disturbance has entered by step j."""
+    return _cached(("ramp", m, 0), lambda: np.arange(m) / m)
+
+
+def _lags(Np: int, Nu: int) -> np.ndarray:
+    """max(i - p, 0) for samples i = 0..Np and moves p < Nu."""
+    return _cached(
+        ("lags", Np, Nu),
+        lambda: np.maximum(np.arange(Np + 1)[:, None] - np.arange(Nu)[None, :], 0),
+    )
+
+
+def _mask(Np: int, Nu: int) -> np.ndarray:
+    """mask[i, p] = (p <= i): move p already applied at sample i."""
+    return _cached(("mask", Np, Nu), lambda: np.arange(Nu)[None, :] <= np.arange(Np)[:, None])
+
+
+def _select(n: int) -> np.ndarray:
+    """[I 0]: the joint angles out of x = [q; qdot]."""
+    return _cached(("select", n, 0), lambda: np.hstack([np.eye(n), np.zeros((n, n))]))
 
 
 _MOVE_CACHE: dict[tuple[int, int, int], np.ndarray] = {}

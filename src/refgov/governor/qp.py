@@ -32,11 +32,11 @@ def tracking_cost(
     f, Sq = prediction.sample_angles()
     Np, n, nz = Sq.shape
     S2 = Sq.reshape(Np * n, nz)
-    w = np.tile(psi, Np)
     err = (q_desired - f).reshape(Np * n)
-    SW = S2.T * w
-    P = 2.0 * (SW @ S2)
-    P[np.diag_indices(nz)] += 2.0 * np.tile(lam, prediction.control_horizon)
+    SW = S2.T * np.tile(psi, Np)
+    P = SW @ S2
+    P += np.diag(np.tile(lam, prediction.control_horizon))
+    P *= 2.0
     return P, -2.0 * (SW @ err)
 
 
