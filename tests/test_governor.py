@@ -240,11 +240,15 @@ def test_constrained_governor_summary(runs, case):
     for name in ("step_ms", "linearize_ms", "build_ms", "solve_ms"):
         stats = summary[name]
         values = [stats["median"], stats["p99"], stats["max"]]
-        assert all(isinstance(v, float) and math.isfinite(v) and v > 0 for v in values), (
+        # a step whose unconstrained minimiser is feasible calls no solver: solve_ms 0
+        low = 0.0 if name == "solve_ms" else 1e-12
+        assert all(isinstance(v, float) and math.isfinite(v) and v >= low for v in values), (
             name,
             stats,
         )
         assert stats["median"] <= stats["p99"] <= stats["max"], (name, stats)
+    assert summary["closed_form_steps"] + summary["solver_steps"] == summary["steps"]
+    assert summary["solve_ms"]["max"] > 0  # the transient needs the solver
     counts = _event_counts(gov.events)
     assert summary["fallbacks"] == {k: v for k, v in counts.items() if k != "qp_failed"}
     # every fallback follows a failed hard QP of the same step, logged as "qp_failed"
@@ -389,8 +393,10 @@ def test_failures_after_k_calls_shift_previous_plan(monkeypatch, runs):
             good[step] = result.x.copy()
         return result
 
+    # every step must reach the solver: switch off the closed-form shortcut
+    config = RunConfig("governor-constrained", duration_s=1.0, extra={"closed_form": False})
+    reference = run(config)  # unpatched
     monkeypatch.setattr(governor_module, "solve_qp", flaky)
-    config = RunConfig("governor-constrained", duration_s=1.0)
     result = run(config, supervisor=factory)
     gov = holder["gov"]
     n, Nu = 2, config.control_horizon
@@ -398,7 +404,6 @@ def test_failures_after_k_calls_shift_previous_plan(monkeypatch, runs):
     assert 1 <= first_bad < 20, "K must leave good steps before and failing steps after"
 
     # up to the first failure the run is the unpatched one, bit for bit
-    reference = _constrained(runs, "paper")
     k = first_bad * round(SAMPLE_S / result.arm.timestep_s)
     np.testing.assert_array_equal(result.q[: k + 1], reference.q[: k + 1])
     t_bad = gov.t_log[first_bad]

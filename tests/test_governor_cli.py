@@ -53,7 +53,9 @@ def _check_governor_entry(gov: dict, solver: str, steps: int) -> None:
     for key in TIMING_KEYS:
         stats = gov[key]
         assert set(stats) == {"median", "p99", "max"}, (key, stats)
-        assert all(isinstance(v, float) and math.isfinite(v) and v > 0 for v in stats.values())
+        # solve_ms is 0 on steps that need no solver (closed-form minimiser feasible)
+        low = 0.0 if key == "solve_ms" else 1e-12
+        assert all(isinstance(v, float) and math.isfinite(v) and v >= low for v in stats.values())
         assert stats["median"] <= stats["p99"] <= stats["max"], (key, stats)
 
 

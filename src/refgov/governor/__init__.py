@@ -52,6 +52,7 @@ def build_governor(config: RunConfig, arm: Arm, reference: Reference) -> Governo
         constrained=spec.governor == "constrained",
         solver=config.solver,
         disturbance_gain=float(config.extra.get("disturbance_gain", 0.0)),
+        closed_form=bool(config.extra.get("closed_form", True)),
     )
     substeps = round(config.sample_time_s / arm.timestep_s)
     return Governor(

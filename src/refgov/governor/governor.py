@@ -65,6 +65,8 @@ class GovernorSettings:
         constrained: joint and torque rows in the QP (scenario 4) or not (scenario 3).
         solver: qpsolvers backend.
         disturbance_gain: alpha in v <- v + alpha (x - x_pred); 0 disables v.
+        closed_form: skip the solver when the unconstrained minimiser is feasible (exact:
+            the QP is convex); such steps are counted in ``closed_form_steps``.
     """
 
     sample_time_s: float = 0.05
@@ -76,6 +78,7 @@ class GovernorSettings:
     constrained: bool = True
     solver: str = "clarabel"
     disturbance_gain: float = 0.0
+    closed_form: bool = True
 
     def __post_init__(self) -> None:
         if not 0.0 <= self.disturbance_gain <= 1.0:
@@ -95,7 +98,7 @@ class Plan:
 
     z: np.ndarray
     prediction: Prediction
-    how: str  # "qp", "relaxed", "soft", "shifted", "hold"
+    how: str  # "closed-form", "qp", "relaxed", "soft", "shifted", "hold"
     active: int
     refinements: int
 
@@ -130,6 +133,7 @@ class Governor:
     qp_failures: int = field(init=False, default=0)
     box_active_steps: int = field(init=False, default=0)
     box_applied_steps: int = field(init=False, default=0)
+    closed_form_steps: int = field(init=False, default=0)
     lin_first: Linearization | None = field(init=False, default=None)
     lin_drift: dict[str, float] = field(init=False)
 
@@ -249,6 +253,13 @@ class Governor:
         """Hard, relaxed, soft QP, shifted plan, hold. Returns (plan, build ms, solve ms)."""
         build_ms = 0.0
         solve_ms = 0.0
+        if self.settings.closed_form:
+            tb = time.perf_counter()
+            plan = self._closed_form(prediction, P, qv, box)
+            build_ms += (time.perf_counter() - tb) * 1e3
+            if plan is not None:
+                self.closed_form_steps += 1
+                return plan, build_ms, solve_ms
         for stage in ("qp", "relaxed", "soft"):
             plan, b_ms, s_ms, result = self._refine(
                 prediction, P, qv, box, soft=stage == "soft", skip_first=stage != "qp"
@@ -273,6 +284,33 @@ class Governor:
             return Plan(shifted, prediction, "shifted", 0, 0), build_ms, solve_ms
         self.events.append((t_s, "hold", "hard and soft QP failed, no plan to shift"))
         return Plan(np.zeros(nz), prediction, "hold", 0, 0), build_ms, solve_ms
+
+    def _closed_form(
+        self,
+        prediction: Prediction,
+        P: np.ndarray,
+        qv: np.ndarray,
+        box: tuple[np.ndarray, np.ndarray],
+    ) -> Plan | None:
+        """The unconstrained minimiser z* = -P^-1 q, if it satisfies every constraint.
+
+        The QP is convex, so a feasible unconstrained minimiser is its optimum: no solver
+        call is needed. Feasibility is checked on the increment box and on every physics
+        step of the horizon (the same screening as after a QP solve). When it fails, the
+        rows z* violates seed the working set and None is returned.
+        """
+        try:
+            z = np.linalg.solve(P, -qv)
+        except np.linalg.LinAlgError:
+            return None
+        if not np.all(np.isfinite(z)):
+            return None
+        G_box, h_box = box
+        in_box = bool(np.all(G_box @ z <= h_box + FEASIBILITY_TOL))
+        if self._add_violated(prediction, z, skip_first=False) > 0 or not in_box:
+            return None
+        active = self._keep_active(prediction, z)  # carry near-active rows onwards
+        return Plan(z, prediction, "closed-form", active, 0)
 
     def _refine(
         self,
@@ -396,6 +434,8 @@ class Governor:
             "max_increment_rad": self.settings.max_increment_rad,
             "increment_bound_active_steps": self.box_active_steps,
             "increment_bound_applied_steps": self.box_applied_steps,
+            "closed_form_steps": self.closed_form_steps,
+            "solver_steps": len(self.t_log) - self.closed_form_steps,
             "refinements": {
                 "median": float(np.median(self.refinements)) if self.refinements else None,
                 "max": int(max(self.refinements)) if self.refinements else None,

@@ -76,6 +76,8 @@ class Prediction:
     Dj: np.ndarray
     dj: np.ndarray
     E: np.ndarray
+    CD: np.ndarray
+    dj_col: np.ndarray
 
     @property
     def nz(self) -> int:
@@ -106,11 +108,12 @@ class Prediction:
 
     def outputs_by_step(self, z: np.ndarray) -> np.ndarray:
         """y(i, j) for every physics step, laid out (m, ny, Np): cheap to reduce over j."""
-        X = self.states(z)[:-1]
-        r = self.references(z)
         m, ny, nx = self.CPhi.shape
-        flat = self.CPhi.reshape(m * ny, nx) @ X.T + self.Dj.reshape(m * ny, self.n) @ r.T
-        flat += self.dj.reshape(m * ny, 1)
+        XR = np.empty((nx + self.n, self.horizon))
+        XR[:nx] = (self.F[:-1] + self.S[:-1] @ z).T
+        XR[nx:] = (self.r_prev + (self.E @ z).reshape(self.horizon, self.n)).T
+        flat = self.CD @ XR
+        flat += self.dj_col
         return flat.reshape(m, ny, self.horizon)
 
     def rows(self, i: np.ndarray, j: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -156,7 +159,7 @@ def predict(
     Zs[:nx, -1] += v
     Zsp = _powers(Zs, Np + 1)
     WB = Zsp[:, :nx, nx : nx + n]  # (Np+1, nx, n)
-    F = Zsp[:, :nx, :nx] @ x0 + WB @ r_prev + Zsp[:, :nx, -1]
+    F = Zsp[:, :nx, :] @ np.concatenate([x0, r_prev, [1.0]])
     lag = _lags(Np, Nu)
     S = WB[lag]  # (Np+1, Nu, nx, n); W_0 = 0 covers lag <= 0
     S = S.transpose(0, 2, 1, 3).reshape(Np + 1, nx, Nu * n)
@@ -169,9 +172,10 @@ def predict(
     Dy[n:] = lin.T_r
     ey = np.zeros(2 * n)
     ey[n:] = lin.t_c
-    CPhi = Cy @ Phi  # (m, ny, nx)
-    Dj = Cy @ Gr + Dy  # (m, ny, n)
-    dj = Gc @ Cy.T + ey  # (m, ny)
+    CZ = Cy @ Zp[:m, :nx, :]  # (m, ny, k): [Cy Phi_j, Cy Gr_j, Cy Gc_j] in one product
+    CPhi = CZ[:, :, :nx]  # (m, ny, nx)
+    Dj = CZ[:, :, nx : nx + n] + Dy  # (m, ny, n)
+    dj = CZ[:, :, -1] + _ramp(m)[:, None] * (Cy @ v)[None, :] + ey  # (m, ny)
     return Prediction(
         n=n,
         horizon=Np,
@@ -192,6 +196,8 @@ def predict(
         Dj=Dj,
         dj=dj,
         E=_move_matrix(Np, Nu, n),
+        CD=np.concatenate([CPhi, Dj], axis=2).reshape(m * 2 * n, nx + n),
+        dj_col=dj.reshape(m * 2 * n, 1),
     )
 
 
