@@ -134,10 +134,12 @@ def peer_methods(duration_s: float = 5.0) -> list[Method]:
 
 
 def qp_floor_ms(methods: list[Method], name: str = "refgov/clarabel") -> float | None:
-    """Median time of the QP solve alone inside refgov's default governor, ms."""
+    """Median time of the QP solves inside refgov's default governor, ms (steps that
+    called the solver only; the closed-form steps call none)."""
     for m in methods:
-        if m.name == name and m.parts_ms.get("solve_ms"):
-            return float(np.median(m.parts_ms["solve_ms"]))
+        called = [t for t in m.parts_ms.get("solve_ms", []) if t > 0]  # steps with a solve
+        if m.name == name and called:
+            return float(np.median(called))
     return None
 
 

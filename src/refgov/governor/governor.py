@@ -134,6 +134,7 @@ class Governor:
     box_active_steps: int = field(init=False, default=0)
     box_applied_steps: int = field(init=False, default=0)
     closed_form_steps: int = field(init=False, default=0)
+    _row_cache: dict[str, Any] = field(init=False, default_factory=dict, repr=False)
     lin_first: Linearization | None = field(init=False, default=None)
     lin_drift: dict[str, float] = field(init=False)
 
@@ -340,9 +341,9 @@ class Governor:
         for refinement in range(MAX_REFINEMENTS + 1):
             tb = time.perf_counter()
             rows = [
-                bound.rows(prediction, *working.get(bound.name).T)
+                self._rows(prediction, bound)
                 for bound in self.bounds
-                if working.get(bound.name).size
+                if self.working.get(bound.name).size
             ]
             Pa, qa, G, h = assemble(P, qv, box, rows, soft=soft)
             build_ms += (time.perf_counter() - tb) * 1e3
@@ -363,6 +364,25 @@ class Governor:
                     result,
                 )
         return None, build_ms, solve_ms, result  # pragma: no cover - loop always returns
+
+    def _rows(self, prediction: Prediction, bound: OutputBound) -> tuple[np.ndarray, np.ndarray]:
+        """(G, h) of ``bound``'s working-set rows, computing only rows added since last call.
+
+        Within one step the working set only grows by appending, so the rows built for it
+        stay valid; a new prediction or a replaced working set starts the cache afresh.
+        """
+        rows = self.working.get(bound.name)
+        key = (id(prediction), id(self.working), bound.name)
+        cached = self._row_cache.get(bound.name)
+        if cached is not None and cached[0] == key and cached[1] <= len(rows):
+            _, done, G, h = cached
+            if done < len(rows):
+                G_new, h_new = bound.rows(prediction, *rows[done:].T)
+                G, h = np.vstack([G, G_new]), np.concatenate([h, h_new])
+        else:
+            G, h = bound.rows(prediction, *rows.T)
+        self._row_cache[bound.name] = (key, len(rows), G, h)
+        return G, h
 
     def _add_violated(self, prediction: Prediction, z: np.ndarray, skip_first: bool) -> int:
         """Add, per sample and column, the worst violated physics step. Returns the count."""
@@ -403,7 +423,7 @@ class Governor:
             rows = self.working.get(bound.name)
             if not rows.size:
                 continue
-            G, h = bound.rows(prediction, *rows.T)
+            G, h = self._rows(prediction, bound)
             slack = h - G @ z
             active += int(np.sum(slack <= ACTIVE_TOL))
             keep[bound.name] = rows[slack <= KEEP_TOL]

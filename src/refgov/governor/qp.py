@@ -45,19 +45,28 @@ class WorkingSet:
     """Rows (sample i, physics step j, violation column col) kept per output bound."""
 
     rows: dict[str, np.ndarray] = field(default_factory=dict)
+    _keys: dict[str, set[tuple[int, int, int]]] = field(default_factory=dict, repr=False)
 
     def get(self, name: str) -> np.ndarray:
         return self.rows.get(name, np.zeros((0, 3), dtype=int))
 
     def add(self, name: str, new: np.ndarray) -> int:
-        """Add rows (k, 3) not already present; return how many were added."""
+        """Append the rows (k, 3) not already present, in order; return how many."""
         if new.size == 0:
             return 0
-        old = self.get(name)
-        both = np.unique(np.vstack([old, new]), axis=0) if old.size else np.unique(new, axis=0)
-        added = len(both) - len(old)
-        self.rows[name] = both
-        return added
+        keys = self._keys.get(name)
+        if keys is None:
+            keys = {tuple(int(v) for v in row) for row in self.get(name)}
+            self._keys[name] = keys
+        fresh = []
+        for row in new:
+            key = (int(row[0]), int(row[1]), int(row[2]))
+            if key not in keys:
+                keys.add(key)
+                fresh.append(key)
+        if fresh:
+            self.rows[name] = np.vstack([self.get(name), np.asarray(fresh, dtype=int)])
+        return len(fresh)
 
     def size(self) -> int:
         return int(sum(len(r) for r in self.rows.values()))
