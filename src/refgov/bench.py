@@ -38,7 +38,11 @@ class Method:
 def _step_times(supervisor: Any) -> dict[str, list[float]]:
     timings = getattr(supervisor, "timings", None)
     if isinstance(timings, dict):
-        return {k: list(v) for k, v in timings.items()}
+        out = {k: list(v) for k, v in timings.items()}
+        calls = getattr(supervisor, "solve_calls_ms", None)
+        if isinstance(calls, list):
+            out["solve_call_ms"] = list(calls)
+        return out
     steps = getattr(supervisor, "step_ms", None)  # the peers keep a plain list
     if isinstance(steps, list):
         return {"step_ms": list(steps)}
@@ -134,12 +138,12 @@ def peer_methods(duration_s: float = 5.0) -> list[Method]:
 
 
 def qp_floor_ms(methods: list[Method], name: str = "refgov/clarabel") -> float | None:
-    """Median time of the QP solves inside refgov's default governor, ms (steps that
-    called the solver only; the closed-form steps call none)."""
+    """Median time of one QP solve (one qpsolvers call) inside refgov's default governor,
+    ms; the closed-form steps call none."""
     for m in methods:
-        called = [t for t in m.parts_ms.get("solve_ms", []) if t > 0]  # steps with a solve
-        if m.name == name and called:
-            return float(np.median(called))
+        calls = m.parts_ms.get("solve_call_ms", [])
+        if m.name == name and calls:
+            return float(np.median(calls))
     return None
 
 

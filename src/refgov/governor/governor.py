@@ -135,6 +135,7 @@ class Governor:
     box_applied_steps: int = field(init=False, default=0)
     closed_form_steps: int = field(init=False, default=0)
     _row_cache: dict[str, Any] = field(init=False, default_factory=dict, repr=False)
+    solve_calls_ms: list[float] = field(init=False, default_factory=list)
     lin_first: Linearization | None = field(init=False, default=None)
     lin_drift: dict[str, float] = field(init=False)
 
@@ -349,6 +350,7 @@ class Governor:
             build_ms += (time.perf_counter() - tb) * 1e3
             result = solve_qp(Pa, qa, G, h, self.settings.solver)
             solve_ms += result.solve_ms
+            self.solve_calls_ms.append(result.solve_ms)
             if not result.found or result.x is None:
                 return None, build_ms, solve_ms, result
             z = result.x[:nz]
@@ -455,6 +457,7 @@ class Governor:
             "increment_bound_active_steps": self.box_active_steps,
             "increment_bound_applied_steps": self.box_applied_steps,
             "closed_form_steps": self.closed_form_steps,
+            "solve_call_ms": percentiles(self.solve_calls_ms),
             "solver_steps": len(self.t_log) - self.closed_form_steps,
             "refinements": {
                 "median": float(np.median(self.refinements)) if self.refinements else None,
