@@ -33,6 +33,7 @@ import os
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import numpy.typing as npt
@@ -654,24 +655,14 @@ def _log_governor(stream: rr.RecordingStream, v: _Validated, gov: _Governor) -> 
         in_run = gov.predicted_t_s <= v.t_s[-1]
         for j, (name, part) in enumerate(zip(v.names, v.parts, strict=True)):
             predicted = np.stack([x, frame.y(gov.predicted_q_rad[:, :, j])], axis=-1)
-            path = f"governor/prediction/{part}"
-            stream.log(
-                path,
-                rr.LineStrips2D.from_fields(
-                    colors=[_joint_color(j)],
-                    radii=rr.Radius.ui_points(_STRIP_RADIUS_UI),
-                    labels=[f"{name} predicted q"],
-                    show_labels=False,
-                ),
-                static=True,
-                strict=True,
-            )
-            rr.send_columns(
-                path,
-                indexes=[_time(gov.t_s)],
-                columns=rr.LineStrips2D.columns(strips=predicted),
-                recording=stream,
-                strict=True,
+            _send_strips(
+                stream,
+                f"governor/prediction/{part}",
+                gov.t_s,
+                predicted,
+                color=_joint_color(j),
+                radius=_STRIP_RADIUS_UI,
+                label=f"{name} predicted q",
             )
             # What the plant actually did over the same horizon (hindsight), for
             # judging the prediction; samples beyond the end of the run are dropped.
@@ -680,24 +671,14 @@ def _log_governor(stream: rr.RecordingStream, v: _Validated, gov: _Governor) -> 
                 np.stack([x[i, in_run[i]], frame.y(actual_q[i, in_run[i]])], axis=-1)
                 for i in range(k)
             ]
-            path = f"governor/prediction/{part}/actual"
-            stream.log(
-                path,
-                rr.LineStrips2D.from_fields(
-                    colors=[(*_joint_color(j), 110)],
-                    radii=rr.Radius.ui_points(1.0),
-                    labels=[f"{name} actual q"],
-                    show_labels=False,
-                ),
-                static=True,
-                strict=True,
-            )
-            rr.send_columns(
-                path,
-                indexes=[_time(gov.t_s)],
-                columns=rr.LineStrips2D.columns(strips=actual),
-                recording=stream,
-                strict=True,
+            _send_strips(
+                stream,
+                f"governor/prediction/{part}/actual",
+                gov.t_s,
+                actual,
+                color=(*_joint_color(j), 110),
+                radius=1.0,
+                label=f"{name} actual q",
             )
 
     e = gov.fallback_t_s.shape[0]
@@ -864,6 +845,37 @@ def _build_blueprint(v: _Validated) -> rrb.Blueprint:
 # --------------------------------------------------------------------------- #
 # Public entry point
 # --------------------------------------------------------------------------- #
+
+
+def _send_strips(
+    stream: rr.RecordingStream,
+    path: str,
+    t_s: np.ndarray,
+    strips: Any,
+    *,
+    color: tuple[int, ...],
+    radius: float,
+    label: str,
+) -> None:
+    """A static style for ``path``, then one 2D line strip per time of ``t_s`` (columns)."""
+    stream.log(
+        path,
+        rr.LineStrips2D.from_fields(
+            colors=[color],
+            radii=rr.Radius.ui_points(radius),
+            labels=[label],
+            show_labels=False,
+        ),
+        static=True,
+        strict=True,
+    )
+    rr.send_columns(
+        path,
+        indexes=[_time(t_s)],
+        columns=rr.LineStrips2D.columns(strips=strips),
+        recording=stream,
+        strict=True,
+    )
 
 
 def write_recording(
