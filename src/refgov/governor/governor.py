@@ -42,6 +42,9 @@ from refgov.governor.solver import FEASIBILITY_TOL, QPResult, check_solver, solv
 from refgov.metrics import percentiles
 from refgov.reference import Reference
 
+SEED_JUMP_ROWS = True
+"""Start every QP with the torque rows at the reference jumps (see _seed_jump_rows)."""
+
 MAX_REFINEMENTS = 8
 """Most re-solves per step while adding violated rows."""
 
@@ -262,6 +265,8 @@ class Governor:
             if plan is not None:
                 self.closed_form_steps += 1
                 return plan, build_ms, solve_ms
+        if SEED_JUMP_ROWS:
+            self._seed_jump_rows(prediction)
         for stage in ("qp", "relaxed", "soft"):
             plan, b_ms, s_ms, result = self._refine(
                 prediction, P, qv, box, soft=stage == "soft", skip_first=stage != "qp"
@@ -286,6 +291,21 @@ class Governor:
             return Plan(shifted, prediction, "shifted", 0, 0), build_ms, solve_ms
         self.events.append((t_s, "hold", "hard and soft QP failed, no plan to shift"))
         return Plan(np.zeros(nz), prediction, "hold", 0, 0), build_ms, solve_ms
+
+    def _seed_jump_rows(self, prediction: Prediction) -> None:
+        """Add the torque rows at the reference jumps (j = 0 of samples 0..Nu-1).
+
+        Right after a jump the PD's torque peaks (the whole new error times M Kp), so in a
+        transient these rows are the ones that bind; having them from the first solve
+        saves refinements.
+        """
+        for bound in self.bounds:
+            if bound.name != "torque":
+                continue
+            cols = np.arange(2 * bound.channels.size)
+            i = np.repeat(np.arange(prediction.control_horizon), cols.size)
+            new = np.stack([i, np.zeros_like(i), np.tile(cols, prediction.control_horizon)], 1)
+            self.working.add(bound.name, new)
 
     def _closed_form(
         self,
