@@ -325,23 +325,33 @@ def run(
     act_ids, gear = arm.actuator_ids, arm.gear
 
     wall0 = time.perf_counter()
+    model = plant.model
+    # the usual layout (every DoF an actuated joint, in order) needs no index arrays
+    contiguous = bool(
+        np.array_equal(qpos_ids, np.arange(n))
+        and np.array_equal(dof_ids, np.arange(n))
+        and np.array_equal(act_ids, np.arange(n))
+        and model.nq == model.nv == model.nu == n
+    )
     with control_callback(plant.pd_callback(pd)):
         for k in range(steps):
             tk = k * h
-            qk = data.qpos[qpos_ids]
-            qdk = data.qvel[dof_ids]
+            if contiguous:
+                q[k] = data.qpos
+                qd[k] = data.qvel
+            else:
+                q[k] = data.qpos[qpos_ids]
+                qd[k] = data.qvel[dof_ids]
             if k % n_sub == 0:
-                qm, qdm = qk.copy(), qdk.copy()
+                qm, qdm = q[k].copy(), qd[k].copy()
                 if noisy:
                     qm += rng.normal(0.0, config.noise_q_rad, n)
                     qdm += rng.normal(0.0, config.noise_qd_rad_s, n)
                 pd.set_reference(*layer.update(tk, qm, qdm))
-            q[k] = qk
-            qd[k] = qdk
-            q_ref[k] = pd.q_ref
+                q_ref[k : k + n_sub] = pd.q_ref  # held until the next update
             plant.step()
             tau_cmd[k] = pd.last_torque
-            tau_applied[k] = data.actuator_force[act_ids]
+            tau_applied[k] = data.actuator_force if contiguous else data.actuator_force[act_ids]
             if data.time < tk:
                 # MuJoCo resets a diverged simulation (bad qacc/ctrl): time goes back to 0.
                 diverged_at = k
