@@ -11,6 +11,11 @@ Every Ts the governor
 4. solves the QP for Nu reference increments (:mod:`refgov.governor.qp`,
    :mod:`refgov.governor.solver`) and applies the first one: r = r_prev + dr_0.
 
+Closed form first: the QP is convex, so if the unconstrained minimiser -P^-1 q satisfies
+the increment box and every physics-step row it is the optimum, and no solver is called
+(``closed_form_steps``). Otherwise the rows it violates, plus the torque rows at the
+reference jumps, seed the working set.
+
 The QP carries only a working set of the output rows. After each solve the plan is
 checked at every physics step of the horizon; the worst violated row of each sample and
 channel is added and the QP solved again (at most ``MAX_REFINEMENTS`` times). The
