@@ -139,12 +139,17 @@ class Linearizer:
         n = self._n
         nx = 2 * n
         arm, model, data = self.arm, self.model, self.data
-        self._set_state(x0)
         q, qd = x0[:n], x0[n:]
         accel = self.kp * (r0 - q) - self.kd * qd
-        data.qacc[arm.dof_ids] = accel
+        if self._contiguous:
+            data.qpos[:] = q
+            data.qvel[:] = qd
+            data.qacc[:] = accel
+        else:
+            self._set_state(x0)
+            data.qacc[arm.dof_ids] = accel
         mujoco.mj_inverse(model, data)
-        tau0 = data.qfrc_inverse[arm.dof_ids].copy()
+        tau0 = data.qfrc_inverse.copy() if self._contiguous else data.qfrc_inverse[arm.dof_ids]
         mujoco.mjd_inverseFD(
             model, data, FD_EPS, False, self._dfdq, self._dfdv, self._dfda, None, None, None, None
         )
@@ -155,21 +160,32 @@ class Linearizer:
             dfdq = self._dfdq.T[np.ix_(dof, dof)]
             dfdv = self._dfdv.T[np.ix_(dof, dof)]
             mass = self._dfda.T[np.ix_(dof, dof)]
-        T_x = np.hstack([dfdq - mass * self.kp[None, :], dfdv - mass * self.kd[None, :]])
-        T_r = mass * self.kp[None, :]
+        T_r = mass * self.kp
+        T_x = np.empty((n, nx))
+        T_x[:, :n] = dfdq - T_r
+        T_x[:, n:] = dfdv - mass * self.kd
 
-        data.ctrl[arm.actuator_ids] = tau0 / arm.gear
+        if self._contiguous:
+            data.ctrl[:] = tau0 / arm.gear
+        else:
+            data.ctrl[arm.actuator_ids] = tau0 / arm.gear
         data.time = 0.0
         mujoco.mjd_transitionFD(model, data, FD_EPS, False, self._A, self._B, None, None)
         if self._contiguous:
-            A_o = self._A[:nx, :nx].copy()
-            B_o = self._B[:nx] / arm.gear[None, :]
+            A_o = self._A.copy()
+            B_o = self._B / arm.gear
         else:
             A_o = self._A[np.ix_(self._xsel, self._xsel)]
             B_o = self._B[np.ix_(self._xsel, arm.actuator_ids)] / arm.gear[None, :]
 
         mujoco.mj_step(model, data)
-        f0 = np.concatenate([data.qpos[arm.qpos_ids], data.qvel[arm.dof_ids]])
+        f0 = np.empty(nx)
+        if self._contiguous:
+            f0[:n] = data.qpos
+            f0[n:] = data.qvel
+        else:
+            f0[:n] = data.qpos[arm.qpos_ids]
+            f0[n:] = data.qvel[arm.dof_ids]
 
         A_h = A_o + B_o @ T_x
         B_h = B_o @ T_r
