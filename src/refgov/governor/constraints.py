@@ -136,6 +136,12 @@ class IncrementBound:
     max_rad: float
 
     def box(self, nz: int) -> tuple[np.ndarray, np.ndarray]:
-        """(G, h) of the box: [I; -I] z <= max."""
-        eye = np.eye(nz)
-        return np.vstack([eye, -eye]), np.full(2 * nz, self.max_rad)
+        """(G, h) of the box: [I; -I] z <= max (built once per size; read-only arrays)."""
+        cache = self.__dict__.setdefault("_cache", {})
+        if nz not in cache:
+            eye = np.eye(nz)
+            G, h = np.vstack([eye, -eye]), np.full(2 * nz, self.max_rad)
+            G.setflags(write=False)
+            h.setflags(write=False)
+            cache[nz] = (G, h)
+        return cache[nz]

@@ -172,6 +172,8 @@ class Governor:
         self.lin_drift = {"A_h": 0.0, "B_h": 0.0, "T_x": 0.0, "T_r": 0.0}
         self._psi = np.asarray(s.psi, dtype=float)
         self._lam = np.asarray(s.lam, dtype=float)
+        self._psi_tiled = np.tile(self._psi, s.horizon)
+        self._lam_tiled = np.tile(self._lam, s.control_horizon)
         self._horizon_t = s.sample_time_s * np.arange(1, s.horizon + 1)
 
     # ------------------------------------------------------------------ the step
@@ -201,7 +203,7 @@ class Governor:
             control_horizon=s.control_horizon,
         )
         q_des = self.reference.positions(t_s + self._horizon_t)
-        P, qv = tracking_cost(prediction, q_des, self._psi, self._lam)
+        P, qv = tracking_cost(prediction, q_des, self._psi_tiled, self._lam_tiled)
         box = self.increment.box(prediction.nz)
         t2 = time.perf_counter()
 

@@ -28,14 +28,20 @@ SLACK_WEIGHT = 1e4
 def tracking_cost(
     prediction: Prediction, q_desired: np.ndarray, psi: np.ndarray, lam: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray]:
-    """(P, q) of J(z); ``q_desired`` is (Np, n), psi and lam are (n,) per-sample weights."""
+    """(P, q) of J(z); ``q_desired`` is (Np, n).
+
+    psi and lam are the (n,) per-sample weights, or already tiled over the horizon
+    ((Np n,) and (Nu n,)), which saves the tiling on every step.
+    """
     f, Sq = prediction.sample_angles()
     Np, n, nz = Sq.shape
     S2 = Sq.reshape(Np * n, nz)
     err = (q_desired - f).reshape(Np * n)
-    SW = S2.T * np.tile(psi, Np)
+    w = psi if psi.size == Np * n else np.tile(psi, Np)  # per sample, or already tiled
+    SW = S2.T * w
     P = SW @ S2
-    P += np.diag(np.tile(lam, prediction.control_horizon))
+    idx = np.arange(nz)
+    P[idx, idx] += lam if lam.size == nz else np.tile(lam, prediction.control_horizon)
     P *= 2.0
     return P, -2.0 * (SW @ err)
 
