@@ -35,14 +35,13 @@ def _powers(M: np.ndarray, count: int) -> np.ndarray:
     k = M.shape[0]
     out = np.empty((count, k, k))
     out[0] = np.eye(k)
-    filled = 1
-    step = M  # M^filled
+    if count > 1:
+        out[1] = M
+    filled = 2
     while filled < count:
         take = min(filled, count - filled)
-        out[filled : filled + take] = step @ out[:take]
+        np.matmul(out[filled - 1] @ M, out[:take], out=out[filled : filled + take])
         filled += take
-        if filled < count:
-            step = out[filled - 1] @ M
     return out
 
 
@@ -160,9 +159,10 @@ def predict(
     Zsp = _powers(Zs, Np + 1)
     WB = Zsp[:, :nx, nx : nx + n]  # (Np+1, nx, n)
     F = Zsp[:, :nx, :] @ np.concatenate([x0, r_prev, [1.0]])
-    lag = _lags(Np, Nu)
-    S = WB[lag]  # (Np+1, Nu, nx, n); W_0 = 0 covers lag <= 0
-    S = S.transpose(0, 2, 1, 3).reshape(Np + 1, nx, Nu * n)
+    # S_i[:, block p] = W_{i-p} B for i > p, and 0 otherwise (W_0 B = 0 covers i = p)
+    S = np.zeros((Np + 1, nx, Nu * n))
+    for p in range(Nu):
+        S[p:, :, p * n : (p + 1) * n] = WB[: Np + 1 - p]
     mask = _mask(Np, Nu)
     # outputs: joint angles then torques
     Cy = np.empty((2 * n, nx))
@@ -215,14 +215,6 @@ def _cached(key: tuple[str, int, int], build: Callable[[], np.ndarray]) -> np.nd
 def _ramp(m: int) -> np.ndarray:
     """j / m for j = 0..m-1: how much of a sample's disturbance has entered by step j."""
     return _cached(("ramp", m, 0), lambda: np.arange(m) / m)
-
-
-def _lags(Np: int, Nu: int) -> np.ndarray:
-    """max(i - p, 0) for samples i = 0..Np and moves p < Nu."""
-    return _cached(
-        ("lags", Np, Nu),
-        lambda: np.maximum(np.arange(Np + 1)[:, None] - np.arange(Nu)[None, :], 0),
-    )
 
 
 def _mask(Np: int, Nu: int) -> np.ndarray:
