@@ -336,7 +336,8 @@ class Governor:
             return None
         G_box, h_box = box
         in_box = bool(np.all(G_box @ z <= h_box + FEASIBILITY_TOL))
-        if self._add_violated(prediction, z, skip_first=False) > 0 or not in_box:
+        violated, _ = self._screen(prediction, z, skip_first=False)
+        if violated or not in_box:
             return None
         active = self._keep_active(prediction, z)  # carry near-active rows onwards
         return Plan(z, prediction, "closed-form", active, 0)
@@ -414,9 +415,19 @@ class Governor:
         return G, h
 
     def _add_violated(self, prediction: Prediction, z: np.ndarray, skip_first: bool) -> int:
-        """Add, per sample and column, the worst violated physics step. Returns the count."""
+        """Add, per sample and column, the worst violated physics step. Returns how many
+        rows were new to the working set (see :meth:`_screen`)."""
+        return self._screen(prediction, z, skip_first)[1]
+
+    def _screen(self, prediction: Prediction, z: np.ndarray, skip_first: bool) -> tuple[int, int]:
+        """Check ``z`` at every physics step; add the worst violated step per sample and
+        column to the working set. Returns (violated (sample, column) pairs, new rows).
+
+        A violated row may already be in the working set (a QP enforces it, a closed-form
+        candidate does not), so "no new rows" does not mean "feasible": use the first count.
+        """
         if not self.bounds:
-            return 0
+            return 0, 0
         Y = prediction.outputs_by_step(z)  # (m, ny, Np)
         n = self.arm.n
         # the current angle y(0, 0) cannot be changed by any reference: leave it out
@@ -424,6 +435,7 @@ class Governor:
         y_max = Y.max(axis=0)  # (ny, Np)
         y_min = Y.min(axis=0)
         added = 0
+        violated = 0
         for bound in self.bounds:
             c0, k = int(bound.channels[0]), bound.channels.size
             over = np.concatenate(
@@ -437,12 +449,13 @@ class Governor:
             c_idx, i_idx = np.nonzero(over > FEASIBILITY_TOL)
             if not i_idx.size:
                 continue
+            violated += int(i_idx.size)
             chan = c0 + np.where(c_idx < k, c_idx, c_idx - k)
             steps = Y[:, chan, i_idx]  # (m, hits)
             j_idx = np.where(c_idx < k, steps.argmax(axis=0), steps.argmin(axis=0))
             new = np.stack([i_idx, j_idx, c_idx], axis=1)
             added += self.working.add(bound.name, new)
-        return added
+        return violated, added
 
     def _keep_active(self, prediction: Prediction, z: np.ndarray) -> int:
         """Count active rows; carry near-active ones to the next step."""
