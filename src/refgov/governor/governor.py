@@ -32,7 +32,7 @@ then to holding the reference. Each is counted and logged with its time.
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
@@ -166,6 +166,7 @@ class Governor:
             if s.constrained
             else []
         )
+        self._base_bounds = list(self.bounds)
         self.increment = IncrementBound(s.max_increment_rad)
         self.v = np.zeros(2 * n)
         self.timings = {"step_ms": [], "linearize_ms": [], "build_ms": [], "solve_ms": []}
@@ -189,6 +190,7 @@ class Governor:
         if self.x_pred is not None and self.settings.disturbance_gain > 0:
             self.v = self.v + self.settings.disturbance_gain * (x - self.x_pred)
 
+        self.bounds = self._bounds_at(q)
         lin = self.linearizer.linearize(x, self.r_prev)
         t1 = time.perf_counter()
         self._track_drift(lin)
@@ -233,6 +235,26 @@ class Governor:
         self.timings["step_ms"].append((t3 - t0) * 1e3)
         zero = np.zeros(n)
         return r, zero, zero.copy()
+
+    def _bounds_at(self, q: np.ndarray) -> list[OutputBound]:
+        """This step's output bounds: the joint bounds give way, inside the back-off margin
+        only, to an arm that already rests in it.
+
+        An arm at rest a few micro-radians into the 1 mrad margin makes every row of the
+        first physics steps infeasible, whatever the reference (each step would then fail
+        the hard QP and take the relaxed fallback). The bound used is
+        min(max(hi - margin, q), hi): never past the real limit.
+        """
+        out = []
+        for bound in self._base_bounds:
+            if bound.name == "joint":
+                lim = self.arm.joint_limits_rad
+                hi = np.minimum(np.maximum(bound.hi, q), lim[:, 1])
+                lo = np.maximum(np.minimum(bound.lo, q), lim[:, 0])
+                if not (np.array_equal(hi, bound.hi) and np.array_equal(lo, bound.lo)):
+                    bound = replace(bound, hi=hi, lo=lo)
+            out.append(bound)
+        return out
 
     def _track_drift(self, lin: Linearization) -> None:
         """Largest relative change of A_h, B_h, T_x, T_r since the first step."""
@@ -468,7 +490,14 @@ class Governor:
             G, h = self._rows(prediction, bound)
             slack = h - G @ z
             active += int(np.sum(slack <= ACTIVE_TOL))
-            keep[bound.name] = rows[slack <= KEEP_TOL]
+            near = np.nonzero(slack <= KEEP_TOL)[0]
+            # carry at most one row per (sample, column): the tightest. An arm resting on a
+            # limit otherwise binds a new physics step of every sample at every step, and
+            # the working set grows without bound (measured: 447 rows, 7 ms steps).
+            order = near[np.argsort(slack[near], kind="stable")]
+            pair = rows[order, 0] * 1000 + rows[order, 2]
+            _, first = np.unique(pair, return_index=True)
+            keep[bound.name] = rows[np.sort(order[first])]
         self.working = self.working.shifted(keep)
         joint = self.working.rows.get("joint")
         if joint is not None and joint.size:
