@@ -130,6 +130,10 @@ class PDLayer:
     _c0: np.ndarray = field(init=False, repr=False)
     _fd: np.ndarray = field(init=False, repr=False)
     _fs: np.ndarray = field(init=False, repr=False)
+    _friction_consts: list[tuple[float, float]] = field(init=False, repr=False)
+    _pd_consts: list[tuple[float, float, float]] = field(init=False, repr=False)
+    _vec: np.ndarray = field(init=False, repr=False)
+    _res: np.ndarray = field(init=False, repr=False)
 
     def __post_init__(self) -> None:
         n = self.arm.n
@@ -149,6 +153,12 @@ class PDLayer:
         # F(qdot) constants of the controller's model (the arm's nominal model)
         self._fd = self.arm.viscous_nms.copy()
         self._fs = self.arm.coulomb_nm.copy()
+        self._friction_consts = list(zip(self._fd.tolist(), self._fs.tolist(), strict=True))
+        self._pd_consts = list(
+            zip(self._c0.tolist(), self.gains.kp.tolist(), self.gains.kd.tolist(), strict=True)
+        )
+        self._vec = np.zeros(self.arm.model.nv)
+        self._res = np.zeros(self.arm.model.nv)
         nv = self.arm.model.nv
         self._contiguous = bool(
             np.array_equal(self.arm.dof_ids, np.arange(nv))
@@ -162,6 +172,9 @@ class PDLayer:
         self.qdd_ref = np.array(qdd, dtype=float)
         # accel = qdd_ref + Kp (q_ref - q) + Kd (qd_ref - qd) = c0 - Kp q - Kd qd
         self._c0 = self.qdd_ref + self.gains.kp * self.q_ref + self.gains.kd * self.qd_ref
+        self._pd_consts = list(
+            zip(self._c0.tolist(), self.gains.kp.tolist(), self.gains.kd.tolist(), strict=True)
+        )
         self._hold_due = True
 
     def torque(self, model: mujoco.MjModel, data: mujoco.MjData) -> np.ndarray:
@@ -170,18 +183,27 @@ class PDLayer:
             return self.last_torque
         gains = self.gains
         if self._contiguous:  # the common case: every DoF is an actuated joint, in order
-            q, qd = data.qpos, data.qvel
-            accel = self._c0 - gains.kp * q - gains.kd * qd
-            tau = np.empty(q.shape[0])
-            mujoco.mj_mulM(model, data, tau, accel)  # M(q) accel, without forming M
-            tau += data.qfrc_bias
-            tau += self._fd * qd
-            tau += np.copysign(self._fs, qd) * (np.abs(qd) > self.coulomb_deadband)
+            # Python floats for the element-wise part: a handful of joints costs less
+            # this way than a dozen numpy calls (this runs at every physics step).
+            q = data.qpos.tolist()
+            qd = data.qvel.tolist()
+            vec = self._vec
+            for i, (c, kp, kd) in enumerate(self._pd_consts):
+                vec[i] = c - kp * q[i] - kd * qd[i]
+            res = self._res
+            mujoco.mj_mulM(model, data, res, vec)  # M(q) accel, without forming M
+            bias = data.qfrc_bias.tolist()
+            band = self.coulomb_deadband
+            out = []
+            for i, (fd, fs) in enumerate(self._friction_consts):
+                v = qd[i]
+                coulomb = (fs if v > 0 else -fs) if abs(v) > band else 0.0
+                out.append(float(res[i]) + bias[i] + fd * v + coulomb)
+            tau = np.array(out)
         else:
             mujoco.mj_fullM(model, data, self._mass)
             dof = self.arm.dof_ids
             q, qd = data.qpos[self.arm.qpos_ids], data.qvel[dof]
-            accel = self._c0 - gains.kp * q - gains.kd * qd
             tau = computed_torque(
                 self._mass[np.ix_(dof, dof)],
                 data.qfrc_bias[dof],

@@ -101,12 +101,21 @@ class Plant:
         act = self.arm.actuator_ids
         gear = self.arm.gear
         cmodel, cdata = self._ctrl_model, self._ctrl_data
+        direct = bool(np.array_equal(act, np.arange(self.model.nu)) and np.all(gear == 1.0))
+        torque = pd.torque
         if cmodel is None or cdata is None:
+            if direct:  # one motor per joint, in order, unit gear: ctrl is the torque
+
+                def direct_callback(model: mujoco.MjModel, d: mujoco.MjData) -> None:
+                    if d is data:
+                        d.ctrl[:] = torque(model, d)
+
+                return direct_callback
 
             def callback(model: mujoco.MjModel, d: mujoco.MjData) -> None:
                 if d is not data:
                     return
-                d.ctrl[act] = pd.torque(model, d) / gear
+                d.ctrl[act] = torque(model, d) / gear
 
             return callback
 
