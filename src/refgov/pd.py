@@ -19,6 +19,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 from enum import StrEnum
+from typing import Any
 
 import mujoco
 import numpy as np
@@ -133,6 +134,7 @@ class PDLayer:
     _friction_consts: list[tuple[float, float]] = field(init=False, repr=False)
     _pd_consts: list[tuple[float, float, float]] = field(init=False, repr=False)
     _vec: np.ndarray = field(init=False, repr=False)
+    _views: tuple[Any, ...] | None = field(init=False, default=None, repr=False)
     _res: np.ndarray = field(init=False, repr=False)
 
     def __post_init__(self) -> None:
@@ -185,14 +187,17 @@ class PDLayer:
         if self._contiguous:  # the common case: every DoF is an actuated joint, in order
             # Python floats for the element-wise part: a handful of joints costs less
             # this way than a dozen numpy calls (this runs at every physics step).
-            q = data.qpos.tolist()
-            qd = data.qvel.tolist()
+            views = self._views
+            if views is None or views[0] is not data:
+                views = self._views = (data, data.qpos, data.qvel, data.qfrc_bias)
+            q = views[1].tolist()
+            qd = views[2].tolist()
             vec = self._vec
             for i, (c, kp, kd) in enumerate(self._pd_consts):
                 vec[i] = c - kp * q[i] - kd * qd[i]
             res = self._res
             mujoco.mj_mulM(model, data, res, vec)  # M(q) accel, without forming M
-            bias = data.qfrc_bias.tolist()
+            bias = views[3].tolist()
             band = self.coulomb_deadband
             out = []
             for i, (fd, fs) in enumerate(self._friction_consts):

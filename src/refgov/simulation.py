@@ -333,12 +333,14 @@ def run(
         and np.array_equal(act_ids, np.arange(n))
         and model.nq == model.nv == model.nu == n
     )
+    # MjData fields are live views: take them once (the rows below copy their values)
+    qpos_v, qvel_v, force_v = data.qpos, data.qvel, data.actuator_force
     with control_callback(plant.pd_callback(pd)):
         for k in range(steps):
             tk = k * h
             if contiguous:
-                q[k] = data.qpos
-                qd[k] = data.qvel
+                q[k] = qpos_v
+                qd[k] = qvel_v
             else:
                 q[k] = data.qpos[qpos_ids]
                 qd[k] = data.qvel[dof_ids]
@@ -351,7 +353,7 @@ def run(
                 q_ref[k : k + n_sub] = pd.q_ref  # held until the next update
             plant.step()
             tau_cmd[k] = pd.last_torque
-            tau_applied[k] = data.actuator_force if contiguous else data.actuator_force[act_ids]
+            tau_applied[k] = force_v if contiguous else force_v[act_ids]
             if data.time < tk:
                 # MuJoCo resets a diverged simulation (bad qacc/ctrl): time goes back to 0.
                 diverged_at = k
