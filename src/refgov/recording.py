@@ -388,15 +388,39 @@ def _time(t_s: FloatArray) -> rr.TimeColumn:
     return rr.TimeColumn(TIMELINE, duration=t_s)
 
 
+def _columns(stream: rr.RecordingStream, path: str, t_s: FloatArray, columns: Any) -> None:
+    """Send ``columns`` (one row per time of ``t_s``) to ``path`` on the time line."""
+    rr.send_columns(path, indexes=[_time(t_s)], columns=columns, recording=stream, strict=True)
+
+
 def _scalars(stream: rr.RecordingStream, path: str, t_s: FloatArray, values: FloatArray) -> None:
     """Send one scalar series ``values`` (same length as ``t_s``) as columns."""
-    rr.send_columns(
+    _columns(stream, path, t_s, rr.Scalars.columns(scalars=values))
+
+
+def _send_strips(
+    stream: rr.RecordingStream,
+    path: str,
+    t_s: np.ndarray,
+    strips: Any,
+    *,
+    color: tuple[int, ...],
+    radius: float,
+    label: str,
+) -> None:
+    """A static style for ``path``, then one 2D line strip per time of ``t_s`` (columns)."""
+    stream.log(
         path,
-        indexes=[_time(t_s)],
-        columns=rr.Scalars.columns(scalars=values),
-        recording=stream,
+        rr.LineStrips2D.from_fields(
+            colors=[color],
+            radii=rr.Radius.ui_points(radius),
+            labels=[label],
+            show_labels=False,
+        ),
+        static=True,
         strict=True,
     )
+    _columns(stream, path, t_s, rr.LineStrips2D.columns(strips=strips))
 
 
 def _line_style(
@@ -464,13 +488,7 @@ def _log_arm(stream: rr.RecordingStream, v: _Validated) -> None:
         static=True,
         strict=True,
     )
-    rr.send_columns(
-        "arm",
-        indexes=[_time(v.t_s)],
-        columns=rr.LineStrips3D.columns(strips=v.arm_points_m),
-        recording=stream,
-        strict=True,
-    )
+    _columns(stream, "arm", v.t_s, rr.LineStrips3D.columns(strips=v.arm_points_m))
     colors = [(255, 160, 40)] * n_points
     colors[0] = (90, 90, 90)
     colors[-1] = (44, 160, 44)
@@ -481,14 +499,13 @@ def _log_arm(stream: rr.RecordingStream, v: _Validated) -> None:
         static=True,
         strict=True,
     )
-    rr.send_columns(
+    _columns(
+        stream,
         "arm/joints",
-        indexes=[_time(v.t_s)],
-        columns=rr.Points3D.columns(positions=v.arm_points_m.reshape(-1, 3)).partition(
+        v.t_s,
+        rr.Points3D.columns(positions=v.arm_points_m.reshape(-1, 3)).partition(
             np.full(n_steps, n_points)
         ),
-        recording=stream,
-        strict=True,
     )
 
 
@@ -687,10 +704,11 @@ def _log_governor(stream: rr.RecordingStream, v: _Validated, gov: _Governor) -> 
         color_of = {
             kind: _FALLBACK_PALETTE[i % len(_FALLBACK_PALETTE)] for i, kind in enumerate(kinds)
         }
-        rr.send_columns(
+        _columns(
+            stream,
             "governor/fallbacks",
-            indexes=[_time(gov.fallback_t_s)],
-            columns=rr.TextLog.columns(
+            gov.fallback_t_s,
+            rr.TextLog.columns(
                 text=[
                     f"governor fallback '{kind}' at t = {t:.4f} s"
                     for t, kind in zip(gov.fallback_t_s, gov.fallback_kind, strict=True)
@@ -698,8 +716,6 @@ def _log_governor(stream: rr.RecordingStream, v: _Validated, gov: _Governor) -> 
                 level=[rr.TextLogLevel.WARN] * e,
                 color=[color_of[kind] for kind in gov.fallback_kind],
             ),
-            recording=stream,
-            strict=True,
         )
         # Scatter markers in the active-constraints plot, at the active-constraint
         # count of the latest update (0 before the first one).
@@ -845,37 +861,6 @@ def _build_blueprint(v: _Validated) -> rrb.Blueprint:
 # --------------------------------------------------------------------------- #
 # Public entry point
 # --------------------------------------------------------------------------- #
-
-
-def _send_strips(
-    stream: rr.RecordingStream,
-    path: str,
-    t_s: np.ndarray,
-    strips: Any,
-    *,
-    color: tuple[int, ...],
-    radius: float,
-    label: str,
-) -> None:
-    """A static style for ``path``, then one 2D line strip per time of ``t_s`` (columns)."""
-    stream.log(
-        path,
-        rr.LineStrips2D.from_fields(
-            colors=[color],
-            radii=rr.Radius.ui_points(radius),
-            labels=[label],
-            show_labels=False,
-        ),
-        static=True,
-        strict=True,
-    )
-    rr.send_columns(
-        path,
-        indexes=[_time(t_s)],
-        columns=rr.LineStrips2D.columns(strips=strips),
-        recording=stream,
-        strict=True,
-    )
 
 
 def write_recording(
