@@ -35,9 +35,9 @@ import numpy as np
 
 from refgov.arm import Arm
 from refgov.governor import increment_bound
-from refgov.governor.constraints import joint_limits, torque_limits
+from refgov.governor.constraints import IncrementBound, joint_limits, torque_limits
 from refgov.governor.linearization import Linearizer
-from refgov.governor.prediction import predict
+from refgov.governor.prediction import move_matrix, predict
 from refgov.governor.solver import check_solver, solve_qp
 from refgov.metrics import percentiles
 from refgov.reference import Reference
@@ -64,8 +64,11 @@ class ConventionalGovernor:
         self._mass = np.zeros((self._model.nv, self._model.nv))
         n, Np, Nu = self.arm.n, int(self.config.horizon), int(self.config.control_horizon)
         # q_{i+1} = r_i = r_prev + E_i z for i = 0..Np-1
-        mask = (np.arange(Nu)[None, :] <= np.arange(Np)[:, None]).astype(float)
-        self._E = np.kron(mask, np.eye(n))  # (Np n, Nu n)
+        self._E = move_matrix(Np, Nu, n)  # (Np n, Nu n)
+        self._box = IncrementBound(increment_bound(self.config)).box(n * Nu)
+        # the same torque budget as the integrated governor: limit (1 - margin) - fs
+        budget = torque_limits(n, self.arm.torque_limits_nm, self.arm.coulomb_nm).hi
+        self._jump_bound = np.tile(budget / self.arm.torque_limits_nm, Nu)
         psi = np.tile(np.asarray(self.config.psi), Np)
         lam = np.tile(np.asarray(self.config.lam), Nu)
         self._P = 2.0 * (self._E.T * psi) @ self._E + 2.0 * np.diag(lam)
@@ -84,9 +87,8 @@ class ConventionalGovernor:
         q_des = self.reference.positions(t_s + self._t).reshape(-1)
         err = q_des - np.tile(r_prev, len(self._t))
         qv = -2.0 * self._E.T @ (self._psi * err)
-        nz = n * Nu
-        rows: list[np.ndarray] = [np.eye(nz), -np.eye(nz)]
-        bounds: list[np.ndarray] = [np.full(2 * nz, increment_bound(cfg))]
+        rows: list[np.ndarray] = [self._box[0]]
+        bounds: list[np.ndarray] = [self._box[1]]
         # joint limits on r_i (= the predicted angles)
         lo = np.tile(arm.joint_limits_rad[:, 0], len(self._t)) - np.tile(r_prev, len(self._t))
         hi = np.tile(arm.joint_limits_rad[:, 1], len(self._t)) - np.tile(r_prev, len(self._t))
@@ -97,10 +99,9 @@ class ConventionalGovernor:
         mujoco.mj_fwdPosition(self._model, self._data)
         mujoco.mj_fullM(self._model, self._data, self._mass)
         stiff = self._mass[np.ix_(arm.dof_ids, arm.dof_ids)] * np.asarray(cfg.kp)[None, :]
-        budget = arm.torque_limits_nm * (1 - 1e-3) - arm.coulomb_nm
         jump = np.kron(np.eye(Nu), stiff) / np.tile(arm.torque_limits_nm, Nu)[:, None]
         rows += [jump, -jump]
-        bounds += [np.tile(budget / arm.torque_limits_nm, Nu)] * 2
+        bounds += [self._jump_bound] * 2
         G = np.vstack(rows)
         h = np.concatenate(bounds)
         result = solve_qp(self._P, qv, G, h, cfg.solver)
@@ -186,7 +187,6 @@ class ScalarGovernor:
                 g0 = sign * base - limit  # <= 0 required
                 g1 = sign * slope
                 if bound.name == "joint":
-                    g0 = g0[:, :, :].copy()
                     g0[0, 0] = -np.inf  # the current angle is not the reference's to change
                 grow = g1 > 1e-12
                 with np.errstate(divide="ignore", invalid="ignore"):

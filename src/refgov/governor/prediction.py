@@ -195,16 +195,16 @@ def predict(
         CPhi=CPhi,
         Dj=Dj,
         dj=dj,
-        E=_move_matrix(Np, Nu, n),
+        E=move_matrix(Np, Nu, n),
         CD=np.concatenate([CPhi, Dj], axis=2).reshape(m * 2 * n, nx + n),
         dj_col=dj.reshape(m * 2 * n, 1),
     )
 
 
-_CACHE: dict[tuple[str, int, int], np.ndarray] = {}
+_CACHE: dict[tuple[object, ...], np.ndarray] = {}
 
 
-def _cached(key: tuple[str, int, int], build: Callable[[], np.ndarray]) -> np.ndarray:
+def _cached(key: tuple[object, ...], build: Callable[[], np.ndarray]) -> np.ndarray:
     if key not in _CACHE:
         value = build()
         value.setflags(write=False)
@@ -227,15 +227,6 @@ def _select(n: int) -> np.ndarray:
     return _cached(("select", n, 0), lambda: np.hstack([np.eye(n), np.zeros((n, n))]))
 
 
-_MOVE_CACHE: dict[tuple[int, int, int], np.ndarray] = {}
-
-
-def _move_matrix(Np: int, Nu: int, n: int) -> np.ndarray:
+def move_matrix(Np: int, Nu: int, n: int) -> np.ndarray:
     """E with r_i - r_prev = (E z)[i n:(i+1) n], shape (Np n, Nu n) (cached, read-only)."""
-    key = (Np, Nu, n)
-    if key not in _MOVE_CACHE:
-        mask = (np.arange(Nu)[None, :] <= np.arange(Np)[:, None]).astype(float)
-        E = np.kron(mask, np.eye(n))
-        E.setflags(write=False)
-        _MOVE_CACHE[key] = E
-    return _MOVE_CACHE[key]
+    return _cached(("move", Np, Nu, n), lambda: np.kron(_mask(Np, Nu).astype(float), np.eye(n)))
