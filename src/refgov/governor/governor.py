@@ -42,7 +42,7 @@ from refgov.errors import ConfigError
 from refgov.governor.constraints import IncrementBound, OutputBound, joint_limits, torque_limits
 from refgov.governor.linearization import Linearization, Linearizer
 from refgov.governor.prediction import Prediction, predict
-from refgov.governor.qp import WorkingSet, assemble, tracking_cost
+from refgov.governor.qp import WorkingSet, assemble, check_weights, tracking_cost
 from refgov.governor.solver import FEASIBILITY_TOL, QPResult, check_solver, solve_qp
 from refgov.metrics import percentiles
 from refgov.reference import Reference
@@ -93,11 +93,7 @@ class GovernorSettings:
             raise ConfigError(
                 f"disturbance gain {self.disturbance_gain!r}: expected a number in [0, 1]"
             )
-        if any(p < 0 for p in self.psi) or any(w <= 0 for w in self.lam):
-            raise ConfigError(
-                f"weights psi={list(self.psi)} lambda={list(self.lam)}: expected psi >= 0, "
-                "lambda > 0"
-            )
+        check_weights(self.psi, self.lam)
 
 
 @dataclass

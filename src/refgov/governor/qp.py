@@ -15,14 +15,24 @@ always feasible and violates only the rows that cannot be met, by as little as i
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
 
+from refgov.errors import ConfigError
 from refgov.governor.prediction import Prediction
 
 SLACK_WEIGHT = 1e4
 """rho: price of the soft QP's slack (rows are dimensionless)."""
+
+
+def check_weights(psi: Sequence[float], lam: Sequence[float]) -> None:
+    """psi >= 0 and lambda > 0, else ConfigError naming both."""
+    if any(p < 0 for p in psi) or any(w <= 0 for w in lam):
+        raise ConfigError(
+            f"weights psi={list(psi)} lambda={list(lam)}: expected psi >= 0, lambda > 0"
+        )
 
 
 def tracking_cost(

@@ -40,6 +40,7 @@ import numpy as np
 from refgov.arm import Arm
 from refgov.errors import ConfigError, ModelError
 from refgov.governor import increment_bound
+from refgov.governor.qp import check_weights
 
 TORQUE_MARGIN = 1e-3
 """Fraction of each torque limit held back (same as refgov's governor)."""
@@ -191,28 +192,15 @@ class PeerSettings:
 
     @classmethod
     def from_config(cls, config: Any, arm: Arm) -> PeerSettings:
-        n = arm.n
-        for name in ("psi", "lam", "kp", "kd"):
-            if len(getattr(config, name)) != n:
-                raise ConfigError(
-                    f"{name}={list(getattr(config, name))}: expected {n} values for joints "
-                    f"{list(arm.joint_names)}"
-                )
-        if any(w <= 0 for w in config.lam) or any(p < 0 for p in config.psi):
-            raise ConfigError(
-                f"weights psi={list(config.psi)} lambda={list(config.lam)}: expected "
-                "psi >= 0, lambda > 0"
-            )
-        substeps = config.sample_time_s / arm.timestep_s
-        if abs(substeps - round(substeps)) > 1e-9 or round(substeps) < 1:
-            raise ConfigError(
-                f"sample time {config.sample_time_s} s is not a whole number of physics "
-                f"steps of {arm.timestep_s} s"
-            )
+        from refgov.simulation import validate
+
+        # the same checks as refgov's own runs: joint counts, Ts a whole number of steps
+        _, substeps, _ = validate(config, arm)
+        check_weights(config.psi, config.lam)
         extra = dict(config.extra or {})
         return cls(
             sample_time_s=float(config.sample_time_s),
-            substeps=round(substeps),
+            substeps=substeps,
             horizon=int(config.horizon),
             control_horizon=int(config.control_horizon),
             psi=np.asarray(config.psi, dtype=float),
