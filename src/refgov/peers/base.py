@@ -58,6 +58,9 @@ class PeerGovernor:
     events: list[tuple[float, str, str]] = field(init=False, default_factory=list)
     build_s: float = field(init=False, default=0.0)
     x_pred: np.ndarray | None = field(init=False, default=None)
+    max_plan_violation: dict[str, float] = field(
+        init=False, default_factory=lambda: {"torque_nm": 0.0, "joint_rad": 0.0}
+    )
     prediction_error: list[np.ndarray] = field(init=False, default_factory=list)
 
     def __post_init__(self) -> None:
@@ -123,6 +126,12 @@ class PeerGovernor:
         zero = np.zeros_like(r)
         return r, zero, zero.copy()
 
+    def _note_plan_violation(self, torque_nm: float, joint_rad: float) -> None:
+        """Keep the largest violation of any returned plan, re-checked on every row."""
+        v = self.max_plan_violation
+        v["torque_nm"] = max(v["torque_nm"], torque_nm)
+        v["joint_rad"] = max(v["joint_rad"], joint_rad)
+
     def summary(self) -> dict[str, Any]:
         """The ``governor`` entry of ``metrics.json``."""
         s = self.settings
@@ -146,6 +155,9 @@ class PeerGovernor:
             "max_increment_rad": s.max_increment_rad,
             "increment_bound_active_steps": self.box_active_steps,
             "implicit_damping": s.implicit_damping,
+            "max_plan_violation": dict(self.max_plan_violation),
+            "joint_rows": "every physics step" if s.joint_rows == "physics" else "every sample",
+            "torque_rows": "every physics step",
             "model_p": [float(v) for v in self.par.p],
             # measured minus predicted state one sample later (plant vs model)
             "one_step_error_max": {

@@ -86,9 +86,6 @@ class CasadiNMPC(PeerGovernor):
     sample_options: dict[str, Any] = field(default_factory=dict)
     warm_multipliers: bool = True
     shooting: str = "multiple"
-    max_plan_violation: dict[str, float] = field(
-        init=False, default_factory=lambda: {"torque_nm": 0.0, "joint_rad": 0.0}
-    )
 
     def _build(self) -> None:
         ca = import_casadi()
@@ -236,18 +233,13 @@ class CasadiNMPC(PeerGovernor):
             q = q[:, s.substeps - 1 :: s.substeps]  # the rows of the problem: at the samples
         lim = par.joint_limits
         q_excess = np.maximum(np.maximum(q - lim[:, 1:2], 0.0), np.maximum(lim[:, 0:1] - q, 0.0))
-        v = self.max_plan_violation
-        v["torque_nm"] = max(v["torque_nm"], float(tau_excess.max(initial=0.0)))
-        v["joint_rad"] = max(v["joint_rad"], float(q_excess.max(initial=0.0)))
+        self._note_plan_violation(
+            float(tau_excess.max(initial=0.0)), float(q_excess.max(initial=0.0))
+        )
         scaled = tau_excess / par.torque_limit[:, None]
         return max(float(scaled.max(initial=0.0)), float(q_excess.max(initial=0.0)))
 
     def summary(self) -> dict[str, Any]:
         out = super().summary()
-        out["max_plan_violation"] = dict(self.max_plan_violation)
         out["shooting"] = self.shooting
-        out["joint_rows"] = (
-            "every physics step" if self.settings.joint_rows == "physics" else "every sample"
-        )
-        out["torque_rows"] = "every physics step"
         return out

@@ -49,9 +49,6 @@ class SlsqpNMPC(PeerGovernor):
     """Nonlinear MPC reference governor solved by ``scipy.optimize.minimize(SLSQP)``."""
 
     ftol: float = FTOL
-    max_plan_violation: dict[str, float] = field(
-        init=False, default_factory=lambda: {"torque_nm": 0.0, "joint_rad": 0.0}
-    )
     evaluations: list[int] = field(init=False, default_factory=list)
 
     def _build(self) -> None:
@@ -178,20 +175,16 @@ class SlsqpNMPC(PeerGovernor):
             return Solution(
                 None, f"infeasible plan ({excess.max():.2e}); {status}", iters, solve_ms
             )
-        v = self.max_plan_violation
         lim = np.tile(self.par.torque_limit, self._n_tau // 2)
-        v["torque_nm"] = max(v["torque_nm"], float((excess[: self._n_tau] * lim).max()))
-        v["joint_rad"] = max(v["joint_rad"], float(excess[self._n_tau :].max(initial=0.0)))
+        self._note_plan_violation(
+            float((excess[: self._n_tau] * lim).max()),
+            float(excess[self._n_tau :].max(initial=0.0)),
+        )
         return Solution(zv.reshape(s.control_horizon, 2), status, iters, solve_ms)
 
     def summary(self) -> dict[str, Any]:
         out = super().summary()
-        out["max_plan_violation"] = dict(self.max_plan_violation)
         out["shooting"] = "single (decision = the Nu increments only)"
-        out["joint_rows"] = (
-            "every physics step" if self.settings.joint_rows == "physics" else "every sample"
-        )
-        out["torque_rows"] = "every physics step"
         out["evaluations"] = {
             "median": float(np.median(self.evaluations)) if self.evaluations else None,
             "max": int(max(self.evaluations)) if self.evaluations else None,
