@@ -134,22 +134,13 @@ def test_bad_input_exits_2_with_one_line_and_no_directory(case, tmp_path, capsys
     assert list(tmp_path.iterdir()) == []
 
 
-def test_out_is_an_existing_file(tmp_path, capsys):
+@pytest.mark.parametrize(
+    "below", [None, "sub"], ids=["out-is-a-file", "out-under-a-file-is-unwritable"]
+)
+def test_out_on_a_regular_file(tmp_path, capsys, below):
     afile = tmp_path / "afile"
     afile.write_text("keep me\n")
-    code, out, err = call(["run", "pd-saturated", "--duration", "0.1", "--out", afile], capsys)
-    assert code == 2
-    assert out == ""
-    assert len(err.splitlines()) == 1
-    assert str(afile) in err
-    assert [p.name for p in tmp_path.iterdir()] == ["afile"]
-    assert afile.read_text() == "keep me\n"
-
-
-def test_out_under_a_regular_file_is_unwritable(tmp_path, capsys):
-    afile = tmp_path / "afile"
-    afile.write_text("keep me\n")
-    target = afile / "sub"
+    target = afile if below is None else afile / below
     code, out, err = call(["run", "pd-saturated", "--duration", "0.1", "--out", target], capsys)
     assert code == 2
     assert out == ""
