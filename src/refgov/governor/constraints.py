@@ -42,35 +42,25 @@ class OutputBound:
                 f"{self.name} bounds lo={self.lo.tolist()} hi={self.hi.tolist()}: expected lo < hi"
             )
 
-    def violation(self, outputs: np.ndarray) -> np.ndarray:
-        """Scaled violation of every (i, j, channel, side): (Np, m, 2 k); <= 0 is satisfied.
+    def excess(self, y_max: np.ndarray, y_min: np.ndarray) -> np.ndarray:
+        """Scaled excess over the bounds per sample, (2k, Np); <= 0 is satisfied.
 
-        ``outputs`` is :meth:`Prediction.outputs`, (Np, m, ny). Sides: upper bounds
-        first (y - hi), then lower bounds (lo - y).
+        ``y_max``, ``y_min``: (ny, Np) extremes of every output over each sample's physics
+        steps. Columns: the upper bounds (y - hi) first, then the lower bounds (lo - y);
+        :meth:`rows` takes the same column index.
         """
-        y = outputs[:, :, self.channels]
-        return np.concatenate([(y - self.hi) / self.scale, (self.lo - y) / self.scale], axis=2)
-
-    def worst(self, outputs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Per sample and column, the worst physics step and its scaled violation.
-
-        Same columns as :meth:`violation`; returns (value (Np, 2k), j (Np, 2k)). Cheaper
-        than reducing :meth:`violation` (no full-size temporaries).
-        """
-        c0 = int(self.channels[0])
-        y = outputs[:, :, c0 : c0 + self.channels.size]  # (Np, m, k), channels are contiguous
-        value = np.concatenate(
-            [(y.max(axis=1) - self.hi) / self.scale, (self.lo - y.min(axis=1)) / self.scale], 1
+        c0, k = int(self.channels[0]), self.channels.size  # channels are contiguous
+        return np.concatenate(
+            [
+                (y_max[c0 : c0 + k] - self.hi[:, None]) / self.scale[:, None],
+                (self.lo[:, None] - y_min[c0 : c0 + k]) / self.scale[:, None],
+            ]
         )
-        j = np.zeros(value.shape, dtype=int)
-        if np.any(value > 0):  # locate the worst steps only where something is violated
-            j = np.concatenate([y.argmax(axis=1), y.argmin(axis=1)], axis=1)
-        return value, j
 
     def rows(
         self, prediction: Prediction, i: np.ndarray, j: np.ndarray, col: np.ndarray
     ) -> tuple[np.ndarray, np.ndarray]:
-        """(G, h) for the selected (i, j, col) with col indexing :meth:`violation`'s last axis."""
+        """(G, h) for the selected (i, j, col), col as in :meth:`excess`."""
         k = self.channels.size
         upper = col < k
         chan_pos = np.where(upper, col, col - k)

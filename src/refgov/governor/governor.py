@@ -140,7 +140,7 @@ class Governor:
     closed_form_steps: int = field(init=False, default=0)
     _row_cache: dict[str, Any] = field(init=False, default_factory=dict, repr=False)
     solve_calls_ms: list[float] = field(init=False, default_factory=list)
-    lin_first: Linearization | None = field(init=False, default=None)
+    _drift_ref: np.ndarray | None = field(init=False, default=None, repr=False)
     lin_drift: dict[str, float] = field(init=False)
 
     def __post_init__(self) -> None:
@@ -255,8 +255,7 @@ class Governor:
     def _track_drift(self, lin: Linearization) -> None:
         """Largest relative change of A_h, B_h, T_x, T_r since the first step."""
         flat = np.concatenate([lin.A_h.ravel(), lin.B_h.ravel(), lin.T_x.ravel(), lin.T_r.ravel()])
-        if self.lin_first is None:
-            self.lin_first = lin
+        if self._drift_ref is None:
             self._drift_ref = flat
             sizes = [lin.A_h.size, lin.B_h.size, lin.T_x.size, lin.T_r.size]
             self._drift_idx = np.concatenate([[0], np.cumsum(sizes)[:-1]])
@@ -456,12 +455,7 @@ class Governor:
         violated = 0
         for bound in self.bounds:
             c0, k = int(bound.channels[0]), bound.channels.size
-            over = np.concatenate(
-                [
-                    (y_max[c0 : c0 + k] - bound.hi[:, None]) / bound.scale[:, None],
-                    (bound.lo[:, None] - y_min[c0 : c0 + k]) / bound.scale[:, None],
-                ]
-            )  # (2k, Np), columns as in OutputBound.violation
+            over = bound.excess(y_max, y_min)  # (2k, Np)
             if skip_first and bound.name == "joint":
                 over[:, 0] = -np.inf
             c_idx, i_idx = np.nonzero(over > FEASIBILITY_TOL)

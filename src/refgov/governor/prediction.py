@@ -97,13 +97,7 @@ class Prediction:
 
     def outputs(self, z: np.ndarray) -> np.ndarray:
         """y(i, j) at every physics step of the horizon, shape (Np, m, ny)."""
-        X = self.states(z)[:-1]  # (Np, nx)
-        r = self.references(z)  # (Np, n)
-        m, ny, nx = self.CPhi.shape
-        # (m ny, nx) @ (nx, Np) is much faster here than the transposed product
-        flat = self.CPhi.reshape(m * ny, nx) @ X.T + self.Dj.reshape(m * ny, self.n) @ r.T
-        flat += self.dj.reshape(m * ny, 1)
-        return flat.T.reshape(self.horizon, m, ny)
+        return self.outputs_by_step(z).transpose(2, 0, 1)
 
     def outputs_by_step(self, z: np.ndarray) -> np.ndarray:
         """y(i, j) for every physics step, laid out (m, ny, Np): cheap to reduce over j."""
