@@ -167,10 +167,8 @@ class Governor:
         self.v = np.zeros(2 * n)
         self.timings = {"step_ms": [], "linearize_ms": [], "build_ms": [], "solve_ms": []}
         self.lin_drift = {"A_h": 0.0, "B_h": 0.0, "T_x": 0.0, "T_r": 0.0}
-        self._psi = np.asarray(s.psi, dtype=float)
-        self._lam = np.asarray(s.lam, dtype=float)
-        self._psi_tiled = np.tile(self._psi, s.horizon)
-        self._lam_tiled = np.tile(self._lam, s.control_horizon)
+        self._psi_tiled = np.tile(np.asarray(s.psi, dtype=float), s.horizon)
+        self._lam_tiled = np.tile(np.asarray(s.lam, dtype=float), s.control_horizon)
         self._horizon_t = s.sample_time_s * np.arange(1, s.horizon + 1)
 
     # ------------------------------------------------------------------ the step

@@ -40,18 +40,17 @@ def tracking_cost(
 ) -> tuple[np.ndarray, np.ndarray]:
     """(P, q) of J(z); ``q_desired`` is (Np, n).
 
-    psi and lam are the (n,) per-sample weights, or already tiled over the horizon
-    ((Np n,) and (Nu n,)), which saves the tiling on every step.
+    ``psi`` and ``lam`` are the per-sample weights tiled over the horizon: (Np n,) and
+    (Nu n,) (the governor tiles them once).
     """
     f, Sq = prediction.sample_angles()
     Np, n, nz = Sq.shape
     S2 = Sq.reshape(Np * n, nz)
     err = (q_desired - f).reshape(Np * n)
-    w = psi if psi.size == Np * n else np.tile(psi, Np)  # per sample, or already tiled
-    SW = S2.T * w
+    SW = S2.T * psi
     P = SW @ S2
     idx = np.arange(nz)
-    P[idx, idx] += lam if lam.size == nz else np.tile(lam, prediction.control_horizon)
+    P[idx, idx] += lam
     P *= 2.0
     return P, -2.0 * (SW @ err)
 
