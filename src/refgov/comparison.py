@@ -36,7 +36,8 @@ from typing import Any
 import numpy as np
 
 from refgov.arm import Arm, load_arm
-from refgov.rundir import METRICS_FILE, TRAJECTORY_FILE, commit, staged, write_files
+from refgov.errors import OutputError
+from refgov.rundir import METRICS_FILE, TRAJECTORY_FILE, save
 from refgov.simulation import RunConfig, SupervisorFactory, run
 
 
@@ -138,10 +139,7 @@ def run_all(
             config = replace(RunConfig(method.scenario, duration_s=duration_s), **case.settings)
             factory = method.factory() if method.factory is not None else None
             result = run(config, arm, supervisor=factory, label=method.name)
-            target = run_dir(out, case.name, method.name)
-            with staged(target) as staging:
-                write_files(result, staging, recording=recording)
-                commit(staging, target)
+            save(result, run_dir(out, case.name, method.name), recording=recording)
             done.append((case, method))
             if progress is not None:
                 progress(
@@ -314,9 +312,11 @@ def compare(
     """Run the whole study into ``out`` and return the report's path."""
     out = Path(out)
     if out.exists() and not out.is_dir():
-        from refgov.errors import OutputError
-
         raise OutputError(f"--out {str(out)!r} exists and is not a directory")
+    try:  # fail before any simulation if the folder cannot be made
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise OutputError(f"--out {str(out)!r} is not writable: {exc.strerror or exc}") from exc
     if (out / "runs").exists():
         shutil.rmtree(out / "runs")
     run_all(
