@@ -1,23 +1,31 @@
 """Predict the closed loop over the horizon as an affine function of the increments.
 
-Notation (n joints, nx = 2n, m = Ts / h physics steps per governor sample):
+Notation (n joints, nx = 2n, m = Ts / h physics steps per governor sample, k = nx + n + 1):
 
 * decision vector z = [dr_0; dr_1; ...; dr_{Nu-1}] (n Nu), the reference increments;
   the reference is r_i = r_prev + sum_{p <= min(i, Nu-1)} dr_p = r_prev + E_i z, held
   constant after Nu samples.
 * per physics step the closed loop is x+ = A_h x + B_h r + c_h (a
-  :class:`~refgov.governor.linearization.Linearization`). Powers of the augmented matrix
-  Z = [[A_h, B_h, c_h], [0, I, 0], [0, 0, 1]] give, j physics steps into a sample,
-  x(i, j) = Phi_j X_i + Gr_j r_i + Gc_j + (j/m) v.
-* per governor sample: X_{i+1} = A X_i + B r_i + c + v with A = Phi_m, B = Gr_m,
-  c = Gc_m, and v the disturbance estimate (the paper's v(k) in eq. 4), held constant over
-  the horizon. Hence X_i = F_i + S_i z with S_i[:, block p] = W_{i-p} B (W_k =
-  sum_{l<k} A^l, W_k = 0 for k <= 0).
-* outputs at every physics step y(i, j) = Cy x(i, j) + Dy r_i + ey: the joint angles
-  (Cy = [I 0]) and the PD's torque (Cy = T_x, Dy = T_r, ey = t_c). Their rows
-  y(i, j) = g(i, j) + G(i, j) z are built only for the (i, j) the QP needs
-  (:meth:`Prediction.rows`), while :meth:`Prediction.outputs` evaluates every physics
-  step of the horizon for a given z (to check a plan).
+  :class:`~refgov.governor.linearization.Linearization`). On the augmented vector
+  xa = [x; r; 1] (k) one physics step with r held is the matrix
+  Z = [[A_h, B_h, c_h], [0, I, 0], [0, 0, 1]].
+* per governor sample: X_{i+1} = A X_i + B r_i + c + v with [A, B, c] the top rows of Z^m
+  and v the disturbance estimate (the paper's v(k) in eq. 4), held constant over the
+  horizon. Hence X_i = F_i + S_i z with S_i[:, block p] = W_{i-p} B (W_k =
+  sum_{l<k} A^l, W_k = 0 for k <= 0); the top rows of Zs^i (Zs = Z^m, v added to its
+  affine column) are [A^i, W_i B, W_i c]. The augmented sample state is affine in z too:
+  xa_i = [X_i; r_i; 1] = XA0_i + SA_i z.
+* outputs at every physics step: y = [q; tau] with tau = T_x x + T_r r + t_c the PD's
+  torque, i.e. y = H xa with H = [[I, 0, 0, 0], [T_x, T_r, t_c]]. Inside sample i,
+  x(i, j) is j physics steps from X_i plus (j / m) v, so
+  y(i, j) = H_j xa_i with H_j = H Z^j (+ (j/m) Cy v in its last column).
+
+Everything is built with a few stacked products: the rows H Z^j, j < m, and the rows
+[I 0 0] Zs^i, i <= Np, both by doubling (block [f, 2f) = block [0, f) times the f-th
+power), so a prediction costs about 25 small matrix products whatever Np and m.
+:meth:`Prediction.outputs_by_step` evaluates every physics step of the horizon for a
+given z (one product), and :meth:`Prediction.rows` builds the QP rows y(i, j) = g + G z
+only for the (i, j) the QP needs.
 """
 
 from __future__ import annotations
@@ -30,30 +38,51 @@ import numpy as np
 from refgov.governor.linearization import Linearization
 
 
-def _powers(M: np.ndarray, count: int) -> np.ndarray:
-    """M^0 .. M^{count-1}, shape (count, k, k), by doubling: block [f, 2f) = M^f [0, f)."""
-    k = M.shape[0]
-    out = np.empty((count, k, k))
-    out[0] = np.eye(k)
-    if count > 1:
-        out[1] = M
-    filled = 2
+def _row_powers(H: np.ndarray, M: np.ndarray, count: int) -> tuple[np.ndarray, list[np.ndarray]]:
+    """H M^0 .. H M^{count-1}, shape (count, rows, k), by doubling; also M^1, M^2, M^4, ...
+
+    Block [f, f + take) = block [0, take) times M^f, one 2-D product per doubling.
+    """
+    rows, k = H.shape
+    out = np.empty((count, rows, k))
+    out[0] = H
+    squares = [M]
+    filled = 1
     while filled < count:
         take = min(filled, count - filled)
-        np.matmul(out[filled - 1] @ M, out[:take], out=out[filled : filled + take])
+        Mf = squares[-1]
+        np.matmul(
+            out[:take].reshape(take * rows, k), Mf, out=out[filled : filled + take].reshape(-1, k)
+        )
         filled += take
-    return out
+        if filled < count:
+            squares.append(Mf @ Mf)
+    return out, squares
+
+
+def _power(squares: list[np.ndarray], e: int) -> np.ndarray:
+    """M^e from the repeated squares M^(2^b) (enough of them for e's highest bit)."""
+    result: np.ndarray | None = None
+    bit = 0
+    while e:
+        if e & 1:
+            result = squares[bit] if result is None else result @ squares[bit]
+        e >>= 1
+        bit += 1
+    if result is None:
+        return np.eye(squares[0].shape[0])
+    return result
 
 
 @dataclass
 class Prediction:
     """The horizon's affine prediction for one linearisation.
 
-    Built by :func:`predict`. Shapes (Np samples, Nu moves, nz = n Nu):
-        F: (Np+1, nx) free response at samples 0..Np; S: (Np+1, nx, nz) forced response.
-        mask: (Np, Nu) with mask[i, p] = (p <= i) (so r_i = r_prev + E_i z).
-        Phi: (m, nx, nx), Gr: (m, nx, n), Gc: (m, nx) intra-sample propagators.
-        Cy: (ny, nx), Dy: (ny, n), ey: (ny,) output maps; ny = 2n (angles, then torques).
+    Built by :func:`predict`. Shapes (Np samples, Nu moves, nz = n Nu, k = 3n + 1,
+    ny = 2n outputs: angles, then torques):
+        XA0: (Np+1, k) free augmented states [X_i; r_prev; 1] at samples 0..Np.
+        SA: (Np+1, k, nz) their dependence on z: [S_i; E_i; 0].
+        Hj: (m, ny, k) output maps per physics step, y(i, j) = Hj[j] xa_i.
     """
 
     n: int
@@ -62,21 +91,9 @@ class Prediction:
     substeps: int
     r_prev: np.ndarray
     v: np.ndarray
-    F: np.ndarray
-    S: np.ndarray
-    mask: np.ndarray
-    Phi: np.ndarray
-    Gr: np.ndarray
-    Gc: np.ndarray
-    Cy: np.ndarray
-    Dy: np.ndarray
-    ey: np.ndarray
-    CPhi: np.ndarray
-    Dj: np.ndarray
-    dj: np.ndarray
-    E: np.ndarray
-    CD: np.ndarray
-    dj_col: np.ndarray
+    XA0: np.ndarray
+    SA: np.ndarray
+    Hj: np.ndarray
 
     @property
     def nz(self) -> int:
@@ -85,15 +102,21 @@ class Prediction:
     def sample_angles(self) -> tuple[np.ndarray, np.ndarray]:
         """Joint angles at samples 1..Np: (f (Np, n), Sq (Np, n, nz)) with q = f + Sq z."""
         n = self.n
-        return self.F[1:, :n], self.S[1:, :n, :]
+        return self.XA0[1:, :n], self.SA[1:, :n, :]
+
+    def augmented(self, z: np.ndarray) -> np.ndarray:
+        """xa_i = [X_i; r_i; 1] for i = 0..Np, shape (Np+1, k)."""
+        Np1, k, nz = self.SA.shape
+        return self.XA0 + (self.SA.reshape(Np1 * k, nz) @ z).reshape(Np1, k)
 
     def references(self, z: np.ndarray) -> np.ndarray:
         """r_i for i = 0..Np-1, shape (Np, n)."""
-        return self.r_prev + (self.E @ z).reshape(self.horizon, self.n)
+        nx = 2 * self.n
+        return self.augmented(z)[:-1, nx : nx + self.n]
 
     def states(self, z: np.ndarray) -> np.ndarray:
         """Predicted states X_0..X_Np at the samples, shape (Np+1, nx)."""
-        return self.F + self.S @ z
+        return self.augmented(z)[:, : 2 * self.n]
 
     def outputs(self, z: np.ndarray) -> np.ndarray:
         """y(i, j) at every physics step of the horizon, shape (Np, m, ny)."""
@@ -101,23 +124,16 @@ class Prediction:
 
     def outputs_by_step(self, z: np.ndarray) -> np.ndarray:
         """y(i, j) for every physics step, laid out (m, ny, Np): cheap to reduce over j."""
-        m, ny, nx = self.CPhi.shape
-        XR = np.empty((nx + self.n, self.horizon))
-        XR[:nx] = (self.F[:-1] + self.S[:-1] @ z).T
-        XR[nx:] = (self.r_prev + (self.E @ z).reshape(self.horizon, self.n)).T
-        flat = self.CD @ XR
-        flat += self.dj_col
-        return flat.reshape(m, ny, self.horizon)
+        m, ny, k = self.Hj.shape
+        Np, nz = self.horizon, self.nz
+        XA = self.XA0[:Np] + (self.SA[:Np].reshape(Np * k, nz) @ z).reshape(Np, k)
+        return (self.Hj.reshape(m * ny, k) @ XA.T).reshape(m, ny, Np)
 
     def rows(self, i: np.ndarray, j: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Rows of output y at physics step j of sample i: (g (k,), G (k, nz)), y = g + G z."""
-        nz = self.nz
-        cphi = self.CPhi[j, y]  # (k, nx)
-        G = np.einsum("kx,kxz->kz", cphi, self.S[i])
-        dj = self.Dj[j, y]  # (k, n)
-        m = self.mask[i].astype(float)  # (k, Nu)
-        G += (m[:, :, None] * dj[:, None, :]).reshape(len(i), nz)
-        g = np.einsum("kx,kx->k", cphi, self.F[i]) + dj @ self.r_prev + self.dj[j, y]
+        h = self.Hj[j, y]  # (rows, k)
+        g = np.einsum("rk,rk->r", h, self.XA0[i])
+        G = np.einsum("rk,rkz->rz", h, self.SA[i])
         return g, G
 
 
@@ -135,63 +151,51 @@ def predict(
     n = lin.r0.size
     nx = 2 * n
     m, Np, Nu = substeps, horizon, control_horizon
-    # intra-sample propagators from powers of the augmented one-step matrix
     k = nx + n + 1
-    Z = np.zeros((k, k))
+    Z = _identity(k).copy()
     Z[:nx, :nx] = lin.A_h
     Z[:nx, nx : nx + n] = lin.B_h
     Z[:nx, -1] = lin.c_h
-    Z[nx:, nx:] = np.eye(n + 1)
-    Zp = _powers(Z, m + 1)
-    Phi = Zp[:m, :nx, :nx]
-    Gr = Zp[:m, :nx, nx : nx + n]
-    Gc = Zp[:m, :nx, -1] + _ramp(m)[:, None] * v[None, :]
-    # sample-level: Zs = Z^m with the disturbance added to its affine column; its powers
-    # Zs^i = [[A^i, W_i B, W_i c], [0, I, 0], [0, 0, 1]] with W_i = sum_{l<i} A^l
-    Zs = Zp[m].copy()
-    Zs[:nx, -1] += v
-    Zsp = _powers(Zs, Np + 1)
-    WB = Zsp[:, :nx, nx : nx + n]  # (Np+1, nx, n)
-    F = Zsp[:, :nx, :] @ np.concatenate([x0, r_prev, [1.0]])
-    # S_i[:, block p] = W_{i-p} B for i > p, and 0 otherwise (W_0 B = 0 covers i = p)
-    S = np.zeros((Np + 1, nx, Nu * n))
+    # output rows H = [[I 0 0 0], [T_x T_r t_c]] and their intra-sample propagation
+    H = np.zeros((nx, k))
+    H[:n, :n] = _identity(n)
+    H[n:, :nx] = lin.T_x
+    H[n:, nx : nx + n] = lin.T_r
+    H[n:, -1] = lin.t_c
+    Hj, squares = _row_powers(H, Z, m)
+    while len(squares) < m.bit_length():  # a square for every bit of m
+        squares.append(squares[-1] @ squares[-1])
+    Zs = _power(squares, m)
+    disturbed = bool(np.any(v))
+    if disturbed:
+        Zs = Zs.copy()
+        Zs[:nx, -1] += v
+        Hj[:, :, -1] += _ramp(m)[:, None] * (H[:, :nx] @ v)[None, :]
+    # sample level: top rows of Zs^i, i = 0..Np
+    T, _ = _row_powers(_identity(k)[:nx], Zs, Np + 1)
+    xa0 = np.empty(k)
+    xa0[:nx] = x0
+    xa0[nx : nx + n] = r_prev
+    xa0[-1] = 1.0
+    XA0 = np.empty((Np + 1, k))
+    XA0[:, :nx] = (T.reshape((Np + 1) * nx, k) @ xa0).reshape(Np + 1, nx)
+    XA0[:, nx:] = xa0[nx:]
+    # forced part: S_i[:, block p] = W_{i-p} B for i > p (W_0 B = 0 covers i = p), and the
+    # reference rows E_i (cached template)
+    SA = _forced_template(Np, Nu, n).copy()
+    WB = T[:, :, nx : nx + n]  # (Np+1, nx, n)
     for p in range(Nu):
-        S[p:, :, p * n : (p + 1) * n] = WB[: Np + 1 - p]
-    mask = _mask(Np, Nu)
-    # outputs: joint angles then torques
-    Cy = np.empty((2 * n, nx))
-    Cy[:n] = _select(n)
-    Cy[n:] = lin.T_x
-    Dy = np.zeros((2 * n, n))
-    Dy[n:] = lin.T_r
-    ey = np.zeros(2 * n)
-    ey[n:] = lin.t_c
-    CZ = Cy @ Zp[:m, :nx, :]  # (m, ny, k): [Cy Phi_j, Cy Gr_j, Cy Gc_j] in one product
-    CPhi = CZ[:, :, :nx]  # (m, ny, nx)
-    Dj = CZ[:, :, nx : nx + n] + Dy  # (m, ny, n)
-    dj = CZ[:, :, -1] + _ramp(m)[:, None] * (Cy @ v)[None, :] + ey  # (m, ny)
+        SA[p:, :nx, p * n : (p + 1) * n] = WB[: Np + 1 - p]
     return Prediction(
         n=n,
         horizon=Np,
         control_horizon=Nu,
         substeps=m,
-        r_prev=np.asarray(r_prev, dtype=float),
+        r_prev=np.array(r_prev, dtype=float),
         v=v,
-        F=F,
-        S=S,
-        mask=mask,
-        Phi=Phi,
-        Gr=Gr,
-        Gc=Gc,
-        Cy=Cy,
-        Dy=Dy,
-        ey=ey,
-        CPhi=CPhi,
-        Dj=Dj,
-        dj=dj,
-        E=move_matrix(Np, Nu, n),
-        CD=np.concatenate([CPhi, Dj], axis=2).reshape(m * 2 * n, nx + n),
-        dj_col=dj.reshape(m * 2 * n, 1),
+        XA0=XA0,
+        SA=SA,
+        Hj=Hj,
     )
 
 
@@ -206,9 +210,13 @@ def _cached(key: tuple[object, ...], build: Callable[[], np.ndarray]) -> np.ndar
     return _CACHE[key]
 
 
+def _identity(k: int) -> np.ndarray:
+    return _cached(("eye", k), lambda: np.eye(k))
+
+
 def _ramp(m: int) -> np.ndarray:
     """j / m for j = 0..m-1: how much of a sample's disturbance has entered by step j."""
-    return _cached(("ramp", m, 0), lambda: np.arange(m) / m)
+    return _cached(("ramp", m), lambda: np.arange(m) / m)
 
 
 def _mask(Np: int, Nu: int) -> np.ndarray:
@@ -216,11 +224,18 @@ def _mask(Np: int, Nu: int) -> np.ndarray:
     return _cached(("mask", Np, Nu), lambda: np.arange(Nu)[None, :] <= np.arange(Np)[:, None])
 
 
-def _select(n: int) -> np.ndarray:
-    """[I 0]: the joint angles out of x = [q; qdot]."""
-    return _cached(("select", n, 0), lambda: np.hstack([np.eye(n), np.zeros((n, n))]))
-
-
 def move_matrix(Np: int, Nu: int, n: int) -> np.ndarray:
     """E with r_i - r_prev = (E z)[i n:(i+1) n], shape (Np n, Nu n) (cached, read-only)."""
     return _cached(("move", Np, Nu, n), lambda: np.kron(_mask(Np, Nu).astype(float), np.eye(n)))
+
+
+def _forced_template(Np: int, Nu: int, n: int) -> np.ndarray:
+    """SA with only its reference rows filled: r_i - r_prev = E_i z for i = 0..Np."""
+
+    def build() -> np.ndarray:
+        nx, k = 2 * n, 3 * n + 1
+        SA = np.zeros((Np + 1, k, Nu * n))
+        SA[:, nx : nx + n, :] = move_matrix(Np + 1, Nu, n).reshape(Np + 1, n, Nu * n)
+        return SA
+
+    return _cached(("forced", Np, Nu, n), build)
