@@ -36,13 +36,20 @@ from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
+from scipy.linalg.lapack import dposv
 
 from refgov.arm import Arm
 from refgov.errors import ConfigError
 from refgov.governor.constraints import IncrementBound, OutputBound, joint_limits, torque_limits
 from refgov.governor.linearization import Linearization, Linearizer
 from refgov.governor.prediction import Prediction, predict
-from refgov.governor.qp import WorkingSet, assemble, check_weights, tracking_cost
+from refgov.governor.qp import (
+    WorkingSet,
+    angle_row_weights,
+    assemble,
+    check_weights,
+    tracking_cost,
+)
 from refgov.governor.solver import FEASIBILITY_TOL, QPResult, check_solver, solve_qp
 from refgov.metrics import percentiles
 from refgov.reference import Reference
@@ -105,6 +112,7 @@ class Plan:
     how: str  # "closed-form", "qp", "relaxed", "soft", "shifted", "hold"
     active: int
     refinements: int
+    xa: np.ndarray | None = None  # prediction.augmented(z), when already computed
 
 
 @dataclass
@@ -140,8 +148,9 @@ class Governor:
     closed_form_steps: int = field(init=False, default=0)
     _row_cache: dict[str, Any] = field(init=False, default_factory=dict, repr=False)
     solve_calls_ms: list[float] = field(init=False, default_factory=list)
-    _drift_ref: np.ndarray | None = field(init=False, default=None, repr=False)
-    lin_drift: dict[str, float] = field(init=False)
+    _drift_log: list[tuple[np.ndarray, np.ndarray]] = field(
+        init=False, default_factory=list, repr=False
+    )
 
     def __post_init__(self) -> None:
         n = self.arm.n
@@ -163,11 +172,18 @@ class Governor:
             else []
         )
         self._base_bounds = list(self.bounds)
+        self._base_limits = _channel_limits(self._base_bounds, 2 * n)
+        self._limits = self._base_limits
+        joint = next((b for b in self._base_bounds if b.name == "joint"), None)
+        self._joint_box = (
+            None if joint is None else list(zip(joint.lo.tolist(), joint.hi.tolist(), strict=True))
+        )
         self.increment = IncrementBound(s.max_increment_rad)
         self.v = np.zeros(2 * n)
+        self._zero = np.zeros(n)
+        self._zero.setflags(write=False)  # the PD layer copies its reference
         self.timings = {"step_ms": [], "linearize_ms": [], "build_ms": [], "solve_ms": []}
-        self.lin_drift = {"A_h": 0.0, "B_h": 0.0, "T_x": 0.0, "T_r": 0.0}
-        self._psi_tiled = np.tile(np.asarray(s.psi, dtype=float), s.horizon)
+        self._psi_rows = angle_row_weights(s.psi, s.horizon)
         self._lam_tiled = np.tile(np.asarray(s.lam, dtype=float), s.control_horizon)
         self._horizon_t = s.sample_time_s * np.arange(1, s.horizon + 1)
 
@@ -178,7 +194,7 @@ class Governor:
         """One governor step at time ``t_s``; returns the PD reference (r, 0, 0)."""
         t0 = time.perf_counter()
         n = self.arm.n
-        x = np.concatenate([q, qd])
+        x = np.concatenate((q, qd))
         if self.r_prev is None:
             self.r_prev = q.copy()  # the reference starts where the arm rests
         if self.x_pred is not None and self.settings.disturbance_gain > 0:
@@ -199,7 +215,7 @@ class Governor:
             control_horizon=s.control_horizon,
         )
         q_des = self.reference.positions(t_s + self._horizon_t)
-        P, qv = tracking_cost(prediction, q_des, self._psi_tiled, self._lam_tiled)
+        P, qv = tracking_cost(prediction, q_des, self._psi_rows, self._lam_tiled)
         box = self.increment.box(prediction.nz)
         t2 = time.perf_counter()
 
@@ -207,19 +223,19 @@ class Governor:
         z = plan.z
         dr0 = z[:n]
         at_bound = s.max_increment_rad * (1 - 1e-6)
-        if np.any(np.abs(z) >= at_bound):
+        if float(np.abs(z).max()) >= at_bound:
             self.box_active_steps += 1
-        if np.any(np.abs(dr0) >= at_bound):
-            self.box_applied_steps += 1
+            if float(np.abs(dr0).max()) >= at_bound:
+                self.box_applied_steps += 1
         r = self.r_prev + dr0
-        X = plan.prediction.states(z)
-        self.x_pred = X[1]
+        xa = plan.xa if plan.xa is not None else plan.prediction.augmented(z)
+        self.x_pred = xa[: 2 * n, 1].copy()
         self.r_prev = r
         self.last_plan = plan
 
         self.t_log.append(t_s)
         self.r_log.append(r.copy())
-        self.pred_log.append(X[1:, :n].copy())
+        self.pred_log.append(xa[:n, 1:].T.copy())
         self.active_log.append(plan.active)
         self.refinements.append(plan.refinements)
         t3 = time.perf_counter()
@@ -227,10 +243,20 @@ class Governor:
         self.timings["build_ms"].append((t2 - t1) * 1e3 + build_extra)
         self.timings["solve_ms"].append(solve_ms)
         self.timings["step_ms"].append((t3 - t0) * 1e3)
-        zero = np.zeros(n)
-        return r, zero, zero.copy()
+        return r, self._zero, self._zero
 
     def _bounds_at(self, q: np.ndarray) -> list[OutputBound]:
+        """See :meth:`_relaxed_bounds`; the base bounds (cached limits) when q is inside."""
+        if self._joint_box is None or all(
+            lo <= qi <= hi for qi, (lo, hi) in zip(q.tolist(), self._joint_box, strict=True)
+        ):
+            self._limits = self._base_limits
+            return self._base_bounds
+        bounds = self._relaxed_bounds(q)
+        self._limits = _channel_limits(bounds, 2 * self.arm.n)
+        return bounds
+
+    def _relaxed_bounds(self, q: np.ndarray) -> list[OutputBound]:
         """This step's output bounds: the joint bounds give way, inside the back-off margin
         only, to an arm that already rests in it.
 
@@ -251,22 +277,35 @@ class Governor:
         return out
 
     def _track_drift(self, lin: Linearization) -> None:
-        """Largest relative change of A_h, B_h, T_x, T_r since the first step."""
-        flat = np.concatenate([lin.A_h.ravel(), lin.B_h.ravel(), lin.T_x.ravel(), lin.T_r.ravel()])
-        if self._drift_ref is None:
-            self._drift_ref = flat
-            sizes = [lin.A_h.size, lin.B_h.size, lin.T_x.size, lin.T_r.size]
-            self._drift_idx = np.concatenate([[0], np.cumsum(sizes)[:-1]])
-            self._drift_scale = np.maximum(
-                np.maximum.reduceat(np.abs(flat), self._drift_idx), 1e-12
-            )
-            self._drift_max = np.zeros(4)
-            return
-        change = np.maximum.reduceat(np.abs(flat - self._drift_ref), self._drift_idx)
-        np.maximum(self._drift_max, change / self._drift_scale, out=self._drift_max)
-        self.lin_drift = dict(
-            zip(("A_h", "B_h", "T_x", "T_r"), self._drift_max.tolist(), strict=True)
+        """Keep A_h, B_h, T_x, T_r of this step for :attr:`lin_drift` (a few us)."""
+        self._drift_log.append((lin.closed, lin.torque))  # fresh arrays, never written
+
+    @property
+    def lin_drift(self) -> dict[str, float]:
+        """Largest change of A_h, B_h, T_x, T_r along the run, relative to each matrix's
+        largest entry at the first step (0 before the second step)."""
+        names = ("A_h", "B_h", "T_x", "T_r")
+        if len(self._drift_log) < 2:
+            return dict.fromkeys(names, 0.0)
+        nx = 2 * self.arm.n
+        closed = np.asarray([c for c, _ in self._drift_log])
+        torque = np.asarray([t for _, t in self._drift_log])
+        flats = np.concatenate(
+            [
+                closed[:, :, :nx].reshape(len(closed), -1),
+                closed[:, :, nx:-1].reshape(len(closed), -1),
+                torque[:, :, :nx].reshape(len(torque), -1),
+                torque[:, :, nx:-1].reshape(len(torque), -1),
+            ],
+            axis=1,
         )
+        sizes = [closed[0, :, :nx].size, closed[0, :, nx:-1].size]
+        sizes += [torque[0, :, :nx].size, torque[0, :, nx:-1].size]
+        idx = np.concatenate([[0], np.cumsum(sizes)[:-1]])
+        ref = flats[0]
+        scale = np.maximum(np.maximum.reduceat(np.abs(ref), idx), 1e-12)
+        change = np.maximum.reduceat(np.abs(flats[1:] - ref).max(axis=0), idx)
+        return dict(zip(names, (change / scale).tolist(), strict=True))
 
     # ------------------------------------------------------------ QP + fallbacks
     def _solve(
@@ -343,19 +382,18 @@ class Governor:
         step of the horizon (the same screening as after a QP solve). When it fails, the
         rows z* violates seed the working set and None is returned.
         """
-        try:
-            z = np.linalg.solve(P, -qv)
-        except np.linalg.LinAlgError:
+        _, z, info = dposv(P, qv)  # Cholesky solve of P z = q (P is positive definite)
+        if info != 0 or not np.isfinite(z).all():
             return None
-        if not np.all(np.isfinite(z)):
-            return None
+        z = -z
         G_box, h_box = box
-        in_box = bool(np.all(G_box @ z <= h_box + FEASIBILITY_TOL))
-        violated, _ = self._screen(prediction, z, skip_first=False)
+        in_box = bool((np.dot(G_box, z) <= h_box + FEASIBILITY_TOL).all())
+        xa = prediction.augmented(z)
+        violated, _ = self._screen(prediction, z, skip_first=False, xa=xa)
         if violated or not in_box:
             return None
         active = self._keep_active(prediction, z)  # carry near-active rows onwards
-        return Plan(z, prediction, "closed-form", active, 0)
+        return Plan(z, prediction, "closed-form", active, 0, xa)
 
     def _refine(
         self,
@@ -398,12 +436,13 @@ class Governor:
                 return None, build_ms, solve_ms, result
             z = result.x[:nz]
             tb = time.perf_counter()
-            added = self._add_violated(prediction, z, skip_first=skip_first)
+            xa = prediction.augmented(z)
+            added = self._screen(prediction, z, skip_first, xa)[1]
             build_ms += (time.perf_counter() - tb) * 1e3
             if added == 0 or refinement == MAX_REFINEMENTS:
                 active = self._keep_active(prediction, z)
                 return (
-                    Plan(z, prediction, "soft" if soft else "qp", active, refinement),
+                    Plan(z, prediction, "soft" if soft else "qp", active, refinement, xa),
                     build_ms,
                     solve_ms,
                     result,
@@ -429,12 +468,13 @@ class Governor:
         self._row_cache[bound.name] = (key, len(rows), G, h)
         return G, h
 
-    def _add_violated(self, prediction: Prediction, z: np.ndarray, skip_first: bool) -> int:
-        """Add, per sample and column, the worst violated physics step. Returns how many
-        rows were new to the working set (see :meth:`_screen`)."""
-        return self._screen(prediction, z, skip_first)[1]
-
-    def _screen(self, prediction: Prediction, z: np.ndarray, skip_first: bool) -> tuple[int, int]:
+    def _screen(
+        self,
+        prediction: Prediction,
+        z: np.ndarray,
+        skip_first: bool,
+        xa: np.ndarray | None = None,
+    ) -> tuple[int, int]:
         """Check ``z`` at every physics step; add the worst violated step per sample and
         column to the working set. Returns (violated (sample, column) pairs, new rows).
 
@@ -443,12 +483,15 @@ class Governor:
         """
         if not self.bounds:
             return 0, 0
-        Y = prediction.outputs_by_step(z)  # (m, ny, Np)
+        Y = prediction.outputs_by_step(z, xa)  # (m, ny, Np)
         n = self.arm.n
         # the current angle y(0, 0) cannot be changed by any reference: leave it out
         Y[0, :n, 0] = Y[1, :n, 0]
         y_max = Y.max(axis=0)  # (ny, Np)
         y_min = Y.min(axis=0)
+        hi, lo = self._limits
+        if not (bool((y_max > hi).any()) or bool((y_min < lo).any())):
+            return 0, 0  # the common case: nothing violated anywhere
         added = 0
         violated = 0
         for bound in self.bounds:
@@ -469,6 +512,8 @@ class Governor:
 
     def _keep_active(self, prediction: Prediction, z: np.ndarray) -> int:
         """Count active rows; carry near-active ones to the next step."""
+        if not any(rows.size for rows in self.working.rows.values()):
+            return 0  # nothing to count or carry (the empty set stays empty)
         active = 0
         keep: dict[str, np.ndarray] = {}
         for bound in self.bounds:
@@ -546,3 +591,14 @@ class Governor:
             fallback_t_s=np.asarray([tt for tt, _ in fallback], dtype=float),
             fallback_kind=[kind for _, kind in fallback],
         )
+
+
+def _channel_limits(bounds: list[OutputBound], ny: int) -> tuple[np.ndarray, np.ndarray]:
+    """(hi, lo), each (ny, 1): y > hi or y < lo is a violation beyond ``FEASIBILITY_TOL``
+    of a scaled row (the same test as ``excess > FEASIBILITY_TOL``); +-inf elsewhere."""
+    hi = np.full((ny, 1), np.inf)
+    lo = np.full((ny, 1), -np.inf)
+    for bound in bounds:
+        hi[bound.channels, 0] = bound.hi + FEASIBILITY_TOL * bound.scale
+        lo[bound.channels, 0] = bound.lo - FEASIBILITY_TOL * bound.scale
+    return hi, lo

@@ -44,28 +44,51 @@ FD_EPS = 1e-6
 class Linearization:
     """A local linear model of the closed loop over one physics step.
 
-    Attributes (nx = 2n states [q; qdot], n references, n torques):
+    Stored as two affine maps on xa = [x; r; 1] (nx = 2n states [q; qdot], n references):
+
+        x+  = closed @ xa,   closed = [A_h, B_h, c_h], (nx, nx + n + 1);
+        tau = torque @ xa,   torque = [T_x, T_r, t_c], (n, nx + n + 1), N m.
+
+    Attributes:
         x0: linearisation state, (nx,).
         r0: linearisation reference, (n,).
-        A_h: (nx, nx) closed-loop state transition over one physics step.
-        B_h: (nx, n) reference-to-state map over one physics step.
-        c_h: (nx,) affine term, so x+ = A_h x + B_h r + c_h holds at (x0, r0).
-        T_x: (n, nx) torque Jacobian dtau/dx, N m per state unit.
-        T_r: (n, n) torque Jacobian dtau/dr, N m/rad.
-        t_c: (n,) affine torque term, so tau = T_x x + T_r r + t_c holds at (x0, r0).
-        A_o, B_o: the open-loop step derivatives from ``mjd_transitionFD``.
+        closed, torque: the maps above; the blocks are the properties below.
     """
 
     x0: np.ndarray
     r0: np.ndarray
-    A_h: np.ndarray
-    B_h: np.ndarray
-    c_h: np.ndarray
-    T_x: np.ndarray
-    T_r: np.ndarray
-    t_c: np.ndarray
-    A_o: np.ndarray
-    B_o: np.ndarray
+    closed: np.ndarray
+    torque: np.ndarray
+
+    @property
+    def A_h(self) -> np.ndarray:  # noqa: N802 - the math names
+        """(nx, nx) closed-loop state transition over one physics step."""
+        return self.closed[:, : self.x0.size]
+
+    @property
+    def B_h(self) -> np.ndarray:  # noqa: N802 - the math names
+        """(nx, n) reference-to-state map over one physics step."""
+        return self.closed[:, self.x0.size : -1]
+
+    @property
+    def c_h(self) -> np.ndarray:
+        """(nx,) affine term, so x+ = A_h x + B_h r + c_h holds at (x0, r0)."""
+        return self.closed[:, -1]
+
+    @property
+    def T_x(self) -> np.ndarray:  # noqa: N802 - the math names
+        """(n, nx) torque Jacobian dtau/dx, N m per state unit."""
+        return self.torque[:, : self.x0.size]
+
+    @property
+    def T_r(self) -> np.ndarray:  # noqa: N802 - the math names
+        """(n, n) torque Jacobian dtau/dr, N m/rad."""
+        return self.torque[:, self.x0.size : -1]
+
+    @property
+    def t_c(self) -> np.ndarray:
+        """(n,) affine torque term, so tau = T_x x + T_r r + t_c holds at (x0, r0)."""
+        return self.torque[:, -1]
 
 
 class Linearizer:
@@ -88,19 +111,24 @@ class Linearizer:
         self._A = np.zeros((2 * nv + self.model.na, 2 * nv + self.model.na))
         self._B = np.zeros((2 * nv + self.model.na, nu))
         self._mass = np.zeros((nv, nv))
-        self._dfdq = np.zeros((nv, nv))
-        self._dfdv = np.zeros((nv, nv))
+        # DfDq and DfDv stacked, so that the transpose [dID/dq, dID/dqdot] is one view
+        self._dfdx = np.zeros((2 * nv, nv))
+        self._dfdq = self._dfdx[:nv]
+        self._dfdv = self._dfdx[nv:]
         self._dfda = np.zeros((nv, nv))
         n = arm.n
         # Map joint order <-> MuJoCo state order: x = [q (joint order); qdot (joint order)].
         self._xsel = np.concatenate([arm.dof_ids, nv + arm.dof_ids])
         self._n = n
         self._damping = self.model.dof_damping[arm.dof_ids].copy()
+        # fast path: joints, dofs and motors in MuJoCo's order, no activations, unit gear
+        # (ctrl is the torque), so whole arrays are read and written without index maps
         self._contiguous = bool(
             np.array_equal(arm.dof_ids, np.arange(nv))
             and np.array_equal(arm.qpos_ids, np.arange(nv))
             and np.array_equal(arm.actuator_ids, np.arange(nu))
             and self.model.na == 0
+            and bool(np.all(arm.gear == 1.0))
         )
 
     def _set_state(self, x: np.ndarray) -> None:
@@ -132,65 +160,67 @@ class Linearizer:
         The PD torque (Coulomb term aside) is MuJoCo's inverse dynamics evaluated at the
         PD's acceleration command v = Kp (r - q) - Kd qdot:
         tau(x, r) = ID(q, qdot, v). So ``mjd_inverseFD`` gives its Jacobians in one call:
-        T_q = dID/dq - M Kp, T_qdot = dID/dqdot - M Kd, T_r = M Kp.
+        T_q = dID/dq - M Kp, T_qdot = dID/dqdot - M Kd, T_r = M Kp. ``mjd_transitionFD``
+        at tau(x0, r0) gives the open-loop A_o, B_o, folded in as documented above.
         """
-        x0 = np.array(x0, dtype=float)
-        r0 = np.array(r0, dtype=float)
         n = self._n
         nx = 2 * n
-        arm, model, data = self.arm, self.model, self.data
-        q, qd = x0[:n], x0[n:]
-        accel = self.kp * (r0 - q) - self.kd * qd
+        xr0 = np.concatenate((x0, r0)).astype(float, copy=False)  # a fresh array
+        q, qd, r = xr0[:n], xr0[n:nx], xr0[nx:]
+        model, data = self.model, self.data
+        accel = self.kp * (r - q) - self.kd * qd
         if self._contiguous:
             data.qpos[:] = q
             data.qvel[:] = qd
             data.qacc[:] = accel
         else:
-            self._set_state(x0)
-            data.qacc[arm.dof_ids] = accel
+            self._set_state(xr0[:nx])
+            data.qacc[self.arm.dof_ids] = accel
         mujoco.mj_inverse(model, data)
-        tau0 = data.qfrc_inverse.copy() if self._contiguous else data.qfrc_inverse[arm.dof_ids]
+        # torque = [T_x, T_r, t_c]: tau0 first (mjd_inverseFD overwrites qfrc_inverse)
+        torque = np.empty((n, nx + n + 1))
+        if self._contiguous:
+            torque[:, -1] = data.qfrc_inverse
+            data.ctrl[:] = data.qfrc_inverse  # unit gear: ctrl is the torque
+        else:
+            arm = self.arm
+            torque[:, -1] = data.qfrc_inverse[arm.dof_ids]
+            data.ctrl[arm.actuator_ids] = torque[:, -1] / arm.gear
         mujoco.mjd_inverseFD(
             model, data, FD_EPS, False, self._dfdq, self._dfdv, self._dfda, None, None, None, None
         )
+        # T_x = [dID/dq - M Kp, dID/dqdot - M Kd], T_r = M Kp
         if self._contiguous:
-            dfdq, dfdv, mass = self._dfdq.T, self._dfdv.T, self._dfda.T
+            mass = self._dfda.T
+            torque[:, :nx] = self._dfdx.T
         else:
-            dof = arm.dof_ids
-            dfdq = self._dfdq.T[np.ix_(dof, dof)]
-            dfdv = self._dfdv.T[np.ix_(dof, dof)]
+            dof = self.arm.dof_ids
             mass = self._dfda.T[np.ix_(dof, dof)]
-        T_r = mass * self.kp
-        T_x = np.empty((n, nx))
-        T_x[:, :n] = dfdq - T_r
-        T_x[:, n:] = dfdv - mass * self.kd
+            torque[:, :n] = self._dfdq.T[np.ix_(dof, dof)]
+            torque[:, n:nx] = self._dfdv.T[np.ix_(dof, dof)]
+        np.multiply(mass, self.kp, out=torque[:, nx:-1])
+        torque[:, :n] -= torque[:, nx:-1]
+        torque[:, n:nx] -= mass * self.kd
 
-        if self._contiguous:
-            data.ctrl[:] = tau0 / arm.gear
-        else:
-            data.ctrl[arm.actuator_ids] = tau0 / arm.gear
         data.time = 0.0
         mujoco.mjd_transitionFD(model, data, FD_EPS, False, self._A, self._B, None, None)
         if self._contiguous:
-            A_o = self._A.copy()
-            B_o = self._B / arm.gear
+            A_o, B_o = self._A, self._B
         else:
+            arm = self.arm
             A_o = self._A[np.ix_(self._xsel, self._xsel)]
             B_o = self._B[np.ix_(self._xsel, arm.actuator_ids)] / arm.gear[None, :]
-
         mujoco.mj_step(model, data)
-        f0 = np.empty(nx)
+        # closed = [A_o + B_o T_x, B_o T_r, f0 - A_h x0 - B_h r0], f0 the stepped state
+        closed = np.empty((nx, nx + n + 1))
+        closed[:, :-1] = np.dot(B_o, torque[:, :-1])
+        closed[:, :nx] += A_o
         if self._contiguous:
-            f0[:n] = data.qpos
-            f0[n:] = data.qvel
+            closed[:n, -1] = data.qpos
+            closed[n:, -1] = data.qvel
         else:
-            f0[:n] = data.qpos[arm.qpos_ids]
-            f0[n:] = data.qvel[arm.dof_ids]
-
-        A_h = A_o + B_o @ T_x
-        B_h = B_o @ T_r
-        c_h = f0 - A_h @ x0 - B_h @ r0
-        t_c = tau0 - T_x @ x0 - T_r @ r0
-        return Linearization(
-            x0=x0, r0=r0, A_h=A_h, B_h=B_h, c_h=c_h, T_x=T_x, T_r=T_r, t_c=t_c, A_o=A_o, B_o=B_o
-        )
+            closed[:n, -1] = data.qpos[self.arm.qpos_ids]
+            closed[n:, -1] = data.qvel[self.arm.dof_ids]
+        closed[:, -1] -= np.dot(closed[:, :-1], xr0)
+        torque[:, -1] -= np.dot(torque[:, :-1], xr0)
+        return Linearization(x0=xr0[:nx], r0=xr0[nx:], closed=closed, torque=torque)

@@ -39,24 +39,23 @@ from refgov.governor.linearization import Linearization
 
 
 def _row_powers(H: np.ndarray, M: np.ndarray, count: int) -> tuple[np.ndarray, list[np.ndarray]]:
-    """H M^0 .. H M^{count-1}, shape (count, rows, k), by doubling; also M^1, M^2, M^4, ...
+    """H M^0 .. H M^{count-1} stacked, shape (count * rows, k), by doubling; and the
+    squares M, M^2, M^4, ... that it used.
 
-    Block [f, f + take) = block [0, take) times M^f, one 2-D product per doubling.
+    Rows [f, f + take) (in blocks of H's rows) are rows [0, take) times M^f: one 2-D
+    product per doubling, written in place.
     """
     rows, k = H.shape
-    out = np.empty((count, rows, k))
-    out[0] = H
+    out = np.empty((count * rows, k))
+    out[:rows] = H
     squares = [M]
     filled = 1
     while filled < count:
         take = min(filled, count - filled)
-        Mf = squares[-1]
-        np.matmul(
-            out[:take].reshape(take * rows, k), Mf, out=out[filled : filled + take].reshape(-1, k)
-        )
+        np.dot(out[: take * rows], squares[-1], out=out[filled * rows : (filled + take) * rows])
         filled += take
         if filled < count:
-            squares.append(Mf @ Mf)
+            squares.append(np.dot(squares[-1], squares[-1]))
     return out, squares
 
 
@@ -66,7 +65,7 @@ def _power(squares: list[np.ndarray], e: int) -> np.ndarray:
     bit = 0
     while e:
         if e & 1:
-            result = squares[bit] if result is None else result @ squares[bit]
+            result = squares[bit] if result is None else np.dot(result, squares[bit])
         e >>= 1
         bit += 1
     if result is None:
@@ -79,10 +78,13 @@ class Prediction:
     """The horizon's affine prediction for one linearisation.
 
     Built by :func:`predict`. Shapes (Np samples, Nu moves, nz = n Nu, k = 3n + 1,
-    ny = 2n outputs: angles, then torques):
-        XA0: (Np+1, k) free augmented states [X_i; r_prev; 1] at samples 0..Np.
-        SA: (Np+1, k, nz) their dependence on z: [S_i; E_i; 0].
-        Hj: (m, ny, k) output maps per physics step, y(i, j) = Hj[j] xa_i.
+    ny = 2n outputs: angles, then torques, m physics steps per sample):
+        XA0: (k, Np+1) free augmented states [X_i; r_prev; 1], one column per sample.
+        SA: (k, Np+1, nz) their dependence on z: column i of [S_i; E_i; 0].
+        H2: (m ny, k) output maps, row j ny + c is H_j's row c: y_c(i, j) = H2[j ny + c] xa_i.
+
+    Methods that take a plan z also take ``xa``, the result of :meth:`augmented` for
+    that z, so that one plan is propagated once.
     """
 
     n: int
@@ -93,47 +95,53 @@ class Prediction:
     v: np.ndarray
     XA0: np.ndarray
     SA: np.ndarray
-    Hj: np.ndarray
+    H2: np.ndarray
 
     @property
     def nz(self) -> int:
         return self.n * self.control_horizon
 
-    def sample_angles(self) -> tuple[np.ndarray, np.ndarray]:
-        """Joint angles at samples 1..Np: (f (Np, n), Sq (Np, n, nz)) with q = f + Sq z."""
-        n = self.n
-        return self.XA0[1:, :n], self.SA[1:, :n, :]
+    def angle_rows(self) -> tuple[np.ndarray, np.ndarray]:
+        """Joint angles at samples 0..Np as rows q = f + S z, channel-major: row
+        c (Np+1) + i is joint c at sample i. Returns (f (n (Np+1),), S (n (Np+1), nz)).
+
+        Sample 0 is the current state (its rows of S are zero).
+        """
+        n, Np1, nz = self.n, self.horizon + 1, self.nz
+        return self.XA0[:n].reshape(n * Np1), self.SA[:n].reshape(n * Np1, nz)
 
     def augmented(self, z: np.ndarray) -> np.ndarray:
-        """xa_i = [X_i; r_i; 1] for i = 0..Np, shape (Np+1, k)."""
-        Np1, k, nz = self.SA.shape
-        return self.XA0 + (self.SA.reshape(Np1 * k, nz) @ z).reshape(Np1, k)
+        """xa_i = [X_i; r_i; 1] for i = 0..Np as columns, shape (k, Np+1)."""
+        k, Np1, nz = self.SA.shape
+        return self.XA0 + np.dot(self.SA.reshape(k * Np1, nz), z).reshape(k, Np1)
 
-    def references(self, z: np.ndarray) -> np.ndarray:
+    def references(self, z: np.ndarray, xa: np.ndarray | None = None) -> np.ndarray:
         """r_i for i = 0..Np-1, shape (Np, n)."""
+        xa = self.augmented(z) if xa is None else xa
         nx = 2 * self.n
-        return self.augmented(z)[:-1, nx : nx + self.n]
+        return xa[nx : nx + self.n, :-1].T
 
-    def states(self, z: np.ndarray) -> np.ndarray:
+    def states(self, z: np.ndarray, xa: np.ndarray | None = None) -> np.ndarray:
         """Predicted states X_0..X_Np at the samples, shape (Np+1, nx)."""
-        return self.augmented(z)[:, : 2 * self.n]
+        xa = self.augmented(z) if xa is None else xa
+        return xa[: 2 * self.n].T
 
     def outputs(self, z: np.ndarray) -> np.ndarray:
         """y(i, j) at every physics step of the horizon, shape (Np, m, ny)."""
         return self.outputs_by_step(z).transpose(2, 0, 1)
 
-    def outputs_by_step(self, z: np.ndarray) -> np.ndarray:
+    def outputs_by_step(self, z: np.ndarray, xa: np.ndarray | None = None) -> np.ndarray:
         """y(i, j) for every physics step, laid out (m, ny, Np): cheap to reduce over j."""
-        m, ny, k = self.Hj.shape
-        Np, nz = self.horizon, self.nz
-        XA = self.XA0[:Np] + (self.SA[:Np].reshape(Np * k, nz) @ z).reshape(Np, k)
-        return (self.Hj.reshape(m * ny, k) @ XA.T).reshape(m, ny, Np)
+        xa = self.augmented(z) if xa is None else xa
+        Np = self.horizon
+        return np.dot(self.H2, xa[:, :Np]).reshape(self.substeps, 2 * self.n, Np)
 
     def rows(self, i: np.ndarray, j: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Rows of output y at physics step j of sample i: (g (k,), G (k, nz)), y = g + G z."""
-        h = self.Hj[j, y]  # (rows, k)
-        g = np.einsum("rk,rk->r", h, self.XA0[i])
-        G = np.einsum("rk,rkz->rz", h, self.SA[i])
+        """Rows of output y at physics step j of sample i: (g (rows,), G (rows, nz)),
+        y = g + G z."""
+        h = self.H2[j * (2 * self.n) + y]  # (rows, k)
+        g = np.einsum("rk,kr->r", h, self.XA0[:, i])
+        G = np.einsum("rk,krz->rz", h, self.SA[:, i, :])
         return g, G
 
 
@@ -153,39 +161,30 @@ def predict(
     m, Np, Nu = substeps, horizon, control_horizon
     k = nx + n + 1
     Z = _identity(k).copy()
-    Z[:nx, :nx] = lin.A_h
-    Z[:nx, nx : nx + n] = lin.B_h
-    Z[:nx, -1] = lin.c_h
+    Z[:nx] = lin.closed
     # output rows H = [[I 0 0 0], [T_x T_r t_c]] and their intra-sample propagation
-    H = np.zeros((nx, k))
-    H[:n, :n] = _identity(n)
-    H[n:, :nx] = lin.T_x
-    H[n:, nx : nx + n] = lin.T_r
-    H[n:, -1] = lin.t_c
-    Hj, squares = _row_powers(H, Z, m)
+    H = _angle_rows(n).copy()
+    H[n:] = lin.torque
+    H2, squares = _row_powers(H, Z, m)
     while len(squares) < m.bit_length():  # a square for every bit of m
-        squares.append(squares[-1] @ squares[-1])
+        squares.append(np.dot(squares[-1], squares[-1]))
     Zs = _power(squares, m)
-    disturbed = bool(np.any(v))
-    if disturbed:
+    if v.any():
         Zs = Zs.copy()
         Zs[:nx, -1] += v
-        Hj[:, :, -1] += _ramp(m)[:, None] * (H[:, :nx] @ v)[None, :]
+        H2[:, -1] += np.outer(_ramp(m), np.dot(H[:, :nx], v)).ravel()
     # sample level: top rows of Zs^i, i = 0..Np
-    T, _ = _row_powers(_identity(k)[:nx], Zs, Np + 1)
-    xa0 = np.empty(k)
-    xa0[:nx] = x0
-    xa0[nx : nx + n] = r_prev
-    xa0[-1] = 1.0
-    XA0 = np.empty((Np + 1, k))
-    XA0[:, :nx] = (T.reshape((Np + 1) * nx, k) @ xa0).reshape(Np + 1, nx)
-    XA0[:, nx:] = xa0[nx:]
+    T = _row_powers(_identity(k)[:nx], Zs, Np + 1)[0].reshape(Np + 1, nx, k)
+    xa0 = np.concatenate((x0, r_prev, _ONE))
+    XA0 = np.empty((k, Np + 1))
+    XA0[:nx] = np.dot(T, xa0).T
+    XA0[nx:] = xa0[nx:, None]
     # forced part: S_i[:, block p] = W_{i-p} B for i > p (W_0 B = 0 covers i = p), and the
     # reference rows E_i (cached template)
     SA = _forced_template(Np, Nu, n).copy()
-    WB = T[:, :, nx : nx + n]  # (Np+1, nx, n)
+    WB = T[:, :, nx : nx + n].transpose(1, 0, 2)  # (nx, Np+1, n)
     for p in range(Nu):
-        SA[p:, :nx, p * n : (p + 1) * n] = WB[: Np + 1 - p]
+        SA[:nx, p:, p * n : (p + 1) * n] = WB[:, : Np + 1 - p]
     return Prediction(
         n=n,
         horizon=Np,
@@ -195,7 +194,7 @@ def predict(
         v=v,
         XA0=XA0,
         SA=SA,
-        Hj=Hj,
+        H2=H2,
     )
 
 
@@ -212,6 +211,21 @@ def _cached(key: tuple[object, ...], build: Callable[[], np.ndarray]) -> np.ndar
 
 def _identity(k: int) -> np.ndarray:
     return _cached(("eye", k), lambda: np.eye(k))
+
+
+_ONE = np.ones(1)
+_ONE.setflags(write=False)
+
+
+def _angle_rows(n: int) -> np.ndarray:
+    """H with only its angle rows [I 0 0 0] filled, (2n, 3n + 1)."""
+
+    def build() -> np.ndarray:
+        H = np.zeros((2 * n, 3 * n + 1))
+        H[:n, :n] = np.eye(n)
+        return H
+
+    return _cached(("angles", n), build)
 
 
 def _ramp(m: int) -> np.ndarray:
@@ -234,8 +248,9 @@ def _forced_template(Np: int, Nu: int, n: int) -> np.ndarray:
 
     def build() -> np.ndarray:
         nx, k = 2 * n, 3 * n + 1
-        SA = np.zeros((Np + 1, k, Nu * n))
-        SA[:, nx : nx + n, :] = move_matrix(Np + 1, Nu, n).reshape(Np + 1, n, Nu * n)
+        SA = np.zeros((k, Np + 1, Nu * n))
+        E = move_matrix(Np + 1, Nu, n).reshape(Np + 1, n, Nu * n)
+        SA[nx : nx + n] = E.transpose(1, 0, 2)
         return SA
 
     return _cached(("forced", Np, Nu, n), build)

@@ -35,24 +35,33 @@ def check_weights(psi: Sequence[float], lam: Sequence[float]) -> None:
         )
 
 
-def tracking_cost(
-    prediction: Prediction, q_desired: np.ndarray, psi: np.ndarray, lam: np.ndarray
-) -> tuple[np.ndarray, np.ndarray]:
-    """(P, q) of J(z); ``q_desired`` is (Np, n).
+def angle_row_weights(psi: Sequence[float], horizon: int) -> np.ndarray:
+    """psi per row of :meth:`Prediction.angle_rows` (channel-major, samples 0..Np):
+    sample 0, the current state, weighs nothing. Shape (n (Np+1),)."""
+    w = np.repeat(np.asarray(psi, dtype=float)[:, None], horizon + 1, axis=1)
+    w[:, 0] = 0.0
+    return w.reshape(-1)
 
-    ``psi`` and ``lam`` are the per-sample weights tiled over the horizon: (Np n,) and
-    (Nu n,) (the governor tiles them once).
+
+def tracking_cost(
+    prediction: Prediction, q_desired: np.ndarray, psi_rows: np.ndarray, lam: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """(P, q) of J(z); ``q_desired`` is (Np, n), the target at samples 1..Np.
+
+    ``psi_rows`` are the tracking weights per angle row (:func:`angle_row_weights`) and
+    ``lam`` the increment weights tiled over the moves, (Nu n,); the governor builds
+    both once.
     """
-    f, Sq = prediction.sample_angles()
-    Np, n, nz = Sq.shape
-    S2 = Sq.reshape(Np * n, nz)
-    err = (q_desired - f).reshape(Np * n)
-    SW = S2.T * psi
-    P = SW @ S2
-    idx = np.arange(nz)
-    P[idx, idx] += lam
+    f, S = prediction.angle_rows()
+    nz = S.shape[1]
+    n, Np = prediction.n, prediction.horizon
+    err = np.zeros((n, Np + 1))
+    np.subtract(q_desired.T, f.reshape(n, Np + 1)[:, 1:], out=err[:, 1:])
+    SW = S.T * psi_rows
+    P = np.dot(SW, S)
+    P.flat[:: nz + 1] += lam
     P *= 2.0
-    return P, -2.0 * (SW @ err)
+    return P, np.dot(SW, err.reshape(-1)) * -2.0
 
 
 @dataclass
