@@ -41,9 +41,11 @@ class Step:
         return (self.goal.copy() if t_s >= 0.0 else self.initial.copy()), zero, zero.copy()
 
     def positions(self, t_s: np.ndarray) -> np.ndarray:
-        """q_d at each time of ``t_s`` (shape (T,)), as a (T, n) array."""
-        t = np.asarray(t_s, dtype=float)[:, None]
-        return np.where(t >= 0.0, self.goal[None, :], self.initial[None, :])
+        """q_d at each time of ``t_s`` (shape (T,)), as a (T, n) array (read-only)."""
+        t = np.asarray(t_s, dtype=float)
+        if t.size and float(t.min()) >= 0.0:  # after the step: a read-only broadcast view
+            return np.broadcast_to(self.goal, (t.size, self.goal.size))
+        return np.where(t[:, None] >= 0.0, self.goal[None, :], self.initial[None, :])
 
 
 @dataclass(frozen=True)

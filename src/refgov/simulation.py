@@ -364,7 +364,7 @@ def run(
         steps = diverged_at + 1
         t, q, qd, q_ref = t[:steps], q[:steps], qd[:steps], q_ref[:steps]
         tau_cmd, tau_applied = tau_cmd[:steps], tau_applied[:steps]
-    target = reference.positions(t)
+    target = np.array(reference.positions(t))  # own the data (Step returns a view)
 
     metrics = compute_metrics(
         scenario=config.scenario,
