@@ -44,8 +44,8 @@ from refgov.governor.constraints import IncrementBound, OutputBound, joint_limit
 from refgov.governor.linearization import Linearization, Linearizer
 from refgov.governor.prediction import Prediction, predict
 from refgov.governor.qp import (
+    CostWeights,
     WorkingSet,
-    angle_row_weights,
     assemble,
     check_weights,
     tracking_cost,
@@ -183,8 +183,8 @@ class Governor:
         self._zero = np.zeros(n)
         self._zero.setflags(write=False)  # the PD layer copies its reference
         self.timings = {"step_ms": [], "linearize_ms": [], "build_ms": [], "solve_ms": []}
-        self._psi_rows = angle_row_weights(s.psi, s.horizon)
-        self._lam_tiled = np.tile(np.asarray(s.lam, dtype=float), s.control_horizon)
+        self._weights = CostWeights.build(s.psi, s.lam, s.horizon, s.control_horizon)
+        self._sample_t = s.sample_time_s * np.arange(0, s.horizon + 1)
         self._horizon_t = s.sample_time_s * np.arange(1, s.horizon + 1)
 
     # ------------------------------------------------------------------ the step
@@ -214,8 +214,8 @@ class Governor:
             horizon=s.horizon,
             control_horizon=s.control_horizon,
         )
-        q_des = self.reference.positions(t_s + self._horizon_t)
-        P, qv = tracking_cost(prediction, q_des, self._psi_rows, self._lam_tiled)
+        q_des = self.reference.positions(t_s + self._sample_t)
+        P, qv = tracking_cost(prediction, q_des, self._weights)
         box = self.increment.box(prediction.nz)
         t2 = time.perf_counter()
 
@@ -229,12 +229,12 @@ class Governor:
                 self.box_applied_steps += 1
         r = self.r_prev + dr0
         xa = plan.xa if plan.xa is not None else plan.prediction.augmented(z)
-        self.x_pred = xa[: 2 * n, 1].copy()
+        self.x_pred = xa[: 2 * n, 1]  # xa is this step's own array, never written
         self.r_prev = r
         self.last_plan = plan
 
         self.t_log.append(t_s)
-        self.r_log.append(r.copy())
+        self.r_log.append(r)  # a new array every step (r_prev + dr0), never written
         self.pred_log.append(xa[:n, 1:].T.copy())
         self.active_log.append(plan.active)
         self.refinements.append(plan.refinements)
@@ -321,7 +321,7 @@ class Governor:
         solve_ms = 0.0
         if self.settings.closed_form:
             tb = time.perf_counter()
-            plan = self._closed_form(prediction, P, qv, box)
+            plan = self._closed_form(prediction, P, qv)
             build_ms += (time.perf_counter() - tb) * 1e3
             if plan is not None:
                 self.closed_form_steps += 1
@@ -368,13 +368,7 @@ class Governor:
             new = np.stack([i, np.zeros_like(i), np.tile(cols, prediction.control_horizon)], 1)
             self.working.add(bound.name, new)
 
-    def _closed_form(
-        self,
-        prediction: Prediction,
-        P: np.ndarray,
-        qv: np.ndarray,
-        box: tuple[np.ndarray, np.ndarray],
-    ) -> Plan | None:
+    def _closed_form(self, prediction: Prediction, P: np.ndarray, qv: np.ndarray) -> Plan | None:
         """The unconstrained minimiser z* = -P^-1 q, if it satisfies every constraint.
 
         The QP is convex, so a feasible unconstrained minimiser is its optimum: no solver
@@ -383,11 +377,11 @@ class Governor:
         rows z* violates seed the working set and None is returned.
         """
         _, z, info = dposv(P, qv)  # Cholesky solve of P z = q (P is positive definite)
-        if info != 0 or not np.isfinite(z).all():
+        if info != 0:
             return None
         z = -z
-        G_box, h_box = box
-        in_box = bool((np.dot(G_box, z) <= h_box + FEASIBILITY_TOL).all())
+        # the increment box |z| <= max; a NaN in z fails this comparison too
+        in_box = float(np.abs(z).max()) <= self.increment.max_rad + FEASIBILITY_TOL
         xa = prediction.augmented(z)
         violated, _ = self._screen(prediction, z, skip_first=False, xa=xa)
         if violated or not in_box:

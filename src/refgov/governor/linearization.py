@@ -106,6 +106,7 @@ class Linearizer:
         self.model = arm.new_model()
         self.model.dof_frictionloss[:] = 0.0
         self.model.actuator_ctrllimited[:] = 0  # the prediction model never saturates
+        _skip_empty_constraint_stages(self.model)
         self.data = mujoco.MjData(self.model)
         nv, nu = self.model.nv, self.model.nu
         self._A = np.zeros((2 * nv + self.model.na, 2 * nv + self.model.na))
@@ -224,3 +225,22 @@ class Linearizer:
         closed[:, -1] -= np.dot(closed[:, :-1], xr0)
         torque[:, -1] -= np.dot(torque[:, :-1], xr0)
         return Linearization(x0=xr0[:nx], r0=xr0[nx:], closed=closed, torque=torque)
+
+
+def _skip_empty_constraint_stages(model: mujoco.MjModel) -> None:
+    """Switch off the collision and constraint stages when the scratch model has nothing
+    for them: no geom that can collide, no equality, no limited joint, no friction loss.
+
+    Exact (the stages would produce no constraint), and it saves about 5 us of the four
+    MuJoCo calls per linearisation on the paper's arm.
+    """
+    nothing = (
+        not np.any(model.geom_contype | model.geom_conaffinity)
+        and model.neq == 0
+        and not np.any(model.jnt_limited)
+        and not np.any(model.dof_frictionloss)
+        and not np.any(model.tendon_limited)
+    )
+    if nothing:
+        flags = mujoco.mjtDisableBit
+        model.opt.disableflags |= int(flags.mjDSBL_CONTACT | flags.mjDSBL_CONSTRAINT)

@@ -160,11 +160,9 @@ def predict(
     nx = 2 * n
     m, Np, Nu = substeps, horizon, control_horizon
     k = nx + n + 1
-    Z = _identity(k).copy()
-    Z[:nx] = lin.closed
+    Z = np.concatenate((lin.closed, _identity(k)[nx:]))
     # output rows H = [[I 0 0 0], [T_x T_r t_c]] and their intra-sample propagation
-    H = _angle_rows(n).copy()
-    H[n:] = lin.torque
+    H = np.concatenate((_identity(k)[:n], lin.torque))
     H2, squares = _row_powers(H, Z, m)
     while len(squares) < m.bit_length():  # a square for every bit of m
         squares.append(np.dot(squares[-1], squares[-1]))
@@ -190,7 +188,7 @@ def predict(
         horizon=Np,
         control_horizon=Nu,
         substeps=m,
-        r_prev=np.array(r_prev, dtype=float),
+        r_prev=np.asarray(r_prev, dtype=float),
         v=v,
         XA0=XA0,
         SA=SA,
@@ -215,17 +213,6 @@ def _identity(k: int) -> np.ndarray:
 
 _ONE = np.ones(1)
 _ONE.setflags(write=False)
-
-
-def _angle_rows(n: int) -> np.ndarray:
-    """H with only its angle rows [I 0 0 0] filled, (2n, 3n + 1)."""
-
-    def build() -> np.ndarray:
-        H = np.zeros((2 * n, 3 * n + 1))
-        H[:n, :n] = np.eye(n)
-        return H
-
-    return _cached(("angles", n), build)
 
 
 def _ramp(m: int) -> np.ndarray:

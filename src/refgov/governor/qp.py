@@ -35,33 +35,43 @@ def check_weights(psi: Sequence[float], lam: Sequence[float]) -> None:
         )
 
 
-def angle_row_weights(psi: Sequence[float], horizon: int) -> np.ndarray:
-    """psi per row of :meth:`Prediction.angle_rows` (channel-major, samples 0..Np):
-    sample 0, the current state, weighs nothing. Shape (n (Np+1),)."""
-    w = np.repeat(np.asarray(psi, dtype=float)[:, None], horizon + 1, axis=1)
-    w[:, 0] = 0.0
-    return w.reshape(-1)
+@dataclass(frozen=True)
+class CostWeights:
+    """psi and lambda laid out for :func:`tracking_cost`, doubled (P = 2 (...)).
+
+    Attributes:
+        psi2_rows: 2 psi per row of :meth:`Prediction.angle_rows` (channel-major, samples
+            0..Np; sample 0, the current state, weighs nothing), (n (Np+1),).
+        lam2: 2 lambda tiled over the moves, (Nu n,).
+    """
+
+    psi2_rows: np.ndarray
+    lam2: np.ndarray
+
+    @classmethod
+    def build(
+        cls, psi: Sequence[float], lam: Sequence[float], horizon: int, control_horizon: int
+    ) -> CostWeights:
+        check_weights(psi, lam)
+        w = np.repeat(2.0 * np.asarray(psi, dtype=float)[:, None], horizon + 1, axis=1)
+        w[:, 0] = 0.0
+        lam2 = np.tile(2.0 * np.asarray(lam, dtype=float), control_horizon)
+        return cls(w.reshape(-1), lam2)
 
 
 def tracking_cost(
-    prediction: Prediction, q_desired: np.ndarray, psi_rows: np.ndarray, lam: np.ndarray
+    prediction: Prediction, q_desired: np.ndarray, weights: CostWeights
 ) -> tuple[np.ndarray, np.ndarray]:
-    """(P, q) of J(z); ``q_desired`` is (Np, n), the target at samples 1..Np.
-
-    ``psi_rows`` are the tracking weights per angle row (:func:`angle_row_weights`) and
-    ``lam`` the increment weights tiled over the moves, (Nu n,); the governor builds
-    both once.
-    """
+    """(P, q) of J(z); ``q_desired`` is (Np+1, n), the target at samples 0..Np (sample 0
+    is the current state and weighs nothing)."""
     f, S = prediction.angle_rows()
     nz = S.shape[1]
-    n, Np = prediction.n, prediction.horizon
-    err = np.zeros((n, Np + 1))
-    np.subtract(q_desired.T, f.reshape(n, Np + 1)[:, 1:], out=err[:, 1:])
-    SW = S.T * psi_rows
+    n = prediction.n
+    err = f.reshape(n, -1) - q_desired.T  # (n, Np+1): q_free - q_d
+    SW = S.T * weights.psi2_rows
     P = np.dot(SW, S)
-    P.flat[:: nz + 1] += lam
-    P *= 2.0
-    return P, np.dot(SW, err.reshape(-1)) * -2.0
+    P.flat[:: nz + 1] += weights.lam2
+    return P, np.dot(SW, err.reshape(-1))
 
 
 @dataclass
