@@ -43,8 +43,14 @@ class Step:
     def positions(self, t_s: np.ndarray) -> np.ndarray:
         """q_d at each time of ``t_s`` (shape (T,)), as a (T, n) array (read-only)."""
         t = np.asarray(t_s, dtype=float)
-        if t.size and float(t.min()) >= 0.0:  # after the step: a read-only broadcast view
-            return np.broadcast_to(self.goal, (t.size, self.goal.size))
+        if t.size and float(t.min()) >= 0.0:  # after the step: the goal, cached read-only
+            cache = self.__dict__.setdefault("_after", {})
+            out = cache.get(t.size)
+            if out is None:
+                out = np.tile(self.goal, (t.size, 1))
+                out.setflags(write=False)
+                cache[t.size] = out
+            return out
         return np.where(t[:, None] >= 0.0, self.goal[None, :], self.initial[None, :])
 
 
