@@ -452,6 +452,29 @@ def linearizer(arm):
     return Linearizer(arm, KP, KD)
 
 
+def test_skipped_constraint_stages_change_nothing(arm, linearizer):
+    """The scratch model switches off collision and constraint stages it has nothing for;
+    the linearisation is then the one of the same model with the stages on."""
+    dsbl = mujoco.mjtDisableBit
+    skipped = int(dsbl.mjDSBL_CONTACT | dsbl.mjDSBL_CONSTRAINT)
+    assert linearizer.model.opt.disableflags & skipped == skipped
+    assert arm.model.opt.disableflags & skipped == 0  # the plant keeps them
+    full = Linearizer(arm, KP, KD)
+    full.model.opt.disableflags &= ~skipped
+    for x, r in _random_states(arm, seed=31, count=8):
+        fast, slow = linearizer.linearize(x, r), full.linearize(x, r)
+        np.testing.assert_allclose(fast.closed, slow.closed, rtol=0, atol=1e-12)
+        np.testing.assert_allclose(fast.torque, slow.torque, rtol=0, atol=1e-9)
+
+
+def test_constraint_stages_stay_on_when_the_model_has_limits(arm):
+    model = arm.new_model()
+    model.jnt_limited[:] = 1
+    limited = arm_from_model(model)
+    dsbl = mujoco.mjtDisableBit
+    assert Linearizer(limited, KP, KD).model.opt.disableflags & int(dsbl.mjDSBL_CONSTRAINT) == 0
+
+
 def test_scratch_model_has_no_friction_and_arm_keeps_it(arm, linearizer, runs):
     paper_fs = [1.519, 0.932]  # the model file's frictionloss (paper's Coulomb levels)
     assert linearizer.model is not arm.model

@@ -334,6 +334,13 @@ def test_step_reference():
     # sample() hands out copies: mutating one does not change the reference
     q[0] = 99.0
     np.testing.assert_array_equal(step.sample(1.0)[0], [1.0, 1.0])
+    # after the step, positions() is the goal on every row, shared and read-only
+    after = step.positions(np.array([0.5, 1.0, 1.5]))
+    np.testing.assert_array_equal(after, [[1.0, 1.0]] * 3)
+    assert not after.flags.writeable
+    with pytest.raises(ValueError):
+        after[0, 0] = 5.0
+    np.testing.assert_array_equal(step.positions(np.array([2.0, 3.0, 4.0])), after)
 
 
 @pytest.mark.parametrize("cls", [Step, Quintic])
