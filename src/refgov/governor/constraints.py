@@ -9,7 +9,7 @@ torque limit), so that one slack and one tolerance fit all of them.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -33,6 +33,9 @@ class OutputBound:
     lo: np.ndarray
     hi: np.ndarray
     scale: np.ndarray
+    _col_channel: np.ndarray = field(init=False, repr=False, compare=False)
+    _col_factor: np.ndarray = field(init=False, repr=False, compare=False)
+    _col_h: np.ndarray = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         if not np.array_equal(self.channels, np.arange(self.channels[0], self.channels[-1] + 1)):
@@ -41,6 +44,13 @@ class OutputBound:
             raise ConfigError(
                 f"{self.name} bounds lo={self.lo.tolist()} hi={self.hi.tolist()}: expected lo < hi"
             )
+        # per column (upper bounds first, then lower): channel, sign / scale, bound / scale
+        k = self.channels.size
+        sign = np.concatenate((np.ones(k), -np.ones(k)))
+        scale = np.concatenate((self.scale, self.scale))
+        object.__setattr__(self, "_col_channel", np.concatenate((self.channels, self.channels)))
+        object.__setattr__(self, "_col_factor", sign / scale)
+        object.__setattr__(self, "_col_h", np.concatenate((self.hi, -self.lo)) / scale)
 
     def excess(self, y_max: np.ndarray, y_min: np.ndarray) -> np.ndarray:
         """Scaled excess over the bounds per sample, (2k, Np); <= 0 is satisfied.
@@ -61,14 +71,10 @@ class OutputBound:
         self, prediction: Prediction, i: np.ndarray, j: np.ndarray, col: np.ndarray
     ) -> tuple[np.ndarray, np.ndarray]:
         """(G, h) for the selected (i, j, col), col as in :meth:`excess`."""
-        k = self.channels.size
-        upper = col < k
-        chan_pos = np.where(upper, col, col - k)
-        g, G = prediction.rows(i, j, self.channels[chan_pos])
-        sign = np.where(upper, 1.0, -1.0)
-        bound = np.where(upper, self.hi[chan_pos], -self.lo[chan_pos])
-        s = self.scale[chan_pos]
-        return (sign[:, None] * G) / s[:, None], (bound - sign * g) / s
+        g, G = prediction.rows(i, j, self._col_channel[col])
+        f = self._col_factor[col]
+        G *= f[:, None]
+        return G, self._col_h[col] - f * g
 
 
 JOINT_MARGIN_RAD = 1e-3

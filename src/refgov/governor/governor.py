@@ -363,10 +363,10 @@ class Governor:
         for bound in self.bounds:
             if bound.name != "torque":
                 continue
-            cols = np.arange(2 * bound.channels.size)
-            i = np.repeat(np.arange(prediction.control_horizon), cols.size)
-            new = np.stack([i, np.zeros_like(i), np.tile(cols, prediction.control_horizon)], 1)
-            self.working.add(bound.name, new)
+            cols = range(2 * bound.channels.size)
+            self.working.add(
+                bound.name, [(i, 0, c) for i in range(prediction.control_horizon) for c in cols]
+            )
 
     def _closed_form(self, prediction: Prediction, P: np.ndarray, qv: np.ndarray) -> Plan | None:
         """The unconstrained minimiser z* = -P^-1 q, if it satisfies every constraint.
@@ -456,7 +456,7 @@ class Governor:
             _, done, G, h = cached
             if done < len(rows):
                 G_new, h_new = bound.rows(prediction, *rows[done:].T)
-                G, h = np.vstack([G, G_new]), np.concatenate([h, h_new])
+                G, h = np.concatenate((G, G_new)), np.concatenate((h, h_new))
         else:
             G, h = bound.rows(prediction, *rows.T)
         self._row_cache[bound.name] = (key, len(rows), G, h)
@@ -481,27 +481,31 @@ class Governor:
         n = self.arm.n
         # the current angle y(0, 0) cannot be changed by any reference: leave it out
         Y[0, :n, 0] = Y[1, :n, 0]
-        y_max = Y.max(axis=0)  # (ny, Np)
-        y_min = Y.min(axis=0)
         hi, lo = self._limits
-        if not (bool((y_max > hi).any()) or bool((y_min < lo).any())):
+        above = Y.max(axis=0) > hi  # (ny, Np): some physics step of sample i is over
+        below = Y.min(axis=0) < lo
+        if not (above.any() or below.any()):
             return 0, 0  # the common case: nothing violated anywhere
         added = 0
         violated = 0
         for bound in self.bounds:
             c0, k = int(bound.channels[0]), bound.channels.size
-            over = bound.excess(y_max, y_min)  # (2k, Np)
+            up, down = above[c0 : c0 + k], below[c0 : c0 + k]
             if skip_first and bound.name == "joint":
-                over[:, 0] = -np.inf
-            c_idx, i_idx = np.nonzero(over > FEASIBILITY_TOL)
-            if not i_idx.size:
-                continue
-            violated += int(i_idx.size)
-            chan = c0 + np.where(c_idx < k, c_idx, c_idx - k)
-            steps = Y[:, chan, i_idx]  # (m, hits)
-            j_idx = np.where(c_idx < k, steps.argmax(axis=0), steps.argmin(axis=0))
-            new = np.stack([i_idx, j_idx, c_idx], axis=1)
-            added += self.working.add(bound.name, new)
+                up, down = up.copy(), down.copy()
+                up[:, 0] = down[:, 0] = False
+            new: list[tuple[int, int, int]] = []
+            for side, mask in ((0, up), (k, down)):
+                c_idx, i_idx = np.nonzero(mask)
+                if not i_idx.size:
+                    continue
+                steps = Y[:, c0 + c_idx, i_idx]  # (m, hits)
+                j_idx = steps.argmax(axis=0) if side == 0 else steps.argmin(axis=0)
+                cols = (c_idx + side).tolist()
+                new.extend(zip(i_idx.tolist(), j_idx.tolist(), cols, strict=True))
+            if new:
+                violated += len(new)
+                added += self.working.add(bound.name, new)
         return violated, added
 
     def _keep_active(self, prediction: Prediction, z: np.ndarray) -> int:
@@ -521,10 +525,14 @@ class Governor:
             # carry at most one row per (sample, column): the tightest. An arm resting on a
             # limit otherwise binds a new physics step of every sample at every step, and
             # the working set grows without bound (measured: 447 rows, 7 ms steps).
-            order = near[np.argsort(slack[near], kind="stable")]
-            pair = rows[order, 0] * 1000 + rows[order, 2]
-            _, first = np.unique(pair, return_index=True)
-            keep[bound.name] = rows[np.sort(order[first])]
+            tightest: dict[tuple[int, int], tuple[float, int]] = {}
+            near_rows = rows[near].tolist()
+            for pos, (row, value) in enumerate(zip(near_rows, slack[near].tolist(), strict=True)):
+                pair = (row[0], row[2])
+                if pair not in tightest or value < tightest[pair][0]:
+                    tightest[pair] = (value, pos)
+            chosen = sorted(pos for _, pos in tightest.values())
+            keep[bound.name] = rows[near[chosen]] if chosen else rows[:0]
         self.working = self.working.shifted(keep)
         joint = self.working.rows.get("joint")
         if joint is not None and joint.size:

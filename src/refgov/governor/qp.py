@@ -84,22 +84,25 @@ class WorkingSet:
     def get(self, name: str) -> np.ndarray:
         return self.rows.get(name, np.zeros((0, 3), dtype=int))
 
-    def add(self, name: str, new: np.ndarray) -> int:
-        """Append the rows (k, 3) not already present, in order; return how many."""
-        if new.size == 0:
+    def add(self, name: str, new: np.ndarray | list[tuple[int, int, int]]) -> int:
+        """Append the rows ((k, 3) array or (i, j, col) tuples) not already present, in
+        order; return how many."""
+        if len(new) == 0:
             return 0
         keys = self._keys.get(name)
         if keys is None:
-            keys = {tuple(int(v) for v in row) for row in self.get(name)}
+            keys = {(r[0], r[1], r[2]) for r in self.get(name).tolist()}
             self._keys[name] = keys
         fresh = []
-        for row in new:
+        for row in new.tolist() if isinstance(new, np.ndarray) else new:
             key = (int(row[0]), int(row[1]), int(row[2]))
             if key not in keys:
                 keys.add(key)
                 fresh.append(key)
         if fresh:
-            self.rows[name] = np.vstack([self.get(name), np.asarray(fresh, dtype=int)])
+            old = self.rows.get(name)
+            block = np.array(fresh, dtype=int)
+            self.rows[name] = block if old is None or not len(old) else np.concatenate((old, block))
         return len(fresh)
 
     def size(self) -> int:
@@ -127,13 +130,13 @@ def assemble(
     G_box, h_box = box
     nz = P.shape[0]
     if output_rows:
-        G_out = np.vstack([g for g, _ in output_rows])
+        G_out = np.concatenate([g for g, _ in output_rows])
         h_out = np.concatenate([h for _, h in output_rows])
     else:
         G_out = np.zeros((0, nz))
         h_out = np.zeros(0)
     if not soft:
-        return P, q, np.vstack([G_box, G_out]), np.concatenate([h_box, h_out])
+        return P, q, np.concatenate((G_box, G_out)), np.concatenate((h_box, h_out))
     k = len(h_out)
     nb = len(h_box)
     P2 = np.zeros((nz + k, nz + k))
