@@ -309,6 +309,23 @@ def test_a_binding_increment_bound_is_what_lowers_unconstrained_torque(paper_ste
         )
 
 
+@pytest.mark.parametrize("scenario", ["governor-unconstrained", "governor-constrained"])
+def test_a_binding_increment_bound_holds_on_every_move(scenario):
+    """The box rows enter the QP only once a candidate breaks them (or they were near
+    active): the applied increments and the whole plans still respect the bound."""
+    from refgov.simulation import RunConfig, run
+
+    bound = 0.3
+    result = run(RunConfig(scenario, duration_s=1.0, max_increment_rad=bound))
+    gov = result.supervisor
+    summary = result.metrics["governor"]
+    assert summary["increment_bound_applied_steps"] > 0  # it binds on applied moves
+    refs = np.asarray(gov.r_log)
+    moves = np.diff(np.vstack([result.q[0], refs]), axis=0)
+    assert np.abs(moves).max() <= bound + 1e-6
+    assert summary["solver_steps"] > 0  # the closed form broke the box: the QP ran
+
+
 def test_constrained_governor_keeps_limits_where_pd_does_not(runs, paper_step):
     hi = paper_step.arm.joint_limits_rad[:, 1]
     assert paper_step.q[:, 0].max() > hi[0]  # the PD alone passes q1's 60 deg limit

@@ -134,6 +134,7 @@ class Governor:
     x_pred: np.ndarray | None = field(init=False, default=None)
     last_plan: Plan | None = field(init=False, default=None)
     working: WorkingSet = field(init=False, default_factory=WorkingSet)
+    box_rows: set[int] = field(init=False, default_factory=set)  # rows of the box in the QP
     # records
     t_log: list[float] = field(init=False, default_factory=list)
     r_log: list[np.ndarray] = field(init=False, default_factory=list)
@@ -383,7 +384,7 @@ class Governor:
         # the increment box |z| <= max; a NaN in z fails this comparison too
         in_box = float(np.abs(z).max()) <= self.increment.max_rad + FEASIBILITY_TOL
         xa = prediction.augmented(z)
-        violated, _ = self._screen(prediction, z, skip_first=False, xa=xa)
+        violated, _ = self._screen(prediction, z, skip_first=False, xa=xa)  # box rows too
         if violated or not in_box:
             return None
         active = self._keep_active(prediction, z)  # carry near-active rows onwards
@@ -421,7 +422,7 @@ class Governor:
                 for bound in self.bounds
                 if self.working.get(bound.name).size
             ]
-            Pa, qa, G, h = assemble(P, qv, box, rows, soft=soft)
+            Pa, qa, G, h = assemble(P, qv, self._box_subset(box, bool(rows)), rows, soft=soft)
             build_ms += (time.perf_counter() - tb) * 1e3
             result = solve_qp(Pa, qa, G, h, self.settings.solver)
             solve_ms += result.solve_ms
@@ -475,8 +476,17 @@ class Governor:
         A violated row may already be in the working set (a QP enforces it, a closed-form
         candidate does not), so "no new rows" does not mean "feasible": use the first count.
         """
+        violated = added = 0
+        over = np.nonzero(np.abs(z) > self.increment.max_rad + FEASIBILITY_TOL)[0]
+        if over.size:  # the increment box, whose rows also join the QP when broken
+            nz = z.size
+            for k in over.tolist():
+                row = k if z[k] > 0 else nz + k
+                added += row not in self.box_rows
+                self.box_rows.add(row)
+            violated += int(over.size)
         if not self.bounds:
-            return 0, 0
+            return violated, added
         Y = prediction.outputs_by_step(z, xa)  # (m, ny, Np)
         n = self.arm.n
         # the current angle y(0, 0) cannot be changed by any reference: leave it out
@@ -485,9 +495,7 @@ class Governor:
         above = Y.max(axis=0) > hi  # (ny, Np): some physics step of sample i is over
         below = Y.min(axis=0) < lo
         if not (above.any() or below.any()):
-            return 0, 0  # the common case: nothing violated anywhere
-        added = 0
-        violated = 0
+            return violated, added  # the common case: nothing violated anywhere
         for bound in self.bounds:
             c0, k = int(bound.channels[0]), bound.channels.size
             up, down = above[c0 : c0 + k], below[c0 : c0 + k]
@@ -508,11 +516,39 @@ class Governor:
                 added += self.working.add(bound.name, new)
         return violated, added
 
+    def _box_subset(
+        self, box: tuple[np.ndarray, np.ndarray], have_rows: bool
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """The box rows in the QP: those a candidate broke or that were near-active (the
+        whole box if the QP would otherwise have no constraint at all)."""
+        G_box, h_box = box
+        if not self.box_rows:
+            return (G_box[:0], h_box[:0]) if have_rows else box
+        idx = sorted(self.box_rows)
+        return G_box[idx], h_box[idx]
+
+    def _keep_box_rows(self, z: np.ndarray) -> int:
+        """Carry the near-active box rows; return how many are active."""
+        if not self.box_rows:
+            return 0
+        nz = z.size
+        active = 0
+        keep = set()
+        for row in self.box_rows:
+            k = row % nz
+            slack = self.increment.max_rad - (z[k] if row < nz else -z[k])
+            active += slack <= ACTIVE_TOL
+            if slack <= KEEP_TOL:
+                keep.add(row)
+        self.box_rows = keep
+        return int(active)
+
     def _keep_active(self, prediction: Prediction, z: np.ndarray) -> int:
         """Count active rows; carry near-active ones to the next step."""
+        box_active = self._keep_box_rows(z)
         if not any(rows.size for rows in self.working.rows.values()):
-            return 0  # nothing to count or carry (the empty set stays empty)
-        active = 0
+            return box_active  # nothing to count or carry (the empty set stays empty)
+        active = box_active
         keep: dict[str, np.ndarray] = {}
         for bound in self.bounds:
             rows = self.working.get(bound.name)
