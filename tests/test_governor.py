@@ -249,6 +249,7 @@ def test_constrained_governor_summary(runs, case):
         assert stats["median"] <= stats["p99"] <= stats["max"], (name, stats)
     assert summary["closed_form_steps"] + summary["solver_steps"] == summary["steps"]
     assert summary["solve_ms"]["max"] > 0  # the transient needs the solver
+    assert summary["refinement_cap_steps"] == 0  # every plan was screened clean
     counts = _event_counts(gov.events)
     assert summary["fallbacks"] == {k: v for k, v in counts.items() if k != "qp_failed"}
     # every fallback follows a failed hard QP of the same step, logged as "qp_failed"

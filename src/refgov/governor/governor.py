@@ -16,11 +16,13 @@ the increment box and every physics-step row it is the optimum, and no solver is
 (``closed_form_steps``). Otherwise the rows it violates, plus the torque rows at the
 reference jumps, seed the working set.
 
-The QP carries only a working set of the output rows. After each solve the plan is
-checked at every physics step of the horizon; the worst violated row of each sample and
-channel is added and the QP solved again (at most ``MAX_REFINEMENTS`` times). The
-returned plan therefore satisfies every modelled joint and torque row, not only those at
-the samples. Rows that were near-active are carried to the next step.
+The QP carries only a working set of the output rows, and of the increment box only the
+rows a candidate broke or that were near-active. After each solve the plan is checked at
+every physics step of the horizon; the worst violated row of each sample and channel is
+added and the QP solved again (at most ``MAX_REFINEMENTS`` times). The returned plan
+therefore satisfies every modelled joint and torque row, not only those at the samples;
+a step that reaches the cap with rows still over uses its last plan and is counted in
+``refinement_cap_steps``. Rows that were near-active are carried to the next step.
 
 Failures are events, never crashes: a failed hard solve falls back to the *relaxed* QP
 (the same hard QP without the joint rows of the first sample, which the reference can
@@ -65,6 +67,12 @@ ACTIVE_TOL = 1e-5
 
 KEEP_TOL = 0.05
 """Rows within this (dimensionless) distance of their bound are kept for the next step."""
+
+CHASE_STRIDE = 8
+"""When a (sample, column) that already has a row is broken again, every CHASE_STRIDE-th
+of its physics steps that is over joins the working set, with the worst step's
+neighbours (measured: without it, joint-limit approaches took 8 refinements and
+stopped at the cap with 4e-5 rad still over; with it none reaches the cap)."""
 
 
 @dataclass(frozen=True)
@@ -147,6 +155,7 @@ class Governor:
     box_active_steps: int = field(init=False, default=0)
     box_applied_steps: int = field(init=False, default=0)
     closed_form_steps: int = field(init=False, default=0)
+    refinement_cap_steps: int = field(init=False, default=0)
     _row_cache: dict[str, Any] = field(init=False, default_factory=dict, repr=False)
     solve_calls_ms: list[float] = field(init=False, default_factory=list)
     _drift_log: list[tuple[np.ndarray, np.ndarray]] = field(
@@ -434,6 +443,9 @@ class Governor:
             xa = prediction.augmented(z)
             added = self._screen(prediction, z, skip_first, xa)[1]
             build_ms += (time.perf_counter() - tb) * 1e3
+            if added and refinement == MAX_REFINEMENTS:
+                # the plan is used, but it was not checked clean: say so
+                self.refinement_cap_steps += 1
             if added == 0 or refinement == MAX_REFINEMENTS:
                 active = self._keep_active(prediction, z)
                 return (
@@ -503,6 +515,9 @@ class Governor:
                 up, down = up.copy(), down.copy()
                 up[:, 0] = down[:, 0] = False
             new: list[tuple[int, int, int]] = []
+            pairs = self.working.pairs(bound.name)
+            m = Y.shape[0]
+            joint = bound.name == "joint"  # (0, 0) is the current angle: never a row
             for side, mask in ((0, up), (k, down)):
                 c_idx, i_idx = np.nonzero(mask)
                 if not i_idx.size:
@@ -510,7 +525,23 @@ class Governor:
                 steps = Y[:, c0 + c_idx, i_idx]  # (m, hits)
                 j_idx = steps.argmax(axis=0) if side == 0 else steps.argmin(axis=0)
                 cols = (c_idx + side).tolist()
-                new.extend(zip(i_idx.tolist(), j_idx.tolist(), cols, strict=True))
+                lim = (hi if side == 0 else lo)[c0 + c_idx, 0]
+                for h, (i, j, col) in enumerate(
+                    zip(i_idx.tolist(), j_idx.tolist(), cols, strict=True)
+                ):
+                    new.append((i, j, col))
+                    if (i, col) in pairs:
+                        # broken again though it has a row: the excess moves each time one
+                        # step is pinned (a flat peak between physics steps, or a crossing
+                        # that the pin only delays), so pin its neighbours and every
+                        # CHASE_STRIDE-th step that is over as well
+                        over = steps[:, h] > lim[h] if side == 0 else steps[:, h] < lim[h]
+                        js = set(np.nonzero(over)[0][::CHASE_STRIDE].tolist()) | {j - 1, j + 1}
+                        new.extend(
+                            (i, jj, col)
+                            for jj in sorted(js)
+                            if 0 <= jj < m and not (joint and i == 0 and jj == 0)
+                        )
             if new:
                 violated += len(new)
                 added += self.working.add(bound.name, new)
@@ -597,6 +628,7 @@ class Governor:
             "increment_bound_active_steps": self.box_active_steps,
             "increment_bound_applied_steps": self.box_applied_steps,
             "closed_form_steps": self.closed_form_steps,
+            "refinement_cap_steps": self.refinement_cap_steps,
             "solve_call_ms": percentiles(self.solve_calls_ms),
             "solver_steps": len(self.t_log) - self.closed_form_steps,
             "refinements": {
