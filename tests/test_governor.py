@@ -789,3 +789,4 @@ def test_constraints_hold_for_any_target(q1, q2):
     _assert_torque_within_limits(result)
     violation = _joint_violation(result)
     assert np.all(violation <= JOINT_TOL_RAD), f"target ({q1}, {q2}): violation {violation}"
+    assert result.metrics["governor"]["refinement_cap_steps"] == 0, f"target ({q1}, {q2})"
