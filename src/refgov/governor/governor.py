@@ -59,20 +59,17 @@ from refgov.reference import Reference
 SEED_JUMP_ROWS = True
 """Start every QP with the torque rows at the reference jumps (see _seed_jump_rows)."""
 
-MAX_REFINEMENTS = 8
-"""Most re-solves per step while adding violated rows."""
+MAX_REFINEMENTS = 12
+"""Most re-solves per step while adding violated rows. A joint approaching its limit
+within a sample is pinned at the worst physics step, which moves the excess to an
+earlier one (it roughly halves per re-solve): measured on target (1.0, 3.1), 8 re-solves
+left one step 4e-5 rad over its row; 12 leave none in the test spread."""
 
 ACTIVE_TOL = 1e-5
 """A working-set row whose slack is below this (dimensionless) counts as active."""
 
 KEEP_TOL = 0.05
 """Rows within this (dimensionless) distance of their bound are kept for the next step."""
-
-CHASE_STRIDE = 8
-"""When a (sample, column) that already has a row is broken again, every CHASE_STRIDE-th
-of its physics steps that is over joins the working set, with the worst step's
-neighbours (measured: without it, joint-limit approaches took 8 refinements and
-stopped at the cap with 4e-5 rad still over; with it none reaches the cap)."""
 
 
 @dataclass(frozen=True)
@@ -515,9 +512,6 @@ class Governor:
                 up, down = up.copy(), down.copy()
                 up[:, 0] = down[:, 0] = False
             new: list[tuple[int, int, int]] = []
-            pairs = self.working.pairs(bound.name)
-            m = Y.shape[0]
-            joint = bound.name == "joint"  # (0, 0) is the current angle: never a row
             for side, mask in ((0, up), (k, down)):
                 c_idx, i_idx = np.nonzero(mask)
                 if not i_idx.size:
@@ -525,23 +519,7 @@ class Governor:
                 steps = Y[:, c0 + c_idx, i_idx]  # (m, hits)
                 j_idx = steps.argmax(axis=0) if side == 0 else steps.argmin(axis=0)
                 cols = (c_idx + side).tolist()
-                lim = (hi if side == 0 else lo)[c0 + c_idx, 0]
-                for h, (i, j, col) in enumerate(
-                    zip(i_idx.tolist(), j_idx.tolist(), cols, strict=True)
-                ):
-                    new.append((i, j, col))
-                    if (i, col) in pairs:
-                        # broken again though it has a row: the excess moves each time one
-                        # step is pinned (a flat peak between physics steps, or a crossing
-                        # that the pin only delays), so pin its neighbours and every
-                        # CHASE_STRIDE-th step that is over as well
-                        over = steps[:, h] > lim[h] if side == 0 else steps[:, h] < lim[h]
-                        js = set(np.nonzero(over)[0][::CHASE_STRIDE].tolist()) | {j - 1, j + 1}
-                        new.extend(
-                            (i, jj, col)
-                            for jj in sorted(js)
-                            if 0 <= jj < m and not (joint and i == 0 and jj == 0)
-                        )
+                new.extend(zip(i_idx.tolist(), j_idx.tolist(), cols, strict=True))
             if new:
                 violated += len(new)
                 added += self.working.add(bound.name, new)

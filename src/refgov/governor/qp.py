@@ -105,10 +105,6 @@ class WorkingSet:
             self.rows[name] = block if old is None or not len(old) else np.concatenate((old, block))
         return len(fresh)
 
-    def pairs(self, name: str) -> set[tuple[int, int]]:
-        """The (sample, column) pairs that have at least one row."""
-        return {(r[0], r[2]) for r in self.get(name).tolist()}
-
     def size(self) -> int:
         return int(sum(len(r) for r in self.rows.values()))
 
