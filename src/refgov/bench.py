@@ -9,6 +9,7 @@ asserted in tests): median governor step <= 0.5 ms and p99 <= 2 ms with clarabel
 
 from __future__ import annotations
 
+import gc
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field, replace
@@ -79,6 +80,7 @@ def run_methods(
         for method in methods:
             if progress is not None:
                 progress(f"repeat {rep + 1}/{repeats}: {method.name}")
+            gc.collect()  # each run starts from a collected heap, whatever ran before it
             result = run(method.config, arm, supervisor=method.factory)
             times = _step_times(result.supervisor)
             method.steps_ms.extend(times.get("step_ms", []))
