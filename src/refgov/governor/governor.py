@@ -479,8 +479,9 @@ class Governor:
         skip_first: bool,
         xa: np.ndarray | None = None,
     ) -> tuple[int, int]:
-        """Check ``z`` at every physics step; add the worst violated step per sample and
-        column to the working set. Returns (violated (sample, column) pairs, new rows).
+        """Check ``z`` against the increment box and at every physics step; add the broken
+        box rows and the worst violated step per sample and column to the QP's rows.
+        Returns (violated box rows and (sample, column) pairs, new rows).
 
         A violated row may already be in the working set (a QP enforces it, a closed-form
         candidate does not), so "no new rows" does not mean "feasible": use the first count.
