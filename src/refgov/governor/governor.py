@@ -179,6 +179,14 @@ class Governor:
             else []
         )
         self._base_bounds = list(self.bounds)
+        joint = next((b for b in self._base_bounds if b.name == "joint"), None)
+        self._joint_channels = None if joint is None else joint.channels
+        # output channel -> (bound, its column for the upper side, its channel count)
+        self._channel_col = {
+            int(c): (b.name, int(c - b.channels[0]), int(b.channels.size))
+            for b in self._base_bounds
+            for c in b.channels
+        }
         self._base_limits = _channel_limits(self._base_bounds, 2 * n)
         self._limits = self._base_limits
         joint = next((b for b in self._base_bounds if b.name == "joint"), None)
@@ -506,24 +514,22 @@ class Governor:
         below = Y.min(axis=0) < lo
         if not (above.any() or below.any()):
             return violated, added  # the common case: nothing violated anywhere
-        for bound in self.bounds:
-            c0, k = int(bound.channels[0]), bound.channels.size
-            up, down = above[c0 : c0 + k], below[c0 : c0 + k]
-            if skip_first and bound.name == "joint":
-                up, down = up.copy(), down.copy()
-                up[:, 0] = down[:, 0] = False
-            new: list[tuple[int, int, int]] = []
-            for side, mask in ((0, up), (k, down)):
-                c_idx, i_idx = np.nonzero(mask)
-                if not i_idx.size:
-                    continue
-                steps = Y[:, c0 + c_idx, i_idx]  # (m, hits)
-                j_idx = steps.argmax(axis=0) if side == 0 else steps.argmin(axis=0)
-                cols = (c_idx + side).tolist()
-                new.extend(zip(i_idx.tolist(), j_idx.tolist(), cols, strict=True))
-            if new:
-                violated += len(new)
-                added += self.working.add(bound.name, new)
+        if skip_first and self._joint_channels is not None:
+            # the relaxed stage: no joint rows at the first sample
+            above[self._joint_channels, 0] = below[self._joint_channels, 0] = False
+        new: dict[str, list[tuple[int, int, int]]] = {}
+        for side, mask in ((0, above), (1, below)):
+            c_idx, i_idx = np.nonzero(mask)
+            if not i_idx.size:
+                continue
+            steps = Y[:, c_idx, i_idx]  # (m, hits)
+            j_idx = steps.argmax(axis=0) if side == 0 else steps.argmin(axis=0)
+            for c, i, j in zip(c_idx.tolist(), i_idx.tolist(), j_idx.tolist(), strict=True):
+                name, col, k = self._channel_col[c]
+                new.setdefault(name, []).append((i, j, col + side * k))
+        for name, rows in new.items():
+            violated += len(rows)
+            added += self.working.add(name, rows)
         return violated, added
 
     def _box_subset(
