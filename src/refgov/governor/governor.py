@@ -189,7 +189,6 @@ class Governor:
         }
         self._base_limits = _channel_limits(self._base_bounds, 2 * n)
         self._limits = self._base_limits
-        joint = next((b for b in self._base_bounds if b.name == "joint"), None)
         self._joint_box = (
             None if joint is None else list(zip(joint.lo.tolist(), joint.hi.tolist(), strict=True))
         )
@@ -392,14 +391,11 @@ class Governor:
         rows z* violates seed the working set and None is returned.
         """
         _, z, info = dposv(P, qv)  # Cholesky solve of P z = q (P is positive definite)
-        if info != 0:
+        if info != 0 or not np.isfinite(z).all():
             return None
         z = -z
-        # the increment box |z| <= max; a NaN in z fails this comparison too
-        in_box = float(np.abs(z).max()) <= self.increment.max_rad + FEASIBILITY_TOL
         xa = prediction.augmented(z)
-        violated, _ = self._screen(prediction, z, skip_first=False, xa=xa)  # box rows too
-        if violated or not in_box:
+        if self._screen(prediction, z, skip_first=False, xa=xa)[0]:  # the box included
             return None
         active = self._keep_active(prediction, z)  # carry near-active rows onwards
         return Plan(z, prediction, "closed-form", active, 0, xa)
