@@ -59,6 +59,11 @@ class RunConfig:
         noise_q_rad, noise_qd_rad_s: standard deviations of Gaussian noise on the state
             that the layer above the PD measures (the PD reads its own encoders).
         seed: seed of the measurement noise.
+        prediction: the governor's prediction: ``"nsl"`` (MPC-NSL: nonlinear free
+            response, moves linearised along it, the applied sample verified; default)
+            or ``"point"`` (one linearisation at the current state for the whole horizon).
+        deadline_ms: the governor's real-time budget per step, ms; None (default) for
+            none. A step that would exceed it applies its best fallback and is counted.
         extra: advanced settings (e.g. ``disturbance_gain`` of the governor).
     """
 
@@ -84,6 +89,8 @@ class RunConfig:
     noise_q_rad: float = 0.0
     noise_qd_rad_s: float = 0.0
     seed: int = 0
+    prediction: str = "nsl"
+    deadline_ms: float | None = None
     extra: dict[str, Any] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
@@ -127,6 +134,12 @@ class RunConfig:
             raise ConfigError(
                 f"plant_inertia_scale={self.plant_inertia_scale!r}: expected a positive factor"
             )
+        if self.prediction not in ("nsl", "point"):
+            raise ConfigError(f"prediction {self.prediction!r}: expected 'nsl' or 'point'")
+        if self.deadline_ms is not None and not (
+            np.isfinite(self.deadline_ms) and self.deadline_ms > 0
+        ):
+            raise ConfigError(f"deadline {self.deadline_ms!r} ms: expected a positive time in ms")
         if self.max_increment_rad is not None and not (
             np.isfinite(self.max_increment_rad) and self.max_increment_rad > 0
         ):

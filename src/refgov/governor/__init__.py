@@ -53,6 +53,8 @@ def build_governor(config: RunConfig, arm: Arm, reference: Reference) -> Governo
         solver=config.solver,
         disturbance_gain=float(config.extra.get("disturbance_gain", 0.0)),
         closed_form=bool(config.extra.get("closed_form", True)),
+        prediction=config.prediction,
+        deadline_ms=config.deadline_ms,
     )
     substeps = round(config.sample_time_s / arm.timestep_s)
     return Governor(

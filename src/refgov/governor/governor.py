@@ -7,34 +7,41 @@ Every Ts the governor
 2. linearises the closed loop (arm + PD) about x with MuJoCo
    (:mod:`refgov.governor.linearization`);
 3. predicts Np samples ahead, with every physics step inside them
-   (:mod:`refgov.governor.prediction`);
+   (:mod:`refgov.governor.prediction`); with ``prediction="nsl"`` (the default) the free
+   response is the nonlinear model's along the nominal plan, and the moves' effect is
+   linearised along it (:mod:`refgov.governor.free_response`);
 4. solves the QP for Nu reference increments (:mod:`refgov.governor.qp`,
    :mod:`refgov.governor.solver`) and applies the first one: r = r_prev + dr_0.
 
 Closed form first: the QP is convex, so if the unconstrained minimiser -P^-1 q satisfies
 the increment box and every physics-step row it is the optimum, and no solver is called
 (``closed_form_steps``). Otherwise the rows it violates, plus the torque rows at the
-reference jumps, seed the working set.
+reference jumps, seed the working set (:mod:`refgov.governor.refinement`).
 
-The QP carries only a working set of the output rows, and of the increment box only the
-rows a candidate broke or that were near-active. After each solve the plan is checked at
-every physics step of the horizon; the worst violated row of each sample and channel is
-added and the QP solved again (at most ``MAX_REFINEMENTS`` times). The returned plan
-therefore satisfies every modelled joint and torque row, not only those at the samples;
-a step that reaches the cap with rows still over uses its last plan and is counted in
-``refinement_cap_steps``. Rows that were near-active are carried to the next step.
+After each solve the plan is checked at every physics step of the horizon; the worst
+violated row of each sample and channel is added and the QP solved again (at most
+``MAX_REFINEMENTS`` times). With MPC-NSL every plan that passes is then **verified** on the
+sample it is about to apply: the nonlinear PD torque at each of its m physics steps
+(:meth:`Governor._verify`). Where the model was off, sample 0's outputs are corrected to
+the nonlinear values and the plan is screened again (and re-solved if it now breaks a
+row), so the applied move keeps the torque rows of the nonlinear model at every physics
+step. A step that reaches the cap with rows still over uses its last plan and is counted
+in ``refinement_cap_steps``.
 
 Failures are events, never crashes: a failed hard solve falls back to the *relaxed* QP
 (the same hard QP without the joint rows of the first sample, which the reference can
 barely move: typically the arm creeping over the margin at rest), then to the soft QP
 (one penalised slack per output row), then to the previous plan shifted by one sample,
-then to holding the reference. Each is counted and logged with its time.
+then to holding the reference. Each is counted and logged with its time. The work of a
+step is bounded: at most ``MAX_SOLVES`` QP solves, at most ``MAX_ROWS`` output rows per QP,
+and, with ``deadline_ms`` set, the step stops solving when its budget is spent and applies
+the best fallback (counted in ``deadline_steps``).
 """
 
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
@@ -42,34 +49,54 @@ from scipy.linalg.lapack import dposv
 
 from refgov.arm import Arm
 from refgov.errors import ConfigError
-from refgov.governor.constraints import IncrementBound, OutputBound, joint_limits, torque_limits
-from refgov.governor.linearization import Linearization, Linearizer
-from refgov.governor.prediction import Prediction, predict
-from refgov.governor.qp import (
-    CostWeights,
-    WorkingSet,
-    assemble,
-    check_weights,
-    tracking_cost,
+from refgov.governor.constraints import (
+    TORQUE_MARGIN,
+    IncrementBound,
+    joint_limits,
+    torque_limits,
 )
-from refgov.governor.solver import FEASIBILITY_TOL, QPResult, check_solver, solve_qp
-from refgov.metrics import percentiles
+from refgov.governor.free_response import (
+    SKIP_FRACTION,
+    FreeResponse,
+    FreeResponseInfo,
+    nominal_plan,
+    probe_order,
+)
+from refgov.governor.linearization import Linearizer
+from refgov.governor.prediction import Prediction, predict
+from refgov.governor.qp import CostWeights, assemble, check_weights, tracking_cost
+from refgov.governor.refinement import Refiner
+from refgov.governor.report import governor_summary, governor_trace, linearization_drift
+from refgov.governor.solver import QPResult, check_solver, solve_qp
 from refgov.reference import Reference
 
 SEED_JUMP_ROWS = True
-"""Start every QP with the torque rows at the reference jumps (see _seed_jump_rows)."""
+"""Start every QP with the torque rows at the reference jumps (see Refiner.seed_jump_rows)."""
 
 MAX_REFINEMENTS = 12
-"""Most re-solves per step while adding violated rows. A joint approaching its limit
+"""Most re-solves per stage while adding violated rows. A joint approaching its limit
 within a sample is pinned at the worst physics step, which moves the excess to an
 earlier one (it roughly halves per re-solve): measured on target (1.0, 3.1), 8 re-solves
 left one step 4e-5 rad over its row; 12 leave none in the test spread."""
 
-ACTIVE_TOL = 1e-5
-"""A working-set row whose slack is below this (dimensionless) counts as active."""
+MAX_SOLVES = 24
+"""Most QP solves per step over all stages (bounded work); then the plan falls back."""
 
-KEEP_TOL = 0.05
-"""Rows within this (dimensionless) distance of their bound are kept for the next step."""
+VERIFY_FRACTION = 0.02
+"""The verification's tolerance, as a fraction of the torque rows' margin (0.1 % of the
+limit: 4.5e-3 and 7.3e-4 N m on the paper's arm): corrections below it change nothing.
+It first evaluates the three states of sample 0 farthest from the current one (see
+:func:`refgov.governor.free_response.probe_order`); when those are within it, the sample
+is (the affine model's error is second order in that distance), and the other physics
+steps are not evaluated. Measured on the paper's case: at rest the corrections are
+1e-4 to 6e-4 N m on joint 1, in the transient up to 3 N m."""
+
+NOMINAL = "shifted"
+
+PREDICTIONS = ("nsl", "point")
+"""``"nsl"``: nonlinear free response, moves linearised along it, applied sample verified
+(MPC-NSL, the default). ``"point"``: one linearisation at the current state for the whole
+horizon (the earlier governor, kept for comparison)."""
 
 
 @dataclass(frozen=True)
@@ -87,6 +114,10 @@ class GovernorSettings:
         disturbance_gain: alpha in v <- v + alpha (x - x_pred); 0 disables v.
         closed_form: skip the solver when the unconstrained minimiser is feasible (exact:
             the QP is convex); such steps are counted in ``closed_form_steps``.
+        prediction: ``"nsl"`` or ``"point"`` (see :data:`PREDICTIONS`).
+        deadline_ms: real-time budget of one step, ms; None (default) for none, so that
+            runs stay deterministic. A step that would exceed it stops solving and
+            applies its best fallback (``deadline_steps``).
     """
 
     sample_time_s: float = 0.05
@@ -99,11 +130,23 @@ class GovernorSettings:
     solver: str = "clarabel"
     disturbance_gain: float = 0.0
     closed_form: bool = True
+    prediction: str = "nsl"
+    deadline_ms: float | None = None
 
     def __post_init__(self) -> None:
         if not 0.0 <= self.disturbance_gain <= 1.0:
             raise ConfigError(
                 f"disturbance gain {self.disturbance_gain!r}: expected a number in [0, 1]"
+            )
+        if self.prediction not in PREDICTIONS:
+            raise ConfigError(
+                f"prediction {self.prediction!r}: expected one of {', '.join(PREDICTIONS)}"
+            )
+        if self.deadline_ms is not None and not (
+            np.isfinite(self.deadline_ms) and self.deadline_ms > 0
+        ):
+            raise ConfigError(
+                f"deadline {self.deadline_ms!r} ms: expected a positive time in ms or None"
             )
         check_weights(self.psi, self.lam)
 
@@ -120,6 +163,10 @@ class Plan:
     xa: np.ndarray | None = None  # prediction.augmented(z), when already computed
 
 
+class _DeadlineError(Exception):
+    """The step's real-time budget is spent (internal: caught by the fallback chain)."""
+
+
 @dataclass
 class Governor:
     """The MPC-NSL governor as the PD layer's supervisor (see module docstring)."""
@@ -131,20 +178,21 @@ class Governor:
     kd: np.ndarray
     substeps: int
     linearizer: Linearizer = field(init=False)
-    bounds: list[OutputBound] = field(init=False)
+    refiner: Refiner = field(init=False)
     increment: IncrementBound = field(init=False)
+    free_response: FreeResponse | None = field(init=False, default=None)
     # state between steps
     r_prev: np.ndarray | None = field(init=False, default=None)
     v: np.ndarray = field(init=False)
     x_pred: np.ndarray | None = field(init=False, default=None)
     last_plan: Plan | None = field(init=False, default=None)
-    working: WorkingSet = field(init=False, default_factory=WorkingSet)
-    box_rows: set[int] = field(init=False, default_factory=set)  # rows of the box in the QP
     # records
     t_log: list[float] = field(init=False, default_factory=list)
     r_log: list[np.ndarray] = field(init=False, default_factory=list)
     pred_log: list[np.ndarray] = field(init=False, default_factory=list)
     active_log: list[int] = field(init=False, default_factory=list)
+    nsl_log: list[FreeResponseInfo] = field(init=False, default_factory=list)
+    verify_log: list[float] = field(init=False, default_factory=list)
     events: list[tuple[float, str, str]] = field(init=False, default_factory=list)
     timings: dict[str, list[float]] = field(init=False)
     refinements: list[int] = field(init=False, default_factory=list)
@@ -153,7 +201,7 @@ class Governor:
     box_applied_steps: int = field(init=False, default=0)
     closed_form_steps: int = field(init=False, default=0)
     refinement_cap_steps: int = field(init=False, default=0)
-    _row_cache: dict[str, Any] = field(init=False, default_factory=dict, repr=False)
+    deadline_steps: int = field(init=False, default=0)
     solve_calls_ms: list[float] = field(init=False, default_factory=list)
     _drift_log: list[tuple[np.ndarray, np.ndarray]] = field(
         init=False, default_factory=list, repr=False
@@ -170,7 +218,7 @@ class Governor:
                 )
         check_solver(s.solver)
         self.linearizer = Linearizer(self.arm, self.kp, self.kd)
-        self.bounds = (
+        bounds = (
             [
                 joint_limits(n, self.arm.joint_limits_rad),
                 torque_limits(n, self.arm.torque_limits_nm, self.arm.coulomb_nm),
@@ -178,21 +226,12 @@ class Governor:
             if s.constrained
             else []
         )
-        self._base_bounds = list(self.bounds)
-        joint = next((b for b in self._base_bounds if b.name == "joint"), None)
-        self._joint_channels = None if joint is None else joint.channels
-        # output channel -> (bound, its column for the upper side, its channel count)
-        self._channel_col = {
-            int(c): (b.name, int(c - b.channels[0]), int(b.channels.size))
-            for b in self._base_bounds
-            for c in b.channels
-        }
-        self._base_limits = _channel_limits(self._base_bounds, 2 * n)
-        self._limits = self._base_limits
-        self._joint_box = (
-            None if joint is None else list(zip(joint.lo.tolist(), joint.hi.tolist(), strict=True))
-        )
         self.increment = IncrementBound(s.max_increment_rad)
+        self.refiner = Refiner(n, bounds, self.increment, self.arm.joint_limits_rad)
+        margin_nm = TORQUE_MARGIN * self.arm.torque_limits_nm
+        self._verify_tol_nm = VERIFY_FRACTION * margin_nm
+        if s.prediction == "nsl":
+            self.free_response = FreeResponse(self.linearizer, SKIP_FRACTION * margin_nm)
         self.v = np.zeros(2 * n)
         self._zero = np.zeros(n)
         self._zero.setflags(write=False)  # the PD layer copies its reference
@@ -200,6 +239,8 @@ class Governor:
         self._weights = CostWeights.build(s.psi, s.lam, s.horizon, s.control_horizon)
         self._sample_t = s.sample_time_s * np.arange(0, s.horizon + 1)
         self._horizon_t = s.sample_time_s * np.arange(1, s.horizon + 1)
+        self._step_start = 0.0
+        self._solves = 0
 
     # ------------------------------------------------------------------ the step
     def update(
@@ -207,6 +248,8 @@ class Governor:
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """One governor step at time ``t_s``; returns the PD reference (r, 0, 0)."""
         t0 = time.perf_counter()
+        self._step_start = t0
+        self._solves = 0
         n = self.arm.n
         x = np.concatenate((q, qd))
         if self.r_prev is None:
@@ -214,10 +257,10 @@ class Governor:
         if self.x_pred is not None and self.settings.disturbance_gain > 0:
             self.v = self.v + self.settings.disturbance_gain * (x - self.x_pred)
 
-        self.bounds = self._bounds_at(q)
+        self.refiner.start_step(q)
         lin = self.linearizer.linearize(x, self.r_prev)
+        self._drift_log.append((lin.closed, lin.torque))  # fresh arrays, never written
         t1 = time.perf_counter()
-        self._track_drift(lin)
         s = self.settings
         prediction = predict(
             lin,
@@ -228,6 +271,13 @@ class Governor:
             horizon=s.horizon,
             control_horizon=s.control_horizon,
         )
+        if self.free_response is not None:
+            last = self.last_plan
+            previous = None if last is None or last.how == "hold" else last.z
+            if NOMINAL == "held":
+                previous = None
+            z_nominal = nominal_plan(previous, n, prediction.nz)
+            self.nsl_log.append(self.free_response.apply(prediction, lin, z_nominal))
         q_des = self.reference.positions(t_s + self._sample_t)
         P, qv = tracking_cost(prediction, q_des, self._weights)
         box = self.increment.box(prediction.nz)
@@ -259,67 +309,11 @@ class Governor:
         self.timings["step_ms"].append((t3 - t0) * 1e3)
         return r, self._zero, self._zero
 
-    def _bounds_at(self, q: np.ndarray) -> list[OutputBound]:
-        """See :meth:`_relaxed_bounds`; the base bounds (cached limits) when q is inside."""
-        if self._joint_box is None or all(
-            lo <= qi <= hi for qi, (lo, hi) in zip(q.tolist(), self._joint_box, strict=True)
-        ):
-            self._limits = self._base_limits
-            return self._base_bounds
-        bounds = self._relaxed_bounds(q)
-        self._limits = _channel_limits(bounds, 2 * self.arm.n)
-        return bounds
-
-    def _relaxed_bounds(self, q: np.ndarray) -> list[OutputBound]:
-        """This step's output bounds: the joint bounds give way, inside the back-off margin
-        only, to an arm that already rests in it.
-
-        An arm at rest a few micro-radians into the 1 mrad margin makes every row of the
-        first physics steps infeasible, whatever the reference (each step would then fail
-        the hard QP and take the relaxed fallback). The bound used is
-        min(max(hi - margin, q), hi): never past the real limit.
-        """
-        out = []
-        for bound in self._base_bounds:
-            if bound.name == "joint":
-                lim = self.arm.joint_limits_rad
-                hi = np.minimum(np.maximum(bound.hi, q), lim[:, 1])
-                lo = np.maximum(np.minimum(bound.lo, q), lim[:, 0])
-                if not (np.array_equal(hi, bound.hi) and np.array_equal(lo, bound.lo)):
-                    bound = replace(bound, hi=hi, lo=lo)
-            out.append(bound)
-        return out
-
-    def _track_drift(self, lin: Linearization) -> None:
-        """Keep A_h, B_h, T_x, T_r of this step for :attr:`lin_drift` (a few us)."""
-        self._drift_log.append((lin.closed, lin.torque))  # fresh arrays, never written
-
     @property
     def lin_drift(self) -> dict[str, float]:
-        """Largest change of A_h, B_h, T_x, T_r along the run, relative to each matrix's
-        largest entry at the first step (0 before the second step)."""
-        names = ("A_h", "B_h", "T_x", "T_r")
-        if len(self._drift_log) < 2:
-            return dict.fromkeys(names, 0.0)
-        nx = 2 * self.arm.n
-        closed = np.asarray([c for c, _ in self._drift_log])
-        torque = np.asarray([t for _, t in self._drift_log])
-        flats = np.concatenate(
-            [
-                closed[:, :, :nx].reshape(len(closed), -1),
-                closed[:, :, nx:-1].reshape(len(closed), -1),
-                torque[:, :, :nx].reshape(len(torque), -1),
-                torque[:, :, nx:-1].reshape(len(torque), -1),
-            ],
-            axis=1,
-        )
-        sizes = [closed[0, :, :nx].size, closed[0, :, nx:-1].size]
-        sizes += [torque[0, :, :nx].size, torque[0, :, nx:-1].size]
-        idx = np.concatenate([[0], np.cumsum(sizes)[:-1]])
-        ref = flats[0]
-        scale = np.maximum(np.maximum.reduceat(np.abs(ref), idx), 1e-12)
-        change = np.maximum.reduceat(np.abs(flats[1:] - ref).max(axis=0), idx)
-        return dict(zip(names, (change / scale).tolist(), strict=True))
+        """Largest change of A_h, B_h, T_x, T_r along the run (see
+        :func:`refgov.governor.report.linearization_drift`)."""
+        return linearization_drift(self._drift_log, 2 * self.arm.n)
 
     # ------------------------------------------------------------ QP + fallbacks
     def _solve(
@@ -341,11 +335,20 @@ class Governor:
                 self.closed_form_steps += 1
                 return plan, build_ms, solve_ms
         if SEED_JUMP_ROWS:
-            self._seed_jump_rows(prediction)
+            self.refiner.seed_jump_rows(prediction)
+        reason = "hard and soft QP failed"
         for stage in ("qp", "relaxed", "soft"):
-            plan, b_ms, s_ms, result = self._refine(
-                prediction, P, qv, box, soft=stage == "soft", skip_first=stage != "qp"
-            )
+            try:
+                plan, b_ms, s_ms, result = self._refine(
+                    prediction, P, qv, box, soft=stage == "soft", skip_first=stage != "qp"
+                )
+            except _DeadlineError as late:
+                build_ms += late.args[0]
+                solve_ms += late.args[1]
+                self.deadline_steps += 1
+                reason = f"deadline {self.settings.deadline_ms:g} ms reached in the {stage} stage"
+                self.events.append((t_s, "deadline", reason))
+                break
             build_ms += b_ms
             solve_ms += s_ms
             if plan is not None:
@@ -357,48 +360,78 @@ class Governor:
             if stage == "qp":
                 self.qp_failures += 1
                 self.events.append((t_s, "qp_failed", status))
+            if self._solves >= MAX_SOLVES:
+                reason = f"{MAX_SOLVES} QP solves in this step"
+                break
         n = self.arm.n
         nz = prediction.nz
         if self.last_plan is not None and self.last_plan.how != "hold":
             prev = self.last_plan.z.reshape(-1, n)
             shifted = np.vstack([prev[1:], np.zeros((1, n))]).reshape(nz)
-            self.events.append((t_s, "shifted", "hard and soft QP failed"))
+            self.events.append((t_s, "shifted", reason))
             return Plan(shifted, prediction, "shifted", 0, 0), build_ms, solve_ms
-        self.events.append((t_s, "hold", "hard and soft QP failed, no plan to shift"))
+        self.events.append((t_s, "hold", f"{reason}, no plan to shift"))
         return Plan(np.zeros(nz), prediction, "hold", 0, 0), build_ms, solve_ms
-
-    def _seed_jump_rows(self, prediction: Prediction) -> None:
-        """Add the torque rows at the reference jumps (j = 0 of samples 0..Nu-1).
-
-        Right after a jump the PD's torque peaks (the whole new error times M Kp), so in a
-        transient these rows are the ones that bind; having them from the first solve
-        saves refinements.
-        """
-        for bound in self.bounds:
-            if bound.name != "torque":
-                continue
-            cols = range(2 * bound.channels.size)
-            self.working.add(
-                bound.name, [(i, 0, c) for i in range(prediction.control_horizon) for c in cols]
-            )
 
     def _closed_form(self, prediction: Prediction, P: np.ndarray, qv: np.ndarray) -> Plan | None:
         """The unconstrained minimiser z* = -P^-1 q, if it satisfies every constraint.
 
         The QP is convex, so a feasible unconstrained minimiser is its optimum: no solver
         call is needed. Feasibility is checked on the increment box and on every physics
-        step of the horizon (the same screening as after a QP solve). When it fails, the
-        rows z* violates seed the working set and None is returned.
+        step of the horizon (the same screening as after a QP solve), and with MPC-NSL on
+        the nonlinear model over the sample it applies. When it fails, the rows z*
+        violates seed the working set and None is returned.
         """
         _, z, info = dposv(P, qv)  # Cholesky solve of P z = q (P is positive definite)
         if info != 0 or not np.isfinite(z).all():
             return None
         z = -z
         xa = prediction.augmented(z)
-        if self._screen(prediction, z, skip_first=False, xa=xa)[0]:  # the box included
+        if self.refiner.screen(prediction, z, skip_first=False, xa=xa)[0]:  # the box included
             return None
-        active = self._keep_active(prediction, z)  # carry near-active rows onwards
+        if self._verify(prediction, xa) and self.refiner.screen(prediction, z, False, xa)[0]:
+            return None
+        active = self.refiner.keep_active(prediction, z)  # carry near-active rows onwards
         return Plan(z, prediction, "closed-form", active, 0, xa)
+
+    def _verify(self, prediction: Prediction, xa: np.ndarray) -> bool:
+        """MPC-NSL's check of the sample about to be applied; True if it moved the model.
+
+        The nonlinear PD torque (Coulomb term aside, which the torque bound leaves room
+        for) at every physics step of sample 0, from MuJoCo's inverse dynamics at the
+        states the plan ``xa`` predicts there, replaces the model's torque at those steps
+        (``prediction.offset``): the model of sample 0 is then the nonlinear one at this
+        plan, and the caller screens the plan again. Nothing to do with
+        ``prediction="point"``.
+        """
+        if self.free_response is None or not self.refiner.bounds:
+            return False
+        n = self.arm.n
+        nx = 2 * n
+        states, y = prediction.first_sample(xa)
+        r0 = xa[nx : nx + n, 0]
+        x0 = xa[:nx, 0]
+        probes = probe_order(
+            np.abs(states[:, :n] - x0[:n]).max(axis=1), np.abs(states[:, n:] - x0[n:]).max(axis=1)
+        )
+        exact = self.linearizer.torques(states[probes], np.broadcast_to(r0, (len(probes), n)))
+        worst = np.abs(exact - y[probes, n:])
+        if np.all(worst <= self._verify_tol_nm):
+            self.verify_log.append(float(worst.max()))
+            return False
+        exact = self.linearizer.torques(states, np.broadcast_to(r0, (states.shape[0], n)))
+        correction = exact - y[:, n:]
+        self.verify_log.append(float(np.abs(correction).max()))
+        if prediction.offset is None:
+            prediction.offset = np.zeros((prediction.substeps, 2 * n, prediction.horizon))
+        prediction.offset[:, n:, 0] += correction
+        prediction.version += 1
+        return True
+
+    def _check_deadline(self, build_ms: float, solve_ms: float) -> None:
+        deadline = self.settings.deadline_ms
+        if deadline is not None and (time.perf_counter() - self._step_start) * 1e3 >= deadline:
+            raise _DeadlineError(build_ms, solve_ms)
 
     def _refine(
         self,
@@ -410,31 +443,29 @@ class Governor:
         soft: bool,
         skip_first: bool = False,
     ) -> tuple[Plan | None, float, float, QPResult | None]:
-        """Solve with the working set, add violated rows, repeat. None if a solve fails.
+        """Solve with the working set, add violated rows, verify, repeat. None if a solve
+        fails (or the step's solve budget is spent).
 
         ``skip_first`` leaves out the joint rows of the first sample (the next Ts), which
         the reference can barely influence: the relaxed stage of the fallback chain.
         """
-        working = self.working
-        if skip_first and "joint" in working.rows:
-            joint = working.rows["joint"]
-            working = WorkingSet(dict(working.rows))
-            working.rows["joint"] = joint[joint[:, 0] > 0]
-            self.working = working
+        refiner = self.refiner
+        if skip_first:
+            refiner.drop_first_sample_joint_rows()
         nz = prediction.nz
         build_ms = 0.0
         solve_ms = 0.0
         result: QPResult | None = None
         for refinement in range(MAX_REFINEMENTS + 1):
+            if self._solves >= MAX_SOLVES:
+                return None, build_ms, solve_ms, result
+            self._check_deadline(build_ms, solve_ms)
             tb = time.perf_counter()
-            rows = [
-                self._rows(prediction, bound)
-                for bound in self.bounds
-                if self.working.get(bound.name).size
-            ]
-            Pa, qa, G, h = assemble(P, qv, self._box_subset(box, bool(rows)), rows, soft=soft)
+            rows = refiner.output_rows(prediction)
+            Pa, qa, G, h = assemble(P, qv, refiner.box_subset(box, bool(rows)), rows, soft=soft)
             build_ms += (time.perf_counter() - tb) * 1e3
             result = solve_qp(Pa, qa, G, h, self.settings.solver)
+            self._solves += 1
             solve_ms += result.solve_ms
             self.solve_calls_ms.append(result.solve_ms)
             if not result.found or result.x is None:
@@ -442,13 +473,16 @@ class Governor:
             z = result.x[:nz]
             tb = time.perf_counter()
             xa = prediction.augmented(z)
-            added = self._screen(prediction, z, skip_first, xa)[1]
+            violated, added = refiner.screen(prediction, z, skip_first, xa)
+            if not violated and self._verify(prediction, xa):
+                violated, added = refiner.screen(prediction, z, skip_first, xa)
+                added = max(added, violated)  # rows already present changed: solve again
             build_ms += (time.perf_counter() - tb) * 1e3
             if added and refinement == MAX_REFINEMENTS:
                 # the plan is used, but it was not checked clean: say so
                 self.refinement_cap_steps += 1
             if added == 0 or refinement == MAX_REFINEMENTS:
-                active = self._keep_active(prediction, z)
+                active = refiner.keep_active(prediction, z)
                 return (
                     Plan(z, prediction, "soft" if soft else "qp", active, refinement, xa),
                     build_ms,
@@ -457,199 +491,11 @@ class Governor:
                 )
         return None, build_ms, solve_ms, result  # pragma: no cover - loop always returns
 
-    def _rows(self, prediction: Prediction, bound: OutputBound) -> tuple[np.ndarray, np.ndarray]:
-        """(G, h) of ``bound``'s working-set rows, computing only rows added since last call.
-
-        Within one step the working set only grows by appending, so the rows built for it
-        stay valid; a new prediction or a replaced working set starts the cache afresh.
-        """
-        rows = self.working.get(bound.name)
-        key = (id(prediction), id(self.working), bound.name)
-        cached = self._row_cache.get(bound.name)
-        if cached is not None and cached[0] == key and cached[1] <= len(rows):
-            _, done, G, h = cached
-            if done < len(rows):
-                G_new, h_new = bound.rows(prediction, *rows[done:].T)
-                G, h = np.concatenate((G, G_new)), np.concatenate((h, h_new))
-        else:
-            G, h = bound.rows(prediction, *rows.T)
-        self._row_cache[bound.name] = (key, len(rows), G, h)
-        return G, h
-
-    def _screen(
-        self,
-        prediction: Prediction,
-        z: np.ndarray,
-        skip_first: bool,
-        xa: np.ndarray | None = None,
-    ) -> tuple[int, int]:
-        """Check ``z`` against the increment box and at every physics step; add the broken
-        box rows and the worst violated step per sample and column to the QP's rows.
-        Returns (violated box rows and (sample, column) pairs, new rows).
-
-        A violated row may already be in the working set (a QP enforces it, a closed-form
-        candidate does not), so "no new rows" does not mean "feasible": use the first count.
-        """
-        violated = added = 0
-        over = np.nonzero(np.abs(z) > self.increment.max_rad + FEASIBILITY_TOL)[0]
-        if over.size:  # the increment box, whose rows also join the QP when broken
-            nz = z.size
-            for k in over.tolist():
-                row = k if z[k] > 0 else nz + k
-                added += row not in self.box_rows
-                self.box_rows.add(row)
-            violated += int(over.size)
-        if not self.bounds:
-            return violated, added
-        Y = prediction.outputs_by_step(z, xa)  # (m, ny, Np)
-        n = self.arm.n
-        # the current angle y(0, 0) cannot be changed by any reference: leave it out
-        Y[0, :n, 0] = Y[1, :n, 0]
-        hi, lo = self._limits
-        above = Y.max(axis=0) > hi  # (ny, Np): some physics step of sample i is over
-        below = Y.min(axis=0) < lo
-        if not (above.any() or below.any()):
-            return violated, added  # the common case: nothing violated anywhere
-        if skip_first and self._joint_channels is not None:
-            # the relaxed stage: no joint rows at the first sample
-            above[self._joint_channels, 0] = below[self._joint_channels, 0] = False
-        new: dict[str, list[tuple[int, int, int]]] = {}
-        for side, mask in ((0, above), (1, below)):
-            c_idx, i_idx = np.nonzero(mask)
-            if not i_idx.size:
-                continue
-            steps = Y[:, c_idx, i_idx]  # (m, hits)
-            j_idx = steps.argmax(axis=0) if side == 0 else steps.argmin(axis=0)
-            for c, i, j in zip(c_idx.tolist(), i_idx.tolist(), j_idx.tolist(), strict=True):
-                name, col, k = self._channel_col[c]
-                new.setdefault(name, []).append((i, j, col + side * k))
-        for name, rows in new.items():
-            violated += len(rows)
-            added += self.working.add(name, rows)
-        return violated, added
-
-    def _box_subset(
-        self, box: tuple[np.ndarray, np.ndarray], have_rows: bool
-    ) -> tuple[np.ndarray, np.ndarray]:
-        """The box rows in the QP: those a candidate broke or that were near-active (the
-        whole box if the QP would otherwise have no constraint at all)."""
-        G_box, h_box = box
-        if not self.box_rows:
-            return (G_box[:0], h_box[:0]) if have_rows else box
-        idx = sorted(self.box_rows)
-        return G_box[idx], h_box[idx]
-
-    def _keep_box_rows(self, z: np.ndarray) -> int:
-        """Carry the near-active box rows; return how many are active."""
-        if not self.box_rows:
-            return 0
-        nz = z.size
-        active = 0
-        keep = set()
-        for row in self.box_rows:
-            k = row % nz
-            slack = self.increment.max_rad - (z[k] if row < nz else -z[k])
-            active += slack <= ACTIVE_TOL
-            if slack <= KEEP_TOL:
-                keep.add(row)
-        self.box_rows = keep
-        return int(active)
-
-    def _keep_active(self, prediction: Prediction, z: np.ndarray) -> int:
-        """Count active rows; carry near-active ones to the next step."""
-        box_active = self._keep_box_rows(z)
-        if not any(rows.size for rows in self.working.rows.values()):
-            return box_active  # nothing to count or carry (the empty set stays empty)
-        active = box_active
-        keep: dict[str, np.ndarray] = {}
-        for bound in self.bounds:
-            rows = self.working.get(bound.name)
-            if not rows.size:
-                continue
-            G, h = self._rows(prediction, bound)
-            slack = h - G @ z
-            active += int(np.sum(slack <= ACTIVE_TOL))
-            near = np.nonzero(slack <= KEEP_TOL)[0]
-            # carry at most one row per (sample, column): the tightest. An arm resting on a
-            # limit otherwise binds a new physics step of every sample at every step, and
-            # the working set grows without bound (measured: 447 rows, 7 ms steps).
-            tightest: dict[tuple[int, int], tuple[float, int]] = {}
-            near_rows = rows[near].tolist()
-            for pos, (row, value) in enumerate(zip(near_rows, slack[near].tolist(), strict=True)):
-                pair = (row[0], row[2])
-                if pair not in tightest or value < tightest[pair][0]:
-                    tightest[pair] = (value, pos)
-            chosen = sorted(pos for _, pos in tightest.values())
-            keep[bound.name] = rows[near[chosen]] if chosen else rows[:0]
-        self.working = self.working.shifted(keep)
-        joint = self.working.rows.get("joint")
-        if joint is not None and joint.size:
-            # (0, 0) is the next step's current angle: no reference can change it
-            self.working.rows["joint"] = joint[~((joint[:, 0] == 0) & (joint[:, 1] == 0))]
-        return active
-
     # ------------------------------------------------------------------ reports
     def summary(self) -> dict[str, Any]:
         """The ``governor`` entry of ``metrics.json``."""
-        counts: dict[str, int] = {}
-        for _, kind, _ in self.events:
-            if kind != "qp_failed":
-                counts[kind] = counts.get(kind, 0) + 1
-        return {
-            "solver": self.settings.solver,
-            "steps": len(self.t_log),
-            "qp_failures": self.qp_failures,
-            "fallbacks": counts,
-            "step_ms": percentiles(self.timings["step_ms"]),
-            "linearize_ms": percentiles(self.timings["linearize_ms"]),
-            "build_ms": percentiles(self.timings["build_ms"]),
-            "solve_ms": percentiles(self.timings["solve_ms"]),
-            "constrained": self.settings.constrained,
-            "max_increment_rad": self.settings.max_increment_rad,
-            "increment_bound_active_steps": self.box_active_steps,
-            "increment_bound_applied_steps": self.box_applied_steps,
-            "closed_form_steps": self.closed_form_steps,
-            "refinement_cap_steps": self.refinement_cap_steps,
-            "solve_call_ms": percentiles(self.solve_calls_ms),
-            "solver_steps": len(self.t_log) - self.closed_form_steps,
-            "refinements": {
-                "median": float(np.median(self.refinements)) if self.refinements else None,
-                "max": int(max(self.refinements)) if self.refinements else None,
-            },
-            "max_active_constraints": int(max(self.active_log)) if self.active_log else 0,
-            "disturbance_gain": self.settings.disturbance_gain,
-            "linearization_drift_rel": dict(self.lin_drift),
-            "events": [
-                {"t_s": float(t), "kind": kind, "detail": detail}
-                for t, kind, detail in self.events[:100]
-            ],
-        }
+        return governor_summary(self)
 
     def trace(self) -> Any:
         """The governor's data for the rerun recording."""
-        from refgov.recording import GovernorTrace
-
-        n = self.arm.n
-        K = len(self.t_log)
-        t = np.asarray(self.t_log)
-        fallback = [(tt, kind) for tt, kind, _ in self.events if kind != "qp_failed"]
-        return GovernorTrace(
-            t_s=t,
-            reference_rad=np.asarray(self.r_log).reshape(K, n),
-            predicted_t_s=t[:, None] + self._horizon_t[None, :],
-            predicted_q_rad=np.asarray(self.pred_log).reshape(K, self.settings.horizon, n),
-            active_constraints=np.asarray(self.active_log, dtype=int),
-            fallback_t_s=np.asarray([tt for tt, _ in fallback], dtype=float),
-            fallback_kind=[kind for _, kind in fallback],
-        )
-
-
-def _channel_limits(bounds: list[OutputBound], ny: int) -> tuple[np.ndarray, np.ndarray]:
-    """(hi, lo), each (ny, 1): y > hi or y < lo is a violation beyond ``FEASIBILITY_TOL``
-    of a scaled row (the same test as ``excess > FEASIBILITY_TOL``); +-inf elsewhere."""
-    hi = np.full((ny, 1), np.inf)
-    lo = np.full((ny, 1), -np.inf)
-    for bound in bounds:
-        hi[bound.channels, 0] = bound.hi + FEASIBILITY_TOL * bound.scale
-        lo[bound.channels, 0] = bound.lo - FEASIBILITY_TOL * bound.scale
-    return hi, lo
+        return governor_trace(self)

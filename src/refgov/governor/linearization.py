@@ -155,18 +155,49 @@ class Linearizer:
         q, qd = x[:n], x[n:]
         return mass @ (self.kp * (r - q) - self.kd * qd) + bias + self._damping * qd
 
-    def linearize(self, x0: np.ndarray, r0: np.ndarray) -> Linearization:
-        """Linearise the closed loop at state ``x0`` = [q; qdot] with reference ``r0``.
+    def torques(self, X: np.ndarray, R: np.ndarray) -> np.ndarray:
+        """The nonlinear PD torque (Coulomb term aside) at many states, N m, (P, n).
 
-        The PD torque (Coulomb term aside) is MuJoCo's inverse dynamics evaluated at the
-        PD's acceleration command v = Kp (r - q) - Kd qdot:
-        tau(x, r) = ID(q, qdot, v). So ``mjd_inverseFD`` gives its Jacobians in one call:
-        T_q = dID/dq - M Kp, T_qdot = dID/dqdot - M Kd, T_r = M Kp. ``mjd_transitionFD``
-        at tau(x0, r0) gives the open-loop A_o, B_o, folded in as documented above.
+        ``X`` (P, nx) states [q; qdot], ``R`` (P, n) held references. Each row is MuJoCo's
+        inverse dynamics at the PD's acceleration command v = Kp (r - q) - Kd qdot (one
+        ``mj_inverse`` per row): the exact torque that the PD layer would command there.
         """
         n = self._n
+        X = np.asarray(X, dtype=float)
+        accel = self.kp * (R - X[:, :n]) - self.kd * X[:, n:]
+        out = np.empty((X.shape[0], n))
+        model, data = self.model, self.data
+        inverse = mujoco.mj_inverse
+        if self._contiguous:
+            qpos, qvel, qacc, force = data.qpos, data.qvel, data.qacc, data.qfrc_inverse
+            for p, (x, a) in enumerate(zip(X, accel, strict=True)):
+                qpos[:] = x[:n]
+                qvel[:] = x[n:]
+                qacc[:] = a
+                inverse(model, data)
+                out[p] = force
+            return out
+        dof = self.arm.dof_ids
+        for p, (x, a) in enumerate(zip(X, accel, strict=True)):
+            self._set_state(x)
+            data.qacc[dof] = a
+            inverse(model, data)
+            out[p] = data.qfrc_inverse[dof]
+        return out
+
+    def torque_map(self, x0: np.ndarray, r0: np.ndarray) -> np.ndarray:
+        """The affine PD torque map [T_x, T_r, t_c] at (x0, r0), (n, nx + n + 1).
+
+        The torque half of :meth:`linearize` (``mj_inverse`` and ``mjd_inverseFD`` only):
+        tau ~= T_x x + T_r r + t_c near x0, exact at x0 and exactly affine in r there.
+        """
+        return self.torque_map_at(np.concatenate((x0, r0)).astype(float))
+
+    def _torque_map(self, xr0: np.ndarray) -> np.ndarray:
+        """[T_x, T_r, tau0] at xr0 = [x0; r0] (the affine term still tau0, not t_c), and
+        the scratch data left at the linearisation point with ctrl = tau0."""
+        n = self._n
         nx = 2 * n
-        xr0 = np.concatenate((x0, r0)).astype(float, copy=False)  # a fresh array
         q, qd, r = xr0[:n], xr0[n:nx], xr0[nx:]
         model, data = self.model, self.data
         accel = self.kp * (r - q) - self.kd * qd
@@ -202,7 +233,28 @@ class Linearizer:
         np.multiply(mass, self.kp, out=torque[:, nx:-1])
         torque[:, :n] -= torque[:, nx:-1]
         torque[:, n:nx] -= mass * self.kd
+        return torque
 
+    def torque_map_at(self, xr0: np.ndarray) -> np.ndarray:
+        """:meth:`torque_map` of a stacked [x0; r0] (t_c as the affine term)."""
+        torque = self._torque_map(xr0)
+        torque[:, -1] -= np.dot(torque[:, :-1], xr0)
+        return torque
+
+    def linearize(self, x0: np.ndarray, r0: np.ndarray) -> Linearization:
+        """Linearise the closed loop at state ``x0`` = [q; qdot] with reference ``r0``.
+
+        The PD torque (Coulomb term aside) is MuJoCo's inverse dynamics evaluated at the
+        PD's acceleration command v = Kp (r - q) - Kd qdot:
+        tau(x, r) = ID(q, qdot, v). So ``mjd_inverseFD`` gives its Jacobians in one call:
+        T_q = dID/dq - M Kp, T_qdot = dID/dqdot - M Kd, T_r = M Kp. ``mjd_transitionFD``
+        at tau(x0, r0) gives the open-loop A_o, B_o, folded in as documented above.
+        """
+        n = self._n
+        nx = 2 * n
+        xr0 = np.concatenate((x0, r0)).astype(float, copy=False)  # a fresh array
+        model, data = self.model, self.data
+        torque = self._torque_map(xr0)  # leaves data at the point with ctrl = tau0
         data.time = 0.0
         mujoco.mjd_transitionFD(model, data, FD_EPS, False, self._A, self._B, None, None)
         if self._contiguous:

@@ -30,6 +30,7 @@ only for the (i, j) the QP needs.
 
 from __future__ import annotations
 
+import itertools
 from collections.abc import Callable
 from dataclasses import dataclass
 
@@ -38,7 +39,7 @@ import numpy as np
 from refgov.governor.linearization import Linearization
 
 
-def _row_powers(H: np.ndarray, M: np.ndarray, count: int) -> tuple[np.ndarray, list[np.ndarray]]:
+def row_powers(H: np.ndarray, M: np.ndarray, count: int) -> tuple[np.ndarray, list[np.ndarray]]:
     """H M^0 .. H M^{count-1} stacked, shape (count * rows, k), by doubling; and the
     squares M, M^2, M^4, ... that it used.
 
@@ -83,6 +84,14 @@ class Prediction:
         SA: (k, Np+1, nz) their dependence on z: column i of [S_i; E_i; 0].
         H2: (m ny, k) output maps, row j ny + c is H_j's row c: y_c(i, j) = H2[j ny + c] xa_i.
 
+    MPC-NSL (:mod:`refgov.governor.free_response`) refines the outputs along the horizon:
+        H2s: (S, m ny, k) one output map per segment of samples (each linearised at its
+            own point of the nominal trajectory); ``seg[i]`` is sample i's segment. When
+            None, every sample uses ``H2``.
+        offset: (m, ny, Np) added to every output: the nonlinear correction, so that the
+            outputs along the nominal plan are the nonlinear model's. None is zero.
+        Zj: (m, nx, k) the state rows of Z^j, j < m, that carry xa_i through sample i.
+
     Methods that take a plan z also take ``xa``, the result of :meth:`augmented` for
     that z, so that one plan is propagated once.
     """
@@ -96,6 +105,11 @@ class Prediction:
     XA0: np.ndarray
     SA: np.ndarray
     H2: np.ndarray
+    H2s: np.ndarray | None = None
+    seg: np.ndarray | None = None
+    offset: np.ndarray | None = None
+    Zj: np.ndarray | None = None  # (m, nx, k) state rows of Z^j, j < m: inside a sample
+    version: int = 0  # bumped whenever ``offset`` changes (row caches key on it)
 
     @property
     def nz(self) -> int:
@@ -130,19 +144,61 @@ class Prediction:
         """y(i, j) at every physics step of the horizon, shape (Np, m, ny)."""
         return self.outputs_by_step(z).transpose(2, 0, 1)
 
+    def linear_outputs_by_step(self, xa: np.ndarray) -> np.ndarray:
+        """The outputs without ``offset``, laid out (m, ny, Np) (a fresh array)."""
+        Np = self.horizon
+        shape = (self.substeps, 2 * self.n, Np)
+        if self.H2s is None or self.seg is None:
+            return np.dot(self.H2, xa[:, :Np]).reshape(shape)
+        Y = np.empty((self.H2.shape[0], Np))
+        for s, (a, b) in enumerate(_runs(self.seg)):
+            Y[:, a:b] = np.dot(self.H2s[s], xa[:, a:b])
+        return Y.reshape(shape)
+
+    def first_sample(self, xa: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Sample 0 of the plan whose augmented states are ``xa``: its states at every
+        physics step (m, nx) and its outputs there (m, ny), offset included."""
+        n, m = self.n, self.substeps
+        ny = 2 * n
+        if self.Zj is None:
+            raise ValueError("first_sample needs the intra-sample powers Zj")
+        states = np.dot(self.Zj, xa[:, 0])  # (m, nx)
+        if self.v.any():
+            states += (np.arange(m) / m)[:, None] * self.v[None, :]
+        H2 = self.H2 if self.H2s is None or self.seg is None else self.H2s[self.seg[0]]
+        y = np.dot(H2, xa[:, 0]).reshape(m, ny)
+        if self.offset is not None:
+            y += self.offset[:, :, 0]
+        return states, y
+
     def outputs_by_step(self, z: np.ndarray, xa: np.ndarray | None = None) -> np.ndarray:
         """y(i, j) for every physics step, laid out (m, ny, Np): cheap to reduce over j."""
         xa = self.augmented(z) if xa is None else xa
-        Np = self.horizon
-        return np.dot(self.H2, xa[:, :Np]).reshape(self.substeps, 2 * self.n, Np)
+        Y = self.linear_outputs_by_step(xa)
+        if self.offset is not None:
+            Y += self.offset
+        return Y
 
     def rows(self, i: np.ndarray, j: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Rows of output y at physics step j of sample i: (g (rows,), G (rows, nz)),
         y = g + G z."""
-        h = self.H2[j * (2 * self.n) + y]  # (rows, k)
+        ny = 2 * self.n
+        if self.H2s is None or self.seg is None:
+            h = self.H2[j * ny + y]  # (rows, k)
+        else:
+            h = self.H2s[self.seg[i], j * ny + y]
         g = np.einsum("rk,kr->r", h, self.XA0[:, i])
+        if self.offset is not None:
+            g = g + self.offset[j, y, i]
         G = np.einsum("rk,krz->rz", h, self.SA[:, i, :])
         return g, G
+
+
+def _runs(seg: np.ndarray) -> list[tuple[int, int]]:
+    """[first, last + 1) of each run of equal values in the non-decreasing ``seg``."""
+    edges = np.flatnonzero(np.diff(seg)) + 1
+    bounds = [0, *edges.tolist(), int(seg.size)]
+    return list(itertools.pairwise(bounds))
 
 
 def predict(
@@ -163,7 +219,7 @@ def predict(
     Z = np.concatenate((lin.closed, _identity(k)[nx:]))
     # output rows H = [[I 0 0 0], [T_x T_r t_c]] and their intra-sample propagation
     H = np.concatenate((_identity(k)[:n], lin.torque))
-    H2, squares = _row_powers(H, Z, m)
+    H2, squares = row_powers(H, Z, m)
     while len(squares) < m.bit_length():  # a square for every bit of m
         squares.append(np.dot(squares[-1], squares[-1]))
     Zs = _power(squares, m)
@@ -172,7 +228,7 @@ def predict(
         Zs[:nx, -1] += v
         H2[:, -1] += np.outer(_ramp(m), np.dot(H[:, :nx], v)).ravel()
     # sample level: top rows of Zs^i, i = 0..Np
-    T = _row_powers(_identity(k)[:nx], Zs, Np + 1)[0].reshape(Np + 1, nx, k)
+    T = row_powers(_identity(k)[:nx], Zs, Np + 1)[0].reshape(Np + 1, nx, k)
     xa0 = np.concatenate((x0, r_prev, _ONE))
     XA0 = np.empty((k, Np + 1))
     XA0[:nx] = np.dot(T, xa0).T

@@ -1,0 +1,300 @@
+"""The governor's working set: which constraint rows its QP carries, and the screening.
+
+The QP never carries all of its rows (2 ny Np m of them, 24,000 on the paper's arm):
+it carries a *working set*. A candidate plan is screened at every physics step of the
+horizon; the worst violated step of each (sample, column) joins the working set and the
+QP is solved again. Near-active rows are carried to the next step (shifted by one
+sample), at most one per (sample, column). The increment box joins the same way: only
+the rows a candidate broke or that were near-active.
+
+:class:`Refiner` owns that state between steps; the governor asks it for the rows,
+screens candidates with it, and tells it which plan was applied.
+"""
+
+from __future__ import annotations
+
+from dataclasses import replace
+from typing import Any
+
+import numpy as np
+
+from refgov.governor.constraints import IncrementBound, OutputBound
+from refgov.governor.prediction import Prediction
+from refgov.governor.qp import WorkingSet
+from refgov.governor.solver import FEASIBILITY_TOL
+
+ACTIVE_TOL = 1e-5
+"""A working-set row whose slack is below this (dimensionless) counts as active."""
+
+KEEP_TOL = 0.05
+"""Rows within this (dimensionless) distance of their bound are kept for the next step."""
+
+MAX_ROWS = 600
+"""Most output rows in one QP (bounded work): a candidate that would need more keeps the
+worst rows only. The paper's transients use about 30; an arm resting on a limit about
+110."""
+
+
+class Refiner:
+    """The working set of output rows and increment-box rows, and the screening.
+
+    Args:
+        n: joints.
+        bounds: the output bounds (joint, torque); empty for the unconstrained governor.
+        increment: the increment box.
+        joint_limits_rad: (n, 2) the real joint limits (the relaxed bound never passes).
+    """
+
+    def __init__(
+        self,
+        n: int,
+        bounds: list[OutputBound],
+        increment: IncrementBound,
+        joint_limits_rad: np.ndarray,
+    ) -> None:
+        self.n = n
+        self.increment = increment
+        self.joint_limits_rad = joint_limits_rad
+        self.base_bounds = list(bounds)
+        self.bounds = self.base_bounds
+        joint = next((b for b in self.base_bounds if b.name == "joint"), None)
+        self.joint_channels = None if joint is None else joint.channels
+        # output channel -> (bound, its column for the upper side, its channel count)
+        self.channel_col = {
+            int(c): (b.name, int(c - b.channels[0]), int(b.channels.size))
+            for b in self.base_bounds
+            for c in b.channels
+        }
+        self.base_limits = channel_limits(self.base_bounds, 2 * n)
+        self.limits = self.base_limits
+        self._joint_box = (
+            None if joint is None else list(zip(joint.lo.tolist(), joint.hi.tolist(), strict=True))
+        )
+        self.working = WorkingSet()
+        self.box_rows: set[int] = set()
+        self._row_cache: dict[str, Any] = {}
+
+    # ------------------------------------------------------------------ the bounds
+    def start_step(self, q: np.ndarray) -> None:
+        """This step's bounds: the base bounds, or the joint bounds relaxed to the arm.
+
+        An arm at rest a few micro-radians into the 1 mrad margin makes every row of the
+        first physics steps infeasible, whatever the reference (each step would then fail
+        the hard QP and take the relaxed fallback). The bound used is
+        min(max(hi - margin, q), hi): never past the real limit.
+        """
+        if self._joint_box is None or all(
+            lo <= qi <= hi for qi, (lo, hi) in zip(q.tolist(), self._joint_box, strict=True)
+        ):
+            self.bounds = self.base_bounds
+            self.limits = self.base_limits
+            return
+        out = []
+        for bound in self.base_bounds:
+            if bound.name == "joint":
+                lim = self.joint_limits_rad
+                hi = np.minimum(np.maximum(bound.hi, q), lim[:, 1])
+                lo = np.maximum(np.minimum(bound.lo, q), lim[:, 0])
+                if not (np.array_equal(hi, bound.hi) and np.array_equal(lo, bound.lo)):
+                    bound = replace(bound, hi=hi, lo=lo)
+            out.append(bound)
+        self.bounds = out
+        self.limits = channel_limits(out, 2 * self.n)
+
+    # ------------------------------------------------------------------ rows
+    def seed_jump_rows(self, prediction: Prediction) -> None:
+        """Add the torque rows at the reference jumps (j = 0 of samples 0..Nu-1).
+
+        Right after a jump the PD's torque peaks (the whole new error times M Kp), so in a
+        transient these rows are the ones that bind; having them from the first solve
+        saves refinements.
+        """
+        for bound in self.bounds:
+            if bound.name != "torque":
+                continue
+            cols = range(2 * bound.channels.size)
+            self.working.add(
+                bound.name, [(i, 0, c) for i in range(prediction.control_horizon) for c in cols]
+            )
+
+    def drop_first_sample_joint_rows(self) -> None:
+        """The relaxed stage: no joint rows at the first sample (the next Ts), which the
+        reference can barely influence."""
+        if "joint" in self.working.rows:
+            joint = self.working.rows["joint"]
+            working = WorkingSet(dict(self.working.rows))
+            working.rows["joint"] = joint[joint[:, 0] > 0]
+            self.working = working
+
+    def output_rows(self, prediction: Prediction) -> list[tuple[np.ndarray, np.ndarray]]:
+        """(G, h) of every bound's working-set rows (G z <= h)."""
+        return [
+            self.rows(prediction, bound)
+            for bound in self.bounds
+            if self.working.get(bound.name).size
+        ]
+
+    def size(self) -> int:
+        """Output rows in the working set."""
+        return self.working.size()
+
+    def rows(self, prediction: Prediction, bound: OutputBound) -> tuple[np.ndarray, np.ndarray]:
+        """(G, h) of ``bound``'s working-set rows, computing only rows added since last call.
+
+        Within one step the working set only grows by appending, so the rows built for it
+        stay valid; a new prediction, a changed prediction (its ``version``) or a
+        replaced working set starts the cache afresh.
+        """
+        rows = self.working.get(bound.name)
+        key = (id(prediction), prediction.version, id(self.working), bound.name)
+        cached = self._row_cache.get(bound.name)
+        if cached is not None and cached[0] == key and cached[1] <= len(rows):
+            _, done, G, h = cached
+            if done < len(rows):
+                G_new, h_new = bound.rows(prediction, *rows[done:].T)
+                G, h = np.concatenate((G, G_new)), np.concatenate((h, h_new))
+        else:
+            G, h = bound.rows(prediction, *rows.T)
+        self._row_cache[bound.name] = (key, len(rows), G, h)
+        return G, h
+
+    def box_subset(
+        self, box: tuple[np.ndarray, np.ndarray], have_rows: bool
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """The box rows in the QP: those a candidate broke or that were near-active (the
+        whole box if the QP would otherwise have no constraint at all)."""
+        G_box, h_box = box
+        if not self.box_rows:
+            return (G_box[:0], h_box[:0]) if have_rows else box
+        idx = sorted(self.box_rows)
+        return G_box[idx], h_box[idx]
+
+    # ------------------------------------------------------------------ screening
+    def screen(
+        self,
+        prediction: Prediction,
+        z: np.ndarray,
+        skip_first: bool,
+        xa: np.ndarray | None = None,
+    ) -> tuple[int, int]:
+        """Check ``z`` against the increment box and at every physics step; add the broken
+        box rows and the worst violated step per sample and column to the QP's rows.
+        Returns (violated box rows and (sample, column) pairs, new rows).
+
+        A violated row may already be in the working set (a QP enforces it, a closed-form
+        candidate does not), so "no new rows" does not mean "feasible": use the first count.
+        Rows beyond :data:`MAX_ROWS` are not added (the worst ones are kept).
+        """
+        violated = added = 0
+        over = np.nonzero(np.abs(z) > self.increment.max_rad + FEASIBILITY_TOL)[0]
+        if over.size:  # the increment box, whose rows also join the QP when broken
+            nz = z.size
+            for k in over.tolist():
+                row = k if z[k] > 0 else nz + k
+                added += row not in self.box_rows
+                self.box_rows.add(row)
+            violated += int(over.size)
+        if not self.bounds:
+            return violated, added
+        Y = prediction.outputs_by_step(z, xa)  # (m, ny, Np)
+        n = self.n
+        # the current angle y(0, 0) cannot be changed by any reference: leave it out
+        Y[0, :n, 0] = Y[1, :n, 0]
+        hi, lo = self.limits
+        above = Y.max(axis=0) > hi  # (ny, Np): some physics step of sample i is over
+        below = Y.min(axis=0) < lo
+        if not (above.any() or below.any()):
+            return violated, added  # the common case: nothing violated anywhere
+        if skip_first and self.joint_channels is not None:
+            # the relaxed stage: no joint rows at the first sample
+            above[self.joint_channels, 0] = below[self.joint_channels, 0] = False
+        new: dict[str, list[tuple[int, int, int]]] = {}
+        excess: dict[str, list[float]] = {}
+        for side, mask in ((0, above), (1, below)):
+            c_idx, i_idx = np.nonzero(mask)
+            if not i_idx.size:
+                continue
+            steps = Y[:, c_idx, i_idx]  # (m, hits)
+            j_idx = steps.argmax(axis=0) if side == 0 else steps.argmin(axis=0)
+            worst = (
+                steps.max(axis=0) - hi[c_idx, 0] if side == 0 else lo[c_idx, 0] - steps.min(axis=0)
+            )
+            for c, i, j, e in zip(
+                c_idx.tolist(), i_idx.tolist(), j_idx.tolist(), worst.tolist(), strict=True
+            ):
+                name, col, k = self.channel_col[c]
+                new.setdefault(name, []).append((i, j, col + side * k))
+                excess.setdefault(name, []).append(e)
+        room = MAX_ROWS - self.working.size()
+        for name, rows in new.items():
+            violated += len(rows)
+            if room <= 0:
+                continue
+            if len(rows) > room:  # keep the worst violations only (bounded QP size)
+                order = np.argsort(excess[name])[::-1][:room]
+                rows = [rows[o] for o in sorted(order.tolist())]
+            fresh = self.working.add(name, rows)
+            added += fresh
+            room -= fresh
+        return violated, added
+
+    # ------------------------------------------------------------------ after a step
+    def _keep_box_rows(self, z: np.ndarray) -> int:
+        """Carry the near-active box rows; return how many are active."""
+        if not self.box_rows:
+            return 0
+        nz = z.size
+        active = 0
+        keep = set()
+        for row in self.box_rows:
+            k = row % nz
+            slack = self.increment.max_rad - (z[k] if row < nz else -z[k])
+            active += slack <= ACTIVE_TOL
+            if slack <= KEEP_TOL:
+                keep.add(row)
+        self.box_rows = keep
+        return int(active)
+
+    def keep_active(self, prediction: Prediction, z: np.ndarray) -> int:
+        """Count active rows; carry near-active ones to the next step."""
+        box_active = self._keep_box_rows(z)
+        if not any(rows.size for rows in self.working.rows.values()):
+            return box_active  # nothing to count or carry (the empty set stays empty)
+        active = box_active
+        keep: dict[str, np.ndarray] = {}
+        for bound in self.bounds:
+            rows = self.working.get(bound.name)
+            if not rows.size:
+                continue
+            G, h = self.rows(prediction, bound)
+            slack = h - G @ z
+            active += int(np.sum(slack <= ACTIVE_TOL))
+            near = np.nonzero(slack <= KEEP_TOL)[0]
+            # carry at most one row per (sample, column): the tightest. An arm resting on a
+            # limit otherwise binds a new physics step of every sample at every step, and
+            # the working set grows without bound (measured: 447 rows, 7 ms steps).
+            tightest: dict[tuple[int, int], tuple[float, int]] = {}
+            near_rows = rows[near].tolist()
+            for pos, (row, value) in enumerate(zip(near_rows, slack[near].tolist(), strict=True)):
+                pair = (row[0], row[2])
+                if pair not in tightest or value < tightest[pair][0]:
+                    tightest[pair] = (value, pos)
+            chosen = sorted(pos for _, pos in tightest.values())
+            keep[bound.name] = rows[near[chosen]] if chosen else rows[:0]
+        self.working = self.working.shifted(keep)
+        joint = self.working.rows.get("joint")
+        if joint is not None and joint.size:
+            # (0, 0) is the next step's current angle: no reference can change it
+            self.working.rows["joint"] = joint[~((joint[:, 0] == 0) & (joint[:, 1] == 0))]
+        return active
+
+
+def channel_limits(bounds: list[OutputBound], ny: int) -> tuple[np.ndarray, np.ndarray]:
+    """(hi, lo), each (ny, 1): y > hi or y < lo is a violation beyond ``FEASIBILITY_TOL``
+    of a scaled row (the same test as ``excess > FEASIBILITY_TOL``); +-inf elsewhere."""
+    hi = np.full((ny, 1), np.inf)
+    lo = np.full((ny, 1), -np.inf)
+    for bound in bounds:
+        hi[bound.channels, 0] = bound.hi + FEASIBILITY_TOL * bound.scale
+        lo[bound.channels, 0] = bound.lo - FEASIBILITY_TOL * bound.scale
+    return hi, lo
