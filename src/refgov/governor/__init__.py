@@ -10,6 +10,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from refgov.governor.governor import Governor, GovernorSettings
+from refgov.pd import COULOMB_DEADBAND_RAD_S
 
 if TYPE_CHECKING:
     from refgov.arm import Arm
@@ -55,6 +56,10 @@ def build_governor(config: RunConfig, arm: Arm, reference: Reference) -> Governo
         closed_form=bool(config.extra.get("closed_form", True)),
         prediction=config.prediction,
         deadline_ms=config.deadline_ms,
+        pd_mode=config.pd_mode,
+        coulomb_deadband_rad_s=float(
+            config.extra.get("coulomb_deadband_rad_s", COULOMB_DEADBAND_RAD_S)
+        ),
     )
     substeps = round(config.sample_time_s / arm.timestep_s)
     return Governor(

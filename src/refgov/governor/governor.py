@@ -50,6 +50,7 @@ from scipy.linalg.lapack import dposv
 from refgov.arm import Arm
 from refgov.errors import ConfigError
 from refgov.governor.constraints import (
+    JOINT_MARGIN_RAD,
     TORQUE_MARGIN,
     IncrementBound,
     joint_limits,
@@ -68,6 +69,8 @@ from refgov.governor.qp import CostWeights, assemble, check_weights, tracking_co
 from refgov.governor.refinement import Refiner
 from refgov.governor.report import governor_summary, governor_trace, linearization_drift
 from refgov.governor.solver import QPResult, check_solver, solve_qp
+from refgov.governor.verification import SampleCheck, friction_bounds
+from refgov.pd import COULOMB_DEADBAND_RAD_S, PDGains, PDMode
 from refgov.reference import Reference
 
 SEED_JUMP_ROWS = True
@@ -90,6 +93,11 @@ It first evaluates the three states of sample 0 farthest from the current one (s
 is (the affine model's error is second order in that distance), and the other physics
 steps are not evaluated. Measured on the paper's case: at rest the corrections are
 1e-4 to 6e-4 N m on joint 1, in the transient up to 3 N m."""
+
+VERIFIED_SLACK = 0.1
+"""A verified sample may pass its rows by this fraction of their margins (0.1 mrad of
+the 1 mrad joint margin, 0.01 % of a torque limit): it stays inside the real limits, and
+a re-solve would gain little (see :meth:`Governor._verify`)."""
 
 NOMINAL = "shifted"
 
@@ -118,6 +126,8 @@ class GovernorSettings:
         deadline_ms: real-time budget of one step, ms; None (default) for none, so that
             runs stay deterministic. A step that would exceed it stops solving and
             applies its best fallback (``deadline_steps``).
+        pd_mode, coulomb_deadband_rad_s: the PD layer's, for the verification's
+            simulation of the closed loop (:mod:`refgov.governor.verification`).
     """
 
     sample_time_s: float = 0.05
@@ -132,6 +142,8 @@ class GovernorSettings:
     closed_form: bool = True
     prediction: str = "nsl"
     deadline_ms: float | None = None
+    pd_mode: str = "physics"
+    coulomb_deadband_rad_s: float = COULOMB_DEADBAND_RAD_S
 
     def __post_init__(self) -> None:
         if not 0.0 <= self.disturbance_gain <= 1.0:
@@ -157,7 +169,7 @@ class Plan:
 
     z: np.ndarray
     prediction: Prediction
-    how: str  # "closed-form", "qp", "relaxed", "soft", "shifted", "hold"
+    how: str  # "closed-form", "qp", "relaxed", "soft", "shifted", "hold", "deadline"
     active: int
     refinements: int
     xa: np.ndarray | None = None  # prediction.augmented(z), when already computed
@@ -181,6 +193,7 @@ class Governor:
     refiner: Refiner = field(init=False)
     increment: IncrementBound = field(init=False)
     free_response: FreeResponse | None = field(init=False, default=None)
+    sample_check: SampleCheck | None = field(init=False, default=None)
     # state between steps
     r_prev: np.ndarray | None = field(init=False, default=None)
     v: np.ndarray = field(init=False)
@@ -232,6 +245,13 @@ class Governor:
         self._verify_tol_nm = VERIFY_FRACTION * margin_nm
         if s.prediction == "nsl":
             self.free_response = FreeResponse(self.linearizer, SKIP_FRACTION * margin_nm)
+            self.sample_check = SampleCheck(
+                self.arm,
+                PDGains(self.kp, self.kd),
+                PDMode(s.pd_mode),
+                s.coulomb_deadband_rad_s,
+            )
+        self._friction = (np.zeros(n), np.zeros(n))
         self.v = np.zeros(2 * n)
         self._zero = np.zeros(n)
         self._zero.setflags(write=False)  # the PD layer copies its reference
@@ -241,6 +261,7 @@ class Governor:
         self._horizon_t = s.sample_time_s * np.arange(1, s.horizon + 1)
         self._step_start = 0.0
         self._solves = 0
+        self._candidate: np.ndarray | None = None
 
     # ------------------------------------------------------------------ the step
     def update(
@@ -257,11 +278,15 @@ class Governor:
         if self.x_pred is not None and self.settings.disturbance_gain > 0:
             self.v = self.v + self.settings.disturbance_gain * (x - self.x_pred)
 
+        s = self.settings
         self.refiner.start_step(q)
         lin = self.linearizer.linearize(x, self.r_prev)
         self._drift_log.append((lin.closed, lin.torque))  # fresh arrays, never written
+        if self.free_response is not None:
+            self._friction = friction_bounds(
+                lin.T_r / self.kp[None, :], self.kp, self.kd, self.arm.coulomb_nm, s.sample_time_s
+            )
         t1 = time.perf_counter()
-        s = self.settings
         prediction = predict(
             lin,
             x0=x,
@@ -327,6 +352,11 @@ class Governor:
         """Hard, relaxed, soft QP, shifted plan, hold. Returns (plan, build ms, solve ms)."""
         build_ms = 0.0
         solve_ms = 0.0
+        self._candidate = None
+        deadline = self.settings.deadline_ms
+        if deadline is not None and (time.perf_counter() - self._step_start) * 1e3 >= deadline:
+            self.deadline_steps += 1
+            return self._deadline_plan(t_s, prediction, "prediction"), build_ms, solve_ms
         if self.settings.closed_form:
             tb = time.perf_counter()
             plan = self._closed_form(prediction, P, qv)
@@ -346,9 +376,7 @@ class Governor:
                 build_ms += late.args[0]
                 solve_ms += late.args[1]
                 self.deadline_steps += 1
-                reason = f"deadline {self.settings.deadline_ms:g} ms reached in the {stage} stage"
-                self.events.append((t_s, "deadline", reason))
-                break
+                return self._deadline_plan(t_s, prediction, stage), build_ms, solve_ms
             build_ms += b_ms
             solve_ms += s_ms
             if plan is not None:
@@ -363,15 +391,65 @@ class Governor:
             if self._solves >= MAX_SOLVES:
                 reason = f"{MAX_SOLVES} QP solves in this step"
                 break
-        n = self.arm.n
         nz = prediction.nz
-        if self.last_plan is not None and self.last_plan.how != "hold":
-            prev = self.last_plan.z.reshape(-1, n)
-            shifted = np.vstack([prev[1:], np.zeros((1, n))]).reshape(nz)
+        shifted = self._shifted(nz)
+        if shifted is not None:
             self.events.append((t_s, "shifted", reason))
             return Plan(shifted, prediction, "shifted", 0, 0), build_ms, solve_ms
         self.events.append((t_s, "hold", f"{reason}, no plan to shift"))
         return Plan(np.zeros(nz), prediction, "hold", 0, 0), build_ms, solve_ms
+
+    def _shifted(self, nz: int) -> np.ndarray | None:
+        """The previous plan one sample on (its last move zero), None without one."""
+        if self.last_plan is None or self.last_plan.how == "hold":
+            return None
+        n = self.arm.n
+        prev = self.last_plan.z.reshape(-1, n)
+        return np.vstack([prev[1:], np.zeros((1, n))]).reshape(nz)
+
+    def _deadline_plan(self, t_s: float, prediction: Prediction, stage: str) -> Plan:
+        """The best fallback when the step's budget is spent: of this step's last QP
+        solution, the shifted previous plan and holding the reference, the one whose
+        next sample (the one it applies) is least over the rows, evaluated on the
+        nonlinear model at every physics step of it; the first on a tie."""
+        nz = prediction.nz
+        candidates = [("qp", self._candidate), ("shifted", self._shifted(nz))]
+        candidates.append(("hold", np.zeros(nz)))
+        best: tuple[float, str, np.ndarray] | None = None
+        for how, z in candidates:
+            if z is None:
+                continue
+            excess = self._first_sample_excess(prediction, z)
+            if best is None or excess < best[0]:
+                best = (excess, how, z)
+        assert best is not None  # "hold" is always a candidate
+        excess, how, z = best
+        detail = (
+            f"{self.settings.deadline_ms:g} ms reached in the {stage} stage; applied {how} "
+            f"(next-sample excess {max(excess, 0.0):.3g})"
+        )
+        self.events.append((t_s, "deadline", detail))
+        return Plan(z, prediction, "deadline", 0, 0)
+
+    def _first_sample_excess(self, prediction: Prediction, z: np.ndarray) -> float:
+        """Largest scaled excess of plan ``z`` over the output rows in its first sample
+        (<= 0: inside), torques from the nonlinear model when MPC-NSL has one."""
+        if not self.refiner.bounds:
+            return 0.0
+        n = self.arm.n
+        xa = prediction.augmented(z)
+        states, y = prediction.first_sample(xa) if prediction.Zj is not None else (None, None)
+        if states is None or y is None:
+            y = prediction.outputs_by_step(z, xa)[:, :, 0]
+        elif self.free_response is not None:
+            refs = np.broadcast_to(xa[2 * n : 3 * n, 0], (states.shape[0], n))
+            y = y.copy()
+            y[:, n:] = self.linearizer.torques(states, refs)
+        worst = -np.inf
+        for bound in self.refiner.bounds:
+            excess = bound.excess(y.max(axis=0)[:, None], y.min(axis=0)[:, None])
+            worst = max(worst, float(excess.max()))
+        return worst
 
     def _closed_form(self, prediction: Prediction, P: np.ndarray, qv: np.ndarray) -> Plan | None:
         """The unconstrained minimiser z* = -P^-1 q, if it satisfies every constraint.
@@ -389,20 +467,29 @@ class Governor:
         xa = prediction.augmented(z)
         if self.refiner.screen(prediction, z, skip_first=False, xa=xa)[0]:  # the box included
             return None
-        if self._verify(prediction, xa) and self.refiner.screen(prediction, z, False, xa)[0]:
+        if self._verify(prediction, xa):
+            self.refiner.screen(prediction, z, False, xa)  # the rows it now breaks
             return None
         active = self.refiner.keep_active(prediction, z)  # carry near-active rows onwards
         return Plan(z, prediction, "closed-form", active, 0, xa)
 
-    def _verify(self, prediction: Prediction, xa: np.ndarray) -> bool:
-        """MPC-NSL's check of the sample about to be applied; True if it moved the model.
+    def _verify(self, prediction: Prediction, xa: np.ndarray, skip_first: bool = False) -> bool:
+        """MPC-NSL's check of the sample about to be applied; True if the plan must be
+        solved again (its verified sample passes a row by more than ``VERIFIED_SLACK``).
 
-        The nonlinear PD torque (Coulomb term aside, which the torque bound leaves room
-        for) at every physics step of sample 0, from MuJoCo's inverse dynamics at the
-        states the plan ``xa`` predicts there, replaces the model's torque at those steps
-        (``prediction.offset``): the model of sample 0 is then the nonlinear one at this
-        plan, and the caller screens the plan again. Nothing to do with
-        ``prediction="point"``.
+        1. The linearisation: the nonlinear PD torque (Coulomb term aside) from MuJoCo's
+           inverse dynamics at the states the plan ``xa`` predicts in sample 0, first at
+           three probes (:func:`refgov.governor.free_response.probe_order`), at every
+           physics step when a probe is off by more than the tolerance.
+        2. The friction: where the predicted sample comes within
+           :func:`refgov.governor.verification.friction_bounds` of a joint or torque
+           bound, the sample is simulated on the nonlinear closed loop (the arm's model
+           with its friction, under the PD law) and its joint angles and torques replace
+           the model's.
+
+        Corrections go into ``prediction.offset`` (sample 0), so that the model of the
+        applied sample is the nonlinear one at this plan; the caller then screens the
+        plan again. Nothing to do with ``prediction="point"``.
         """
         if self.free_response is None or not self.refiner.bounds:
             return False
@@ -411,26 +498,82 @@ class Governor:
         states, y = prediction.first_sample(xa)
         r0 = xa[nx : nx + n, 0]
         x0 = xa[:nx, 0]
+        correction = np.zeros_like(y)
         probes = probe_order(
             np.abs(states[:, :n] - x0[:n]).max(axis=1), np.abs(states[:, n:] - x0[n:]).max(axis=1)
         )
         exact = self.linearizer.torques(states[probes], np.broadcast_to(r0, (len(probes), n)))
         worst = np.abs(exact - y[probes, n:])
-        if np.all(worst <= self._verify_tol_nm):
-            self.verify_log.append(float(worst.max()))
+        if not np.all(worst <= self._verify_tol_nm):
+            exact = self.linearizer.torques(states, np.broadcast_to(r0, (states.shape[0], n)))
+            correction[:, n:] = exact - y[:, n:]
+        if self._near_bounds(y + correction):
+            q_sim, tau_sim = self.sample_check.simulate(x0, r0, prediction.substeps)
+            correction[:, :n] = q_sim - y[:, :n]
+            correction[:, n:] = tau_sim - y[:, n:]
+        self.verify_log.append(float(np.abs(correction[:, n:]).max()))
+        if not np.any(np.abs(correction[:, n:]) > self._verify_tol_nm) and not np.any(
+            correction[:, :n]
+        ):
             return False
-        exact = self.linearizer.torques(states, np.broadcast_to(r0, (states.shape[0], n)))
-        correction = exact - y[:, n:]
-        self.verify_log.append(float(np.abs(correction).max()))
         if prediction.offset is None:
             prediction.offset = np.zeros((prediction.substeps, 2 * n, prediction.horizon))
-        prediction.offset[:, n:, 0] += correction
+        prediction.offset[:, :, 0] += correction
         prediction.version += 1
-        return True
+        # the verified sample may use a tenth of the rows' margins: a re-solve would not
+        # get closer (near a limit at rest the friction makes the arm answer the reference
+        # less than the model does, so each re-solve gains only a few per cent)
+        return self._sample_excess(y + correction, skip_first) > 0.0
+
+    def _sample_excess(self, y: np.ndarray, skip_first: bool = False) -> float:
+        """Largest excess of sample 0's outputs ``y`` (m, ny) over the rows beyond the
+        slack a verified sample may use (``VERIFIED_SLACK`` of each row's margin, never
+        past the real limit: a joint bound relaxed onto its limit has none), in the
+        rows' units; <= 0 passes. The current angle (j = 0) is left out (no reference can
+        change it), and with ``skip_first`` (the relaxed stage) every joint row."""
+        worst = -np.inf
+        limits = self.arm.joint_limits_rad
+        for bound in self.refiner.bounds:
+            if bound.name == "joint":
+                if skip_first:
+                    continue
+                values = y[1:, bound.channels]
+                room_hi = np.minimum(VERIFIED_SLACK * JOINT_MARGIN_RAD, limits[:, 1] - bound.hi)
+                room_lo = np.minimum(VERIFIED_SLACK * JOINT_MARGIN_RAD, bound.lo - limits[:, 0])
+            else:
+                values = y[:, bound.channels]
+                room_hi = room_lo = VERIFIED_SLACK * TORQUE_MARGIN * bound.scale
+            over = np.maximum(
+                values.max(axis=0) - bound.hi - room_hi, bound.lo - room_lo - values.min(axis=0)
+            )
+            worst = max(worst, float(over.max()))
+        return worst
+
+    def _near_bounds(self, y: np.ndarray) -> bool:
+        """Whether sample 0's outputs ``y`` (m, ny) come within the friction bounds of a
+        joint or torque bound (then the friction could carry them over)."""
+        dq, dtau = self._friction
+        n = self.arm.n
+        for bound in self.refiner.bounds:
+            slack = dq if bound.name == "joint" else dtau
+            values = y[:, bound.channels]
+            if np.any(values.max(axis=0) + slack > bound.hi) or np.any(
+                values.min(axis=0) - slack < bound.lo
+            ):
+                return True
+        del n
+        return False
 
     def _check_deadline(self, build_ms: float, solve_ms: float) -> None:
+        """Raise :class:`_DeadlineError` if the next QP solve would end past the budget:
+        elapsed time plus the quickest of the run's last 20 solves (an optimistic guess,
+        so that a loaded machine does not stop every step before its first solve)."""
         deadline = self.settings.deadline_ms
-        if deadline is not None and (time.perf_counter() - self._step_start) * 1e3 >= deadline:
+        if deadline is None:
+            return
+        calls = self.solve_calls_ms
+        expected = min(calls[-20:]) if calls else 0.0
+        if (time.perf_counter() - self._step_start) * 1e3 + expected >= deadline:
             raise _DeadlineError(build_ms, solve_ms)
 
     def _refine(
@@ -471,12 +614,13 @@ class Governor:
             if not result.found or result.x is None:
                 return None, build_ms, solve_ms, result
             z = result.x[:nz]
+            self._candidate = z
             tb = time.perf_counter()
             xa = prediction.augmented(z)
             violated, added = refiner.screen(prediction, z, skip_first, xa)
-            if not violated and self._verify(prediction, xa):
+            if not violated and self._verify(prediction, xa, skip_first):
                 violated, added = refiner.screen(prediction, z, skip_first, xa)
-                added = max(added, violated)  # rows already present changed: solve again
+                added = max(added, violated, 1)  # rows already present changed: solve again
             build_ms += (time.perf_counter() - tb) * 1e3
             if added and refinement == MAX_REFINEMENTS:
                 # the plan is used, but it was not checked clean: say so

@@ -17,8 +17,10 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
+import scipy.sparse as sp
 
 from refgov.errors import ConfigError
 from refgov.governor.prediction import Prediction
@@ -125,8 +127,9 @@ def assemble(
     output_rows: list[tuple[np.ndarray, np.ndarray]],
     *,
     soft: bool,
-) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """Stack the QP (P, q, G, h); with ``soft`` each output row gets a slack variable."""
+) -> tuple[Any, np.ndarray, Any, np.ndarray]:
+    """Stack the QP (P, q, G, h); with ``soft`` each output row gets a slack variable
+    (then P and G are scipy sparse CSC matrices; else dense arrays)."""
     G_box, h_box = box
     nz = P.shape[0]
     if output_rows:
@@ -139,13 +142,19 @@ def assemble(
         return P, q, np.concatenate((G_box, G_out)), np.concatenate((h_box, h_out))
     k = len(h_out)
     nb = len(h_box)
-    P2 = np.zeros((nz + k, nz + k))
-    P2[:nz, :nz] = P
-    P2[np.arange(nz, nz + k), np.arange(nz, nz + k)] = 2.0 * SLACK_WEIGHT
+    # sparse: the slack blocks are identities (a dense soft QP of 180 rows took clarabel
+    # 245 ms per solve; sparse, about 2 ms)
+    eye = sp.identity(k, format="csc")
+    P2 = sp.block_diag((sp.csc_matrix(P), 2.0 * SLACK_WEIGHT * eye), format="csc")
     q2 = np.concatenate([q, np.full(k, SLACK_WEIGHT)])
-    G = np.zeros((nb + 2 * k, nz + k))
-    G[:nb, :nz] = G_box
-    G[nb : nb + k, :nz] = G_out
-    G[np.arange(nb, nb + k), np.arange(nz, nz + k)] = -1.0
-    G[np.arange(nb + k, nb + 2 * k), np.arange(nz, nz + k)] = -1.0
+    G = sp.bmat(
+        [
+            [sp.csc_matrix(G_box), None],
+            [sp.csc_matrix(G_out), -eye],
+            [None, -eye],
+        ],
+        format="csc",
+    )
+    if nb == 0:  # bmat needs a shape for the empty box block
+        G = sp.bmat([[sp.csc_matrix(G_out), -eye], [sp.csc_matrix((k, nz)), -eye]], format="csc")
     return P2, q2, G, np.concatenate([h_box, h_out, np.zeros(k)])

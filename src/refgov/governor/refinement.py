@@ -81,7 +81,10 @@ class Refiner:
         An arm at rest a few micro-radians into the 1 mrad margin makes every row of the
         first physics steps infeasible, whatever the reference (each step would then fail
         the hard QP and take the relaxed fallback). The bound used is
-        min(max(hi - margin, q), hi): never past the real limit.
+        min(max(hi - margin, q), hi): never past the real limit. An arm past its limit
+        gets the margined bound (the relaxed stage drops its first sample's rows): a
+        bound at the limit itself held it there, stuck in its stiction band (measured:
+        14 um past it for good, after a start on the limit).
         """
         if self._joint_box is None or all(
             lo <= qi <= hi for qi, (lo, hi) in zip(q.tolist(), self._joint_box, strict=True)
@@ -93,8 +96,15 @@ class Refiner:
         for bound in self.base_bounds:
             if bound.name == "joint":
                 lim = self.joint_limits_rad
-                hi = np.minimum(np.maximum(bound.hi, q), lim[:, 1])
-                lo = np.maximum(np.minimum(bound.lo, q), lim[:, 0])
+                # inside the margin: the arm's own angle; past the limit: the margined
+                # bound again, so that the plan brings it back (the first sample, which
+                # no reference can change, goes to the relaxed fallback stage)
+                hi = np.where(
+                    q > lim[:, 1], bound.hi, np.minimum(np.maximum(bound.hi, q), lim[:, 1])
+                )
+                lo = np.where(
+                    q < lim[:, 0], bound.lo, np.maximum(np.minimum(bound.lo, q), lim[:, 0])
+                )
                 if not (np.array_equal(hi, bound.hi) and np.array_equal(lo, bound.lo)):
                     bound = replace(bound, hi=hi, lo=lo)
             out.append(bound)

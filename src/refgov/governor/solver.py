@@ -13,6 +13,7 @@ from __future__ import annotations
 import time
 import warnings
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 import qpsolvers
@@ -127,10 +128,18 @@ def _status(solution: qpsolvers.Solution) -> str:
     return "found" if solution.found else "not found"
 
 
-def solve_qp(P: np.ndarray, q: np.ndarray, G: np.ndarray, h: np.ndarray, solver: str) -> QPResult:
-    """Solve the QP with ``solver``; never raises for a solver failure."""
+def _as(M: Any, sparse: bool) -> Any:
+    """``M`` in the form the backend takes: CSC for sparse backends, dense otherwise."""
+    if sp.issparse(M):
+        return M.tocsc() if sparse else M.toarray()
+    return _csc(M) if sparse else M
+
+
+def solve_qp(P: Any, q: np.ndarray, G: Any, h: np.ndarray, solver: str) -> QPResult:
+    """Solve the QP with ``solver``; never raises for a solver failure. ``P`` and ``G``
+    may be dense arrays or scipy sparse matrices."""
     sparse = solver in qpsolvers.sparse_solvers
-    problem = qpsolvers.Problem(_csc(P) if sparse else P, q, _csc(G) if sparse else G, h)
+    problem = qpsolvers.Problem(_as(P, sparse), q, _as(G, sparse), h)
     start = time.perf_counter()
     try:
         with warnings.catch_warnings():

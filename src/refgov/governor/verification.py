@@ -1,0 +1,94 @@
+"""The governor's check of the sample it is about to apply, on the nonlinear closed loop.
+
+The prediction model is the arm without Coulomb friction under the PD law without its
+Coulomb term (:mod:`refgov.governor.linearization`). On the plant both are there: MuJoCo's
+``frictionloss`` (a soft constraint force of at most fs) and the PD's compensation
+fs sign(qdot) (at most fs). Their sum, at most 2 fs per joint, is the model's one
+unmodelled force; over one sample T it moves the arm by at most
+
+    dq   <= |M^-1| f T^2 / 2,          dqd <= |M^-1| f T          (f = 2 fs, per joint)
+
+and the PD torque (Coulomb term aside) by at most |M| (Kp dq + Kd dqd), from the open-loop
+growth of a bounded force (the PD's feedback only slows it). :func:`friction_bounds`
+gives these per joint, times a safety factor. When the predicted sample keeps that far
+from every bound, the friction cannot carry it over; otherwise :class:`SampleCheck`
+simulates the sample: the arm's own MuJoCo model (friction, limits and all) under the
+PD layer's own law, stepped as the plant steps (``mj_step1``, the law, ``mj_step2``):
+the joint angles and torques the plant will see, to the constraint solver's tolerance.
+"""
+
+from __future__ import annotations
+
+import mujoco
+import numpy as np
+
+from refgov.arm import Arm
+from refgov.pd import PDGains, PDLayer, PDMode
+
+SAFETY = 2.0
+"""Factor on the open-loop friction bounds (the closed loop and the coupling through
+M(q) are bounded, not computed)."""
+
+
+def friction_bounds(
+    mass: np.ndarray,
+    kp: np.ndarray,
+    kd: np.ndarray,
+    coulomb_nm: np.ndarray,
+    sample_s: float,
+) -> tuple[np.ndarray, np.ndarray]:
+    """(dq (n,) rad, dtau (n,) N m): how far the unmodelled friction can move the joint
+    angles and the PD torque (Coulomb term aside) over one sample, times ``SAFETY``."""
+    inv = np.abs(np.linalg.inv(mass))
+    force = 2.0 * np.asarray(coulomb_nm)
+    accel = inv @ force  # (n,) worst acceleration error, rad/s^2
+    dq = accel * sample_s**2 / 2.0
+    dqd = accel * sample_s
+    dtau = np.abs(mass) @ (kp * dq + kd * dqd)
+    return SAFETY * dq, SAFETY * dtau
+
+
+class SampleCheck:
+    """Simulates one sample of the nominal closed loop (arm + PD law) exactly.
+
+    Args:
+        arm: the governor's nominal arm (the plant, on the nominal case).
+        gains: the PD gains the governor assumes.
+        mode: the PD layer's mode.
+        coulomb_deadband: the PD layer's Coulomb dead band, rad/s.
+    """
+
+    def __init__(self, arm: Arm, gains: PDGains, mode: PDMode, coulomb_deadband: float) -> None:
+        self.arm = arm
+        self.model = arm.new_model()
+        self.data = mujoco.MjData(self.model)
+        self.pd = PDLayer(arm, gains, mode, coulomb_deadband=coulomb_deadband)
+        self._zero = np.zeros(arm.n)
+        self.calls = 0
+
+    def simulate(self, x: np.ndarray, r: np.ndarray, steps: int) -> tuple[np.ndarray, np.ndarray]:
+        """From state ``x`` = [q; qdot] with the reference ``r`` held: the joint angles
+        (steps, n) and the PD torque without its Coulomb term (steps, n) at each physics
+        step, row j at t = j h (the torque commanded for [t, t + h])."""
+        arm, model, data, pd = self.arm, self.model, self.data, self.pd
+        n = arm.n
+        mujoco.mj_resetData(model, data)
+        data.qpos[arm.qpos_ids] = x[:n]
+        data.qvel[arm.dof_ids] = x[n:]
+        pd.set_reference(r, self._zero, self._zero)
+        q = np.empty((steps, n))
+        tau = np.empty((steps, n))
+        qpos, qvel = data.qpos, data.qvel
+        act, gear = arm.actuator_ids, arm.gear
+        fs = arm.coulomb_nm
+        band = pd.coulomb_deadband
+        for j in range(steps):
+            mujoco.mj_step1(model, data)
+            q[j] = qpos[arm.qpos_ids]
+            torque = pd.torque(model, data)
+            qd = qvel[arm.dof_ids]
+            tau[j] = torque - fs * np.where(np.abs(qd) > band, np.sign(qd), 0.0)
+            data.ctrl[act] = torque / gear
+            mujoco.mj_step2(model, data)
+        self.calls += 1
+        return q, tau
