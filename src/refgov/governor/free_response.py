@@ -52,8 +52,11 @@ velocity, in both); when their corrections are all below it, so are the others' 
 error of an affine model is second order in that distance), and the set is skipped. The
 applied sample is verified to a far smaller tolerance (:meth:`Governor._verify`)."""
 
-MAX_SEGMENTS = 16
-"""Most torque linearisations per step (bounded work); later samples share the last."""
+MAX_SEGMENTS = 6
+"""Most torque linearisations per step (bounded work); later samples share the last.
+Measured over 60 random motions: 1, 4, 6, 8 or 16 segments give the same violations
+(none) and solves within 1.3 %; with the reference-held free response instead of the
+shifted plan, 1 segment let one case pass its torque limit by 8.7 N m and 16 did not."""
 
 STRIDE = 25
 """Physics steps between two nonlinear evaluations inside a sample (0, 25, 50 with the
@@ -147,21 +150,69 @@ class FreeResponse:
         dqd = np.abs(xa_nom[n:nx, :Np] - lin.x0[n:, None]).max(axis=0)
         if dq.max() <= RELINEARIZE_Q_RAD and dqd.max() <= RELINEARIZE_QD_RAD_S:
             return seg, maps, points, starts  # the common case: one point covers it
-        ref = lin.x0
+        # the settled tail: from the first sample after which the nominal stays within
+        # a fifth of the thresholds of its final state, one map at that state covers it
+        end = xa_nom[:nx, Np]
+        moving = (np.abs(xa_nom[:n, :Np] - end[:n, None]).max(axis=0) > RELINEARIZE_Q_RAD / 5) | (
+            np.abs(xa_nom[n:nx, :Np] - end[n:, None]).max(axis=0) > RELINEARIZE_QD_RAD_S / 5
+        )
+        tail = int(np.flatnonzero(moving)[-1]) + 1 if moving.any() else 0
+        # greedy scan in Python floats (a numpy call per sample costs more than the scan)
+        rows = xa_nom[:nx, :Np].T.tolist()
+        ref = rows[0]
+        thresholds = [RELINEARIZE_Q_RAD] * n + [RELINEARIZE_QD_RAD_S] * n
+        s_ = 0
         for i in range(1, Np):
-            x_i = xa_nom[:nx, i]
-            far = (
-                np.abs(x_i[:n] - ref[:n]).max() > RELINEARIZE_Q_RAD
-                or np.abs(x_i[n:] - ref[n:]).max() > RELINEARIZE_QD_RAD_S
-            )
-            if far and len(maps) < MAX_SEGMENTS:
+            x_i = rows[i]
+            if i == tail:  # one map at the final state for the settled tail
+                far = any(
+                    abs(a - b) > t / 5
+                    for a, b, t in zip(end.tolist(), ref, thresholds, strict=True)
+                )
+                if far:
+                    xr = xa_nom[: nx + n, Np].copy()
+                    maps.append(self.linearizer.torque_map_at(xr))
+                    points.append(xr)
+                    starts.append(i)
+                    s_ += 1
+                seg[i:] = s_
+                break
+            far = any(abs(a - b) > t for a, b, t in zip(x_i, ref, thresholds, strict=True))
+            if far and len(maps) < MAX_SEGMENTS - 1:
                 xr = xa_nom[: nx + n, i].copy()
                 maps.append(self.linearizer.torque_map_at(xr))
                 points.append(xr)
                 starts.append(i)
                 ref = x_i
-            seg[i] = len(maps) - 1
+                s_ += 1
+            seg[i] = s_
         return seg, maps, points, starts
+
+    def _linear_enough(
+        self, xa_nom: np.ndarray, lin: Linearization, info: FreeResponseInfo
+    ) -> bool:
+        """The cheap test first (most steps: the arm at rest or nearly): when the nominal
+        samples stay within one segment and the probes among the sample starts need no
+        correction, the current linearisation is the free response (fills ``info``)."""
+        n = lin.r0.size
+        nx = 2 * n
+        X = xa_nom[:nx, 1:]
+        dq = np.abs(X[:n] - lin.x0[:n, None]).max(axis=0)
+        dqd = np.abs(X[n:] - lin.x0[n:, None]).max(axis=0)
+        if dq.max() > RELINEARIZE_Q_RAD or dqd.max() > RELINEARIZE_QD_RAD_S:
+            return False
+        probes = [1 + p for p in probe_order(dq, dqd)]
+        states, refs = xa_nom[:nx, probes].T, xa_nom[nx : nx + n, probes].T
+        exact = self.linearizer.torques(states, refs)
+        model = np.dot(xa_nom[:, probes].T, lin.torque.T)
+        gap = np.abs(exact - model)
+        if np.any(gap > self.skip_nm):
+            return False
+        info.segment_starts = [0]
+        info.evaluations = len(probes)
+        info.max_correction_nm = gap.max(axis=0)
+        info.point_gap_nm = info.max_correction_nm
+        return True
 
     def apply(
         self, prediction: Prediction, lin: Linearization, z_nominal: np.ndarray
@@ -177,6 +228,8 @@ class FreeResponse:
         # state rows of Z^j for j = 0..m: [I 0 0] then the rows above
         powers = np.concatenate((_eye(k)[None, :nx], Zq), axis=0)
         prediction.Zj = powers[:m]
+        if self._linear_enough(xa_nom, lin, info):
+            return info
         seg, maps, points, starts = self._segments(xa_nom, lin, n)
         info.segment_starts = starts
         T = np.asarray(maps)  # (S, n, k)
@@ -226,7 +279,11 @@ class FreeResponse:
             D = d.reshape(Np, J.size, n)
             info.evaluated_samples = int(np.count_nonzero(np.abs(D).max(axis=(1, 2))))
             offset = np.zeros((m, 2 * n, Np))
-            offset[:, n:, :] = np.einsum("jJ,iJc->jci", W, D)
+            offset[:, n:, :] = (
+                np.dot(W, D.transpose(1, 0, 2).reshape(J.size, -1))
+                .reshape(m, Np, n)
+                .transpose(0, 2, 1)
+            )
             prediction.offset = offset
             info.max_correction_nm = np.abs(D).max(axis=(0, 1))
         else:

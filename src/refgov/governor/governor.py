@@ -63,7 +63,7 @@ from refgov.governor.free_response import (
     nominal_plan,
     probe_order,
 )
-from refgov.governor.linearization import Linearizer
+from refgov.governor.linearization import Linearization, Linearizer
 from refgov.governor.prediction import Prediction, predict
 from refgov.governor.qp import CostWeights, assemble, check_weights, tracking_cost
 from refgov.governor.refinement import Refiner
@@ -251,7 +251,8 @@ class Governor:
                 PDMode(s.pd_mode),
                 s.coulomb_deadband_rad_s,
             )
-        self._friction = (np.zeros(n), np.zeros(n))
+        self._friction: tuple[np.ndarray, np.ndarray] | None = None
+        self._lin: Linearization | None = None
         self.v = np.zeros(2 * n)
         self._zero = np.zeros(n)
         self._zero.setflags(write=False)  # the PD layer copies its reference
@@ -282,10 +283,8 @@ class Governor:
         self.refiner.start_step(q)
         lin = self.linearizer.linearize(x, self.r_prev)
         self._drift_log.append((lin.closed, lin.torque))  # fresh arrays, never written
-        if self.free_response is not None:
-            self._friction = friction_bounds(
-                lin.T_r / self.kp[None, :], self.kp, self.kd, self.arm.coulomb_nm, s.sample_time_s
-            )
+        self._friction = None  # this step's, computed when first needed
+        self._lin = lin
         t1 = time.perf_counter()
         prediction = predict(
             lin,
@@ -499,15 +498,19 @@ class Governor:
         r0 = xa[nx : nx + n, 0]
         x0 = xa[:nx, 0]
         correction = np.zeros_like(y)
-        probes = probe_order(
-            np.abs(states[:, :n] - x0[:n]).max(axis=1), np.abs(states[:, n:] - x0[n:]).max(axis=1)
-        )
-        exact = self.linearizer.torques(states[probes], np.broadcast_to(r0, (len(probes), n)))
-        worst = np.abs(exact - y[probes, n:])
-        if not np.all(worst <= self._verify_tol_nm):
-            exact = self.linearizer.torques(states, np.broadcast_to(r0, (states.shape[0], n)))
-            correction[:, n:] = exact - y[:, n:]
-        if self._near_bounds(y + correction):
+        near = self._near_bounds(y)
+        if not near:  # far from the bounds: the linearisation is what may be off
+            probes = probe_order(
+                np.abs(states[:, :n] - x0[:n]).max(axis=1),
+                np.abs(states[:, n:] - x0[n:]).max(axis=1),
+            )
+            refs = np.broadcast_to(r0, (len(probes), n))
+            worst = np.abs(self.linearizer.torques(states[probes], refs) - y[probes, n:])
+            if not np.all(worst <= self._verify_tol_nm):
+                exact = self.linearizer.torques(states, np.broadcast_to(r0, (states.shape[0], n)))
+                correction[:, n:] = exact - y[:, n:]
+                near = self._near_bounds(y + correction)
+        if near:  # the friction could carry it over: what the plant will do
             q_sim, tau_sim = self.sample_check.simulate(x0, r0, prediction.substeps)
             correction[:, :n] = q_sim - y[:, :n]
             correction[:, n:] = tau_sim - y[:, n:]
@@ -552,8 +555,14 @@ class Governor:
     def _near_bounds(self, y: np.ndarray) -> bool:
         """Whether sample 0's outputs ``y`` (m, ny) come within the friction bounds of a
         joint or torque bound (then the friction could carry them over)."""
+        if self._friction is None:  # once per step, when first needed
+            lin = self._lin
+            mass = lin.T_r / self.kp[None, :]
+            inv_mass = lin.inv_mass if lin.inv_mass is not None else np.linalg.inv(mass)
+            self._friction = friction_bounds(
+                mass, inv_mass, self.kp, self.kd, self.arm.coulomb_nm, self.settings.sample_time_s
+            )
         dq, dtau = self._friction
-        n = self.arm.n
         for bound in self.refiner.bounds:
             slack = dq if bound.name == "joint" else dtau
             values = y[:, bound.channels]
@@ -561,7 +570,6 @@ class Governor:
                 values.min(axis=0) - slack < bound.lo
             ):
                 return True
-        del n
         return False
 
     def _check_deadline(self, build_ms: float, solve_ms: float) -> None:

@@ -53,12 +53,15 @@ class Linearization:
         x0: linearisation state, (nx,).
         r0: linearisation reference, (n,).
         closed, torque: the maps above; the blocks are the properties below.
+        inv_mass: (n, n) the open loop's d qdot+ / d tau over h, (M + h D)^-1 with
+            MuJoCo's implicit damping: the joint accelerations per N m of torque.
     """
 
     x0: np.ndarray
     r0: np.ndarray
     closed: np.ndarray
     torque: np.ndarray
+    inv_mass: np.ndarray | None = None
 
     @property
     def A_h(self) -> np.ndarray:  # noqa: N802 - the math names
@@ -122,6 +125,8 @@ class Linearizer:
         self._xsel = np.concatenate([arm.dof_ids, nv + arm.dof_ids])
         self._n = n
         self._damping = self.model.dof_damping[arm.dof_ids].copy()
+        # MjData fields are views: taken once (torques() runs in a loop)
+        self._views = (self.data.qpos, self.data.qvel, self.data.qacc, self.data.qfrc_inverse)
         # fast path: joints, dofs and motors in MuJoCo's order, no activations, unit gear
         # (ctrl is the torque), so whole arrays are read and written without index maps
         self._contiguous = bool(
@@ -169,7 +174,7 @@ class Linearizer:
         model, data = self.model, self.data
         inverse = mujoco.mj_inverse
         if self._contiguous:
-            qpos, qvel, qacc, force = data.qpos, data.qvel, data.qacc, data.qfrc_inverse
+            qpos, qvel, qacc, force = self._views
             for p, (x, a) in enumerate(zip(X, accel, strict=True)):
                 qpos[:] = x[:n]
                 qvel[:] = x[n:]
@@ -276,7 +281,10 @@ class Linearizer:
             closed[n:, -1] = data.qvel[self.arm.dof_ids]
         closed[:, -1] -= np.dot(closed[:, :-1], xr0)
         torque[:, -1] -= np.dot(torque[:, :-1], xr0)
-        return Linearization(x0=xr0[:nx], r0=xr0[nx:], closed=closed, torque=torque)
+        inv_mass = B_o[n:nx] / model.opt.timestep  # a copy (B_o may be a reused buffer)
+        return Linearization(
+            x0=xr0[:nx], r0=xr0[nx:], closed=closed, torque=torque, inv_mass=inv_mass
+        )
 
 
 def _skip_empty_constraint_stages(model: mujoco.MjModel) -> None:

@@ -32,20 +32,20 @@ M(q) are bounded, not computed)."""
 
 def friction_bounds(
     mass: np.ndarray,
+    inv_mass: np.ndarray,
     kp: np.ndarray,
     kd: np.ndarray,
     coulomb_nm: np.ndarray,
     sample_s: float,
 ) -> tuple[np.ndarray, np.ndarray]:
     """(dq (n,) rad, dtau (n,) N m): how far the unmodelled friction can move the joint
-    angles and the PD torque (Coulomb term aside) over one sample, times ``SAFETY``."""
-    inv = np.abs(np.linalg.inv(mass))
-    force = 2.0 * np.asarray(coulomb_nm)
-    accel = inv @ force  # (n,) worst acceleration error, rad/s^2
-    dq = accel * sample_s**2 / 2.0
-    dqd = accel * sample_s
-    dtau = np.abs(mass) @ (kp * dq + kd * dqd)
-    return SAFETY * dq, SAFETY * dtau
+    angles and the PD torque (Coulomb term aside) over one sample, times ``SAFETY``.
+
+    ``mass``: M(q); ``inv_mass``: the joint accelerations per N m, (M + h D)^-1 from the
+    linearisation (MuJoCo's implicit damping, h D being 3e-4 of M here)."""
+    accel = np.dot(np.abs(inv_mass), coulomb_nm) * (2.0 * SAFETY)  # worst accel. error
+    dq = accel * (sample_s**2 / 2.0)
+    return dq, np.dot(np.abs(mass), kp * dq + kd * (accel * sample_s))
 
 
 class SampleCheck:
@@ -65,6 +65,14 @@ class SampleCheck:
         self.pd = PDLayer(arm, gains, mode, coulomb_deadband=coulomb_deadband)
         self._zero = np.zeros(arm.n)
         self.calls = 0
+        m = self.model
+        self._direct = bool(
+            np.array_equal(arm.qpos_ids, np.arange(m.nq))
+            and np.array_equal(arm.dof_ids, np.arange(m.nv))
+            and np.array_equal(arm.actuator_ids, np.arange(m.nu))
+            and m.nq == m.nv == m.nu == arm.n
+            and np.all(arm.gear == 1.0)
+        )
 
     def simulate(self, x: np.ndarray, r: np.ndarray, steps: int) -> tuple[np.ndarray, np.ndarray]:
         """From state ``x`` = [q; qdot] with the reference ``r`` held: the joint angles
@@ -77,18 +85,28 @@ class SampleCheck:
         data.qvel[arm.dof_ids] = x[n:]
         pd.set_reference(r, self._zero, self._zero)
         q = np.empty((steps, n))
+        qd = np.empty((steps, n))
         tau = np.empty((steps, n))
-        qpos, qvel = data.qpos, data.qvel
-        act, gear = arm.actuator_ids, arm.gear
-        fs = arm.coulomb_nm
+        step1, step2, torque = mujoco.mj_step1, mujoco.mj_step2, pd.torque
+        if self._direct:  # every DoF an actuated joint in order, unit gear
+            qpos, qvel, ctrl = data.qpos, data.qvel, data.ctrl
+            for j in range(steps):
+                step1(model, data)
+                q[j] = qpos
+                qd[j] = qvel
+                tau[j] = ctrl[:] = torque(model, data)
+                step2(model, data)
+        else:
+            act, gear = arm.actuator_ids, arm.gear
+            for j in range(steps):
+                step1(model, data)
+                q[j] = data.qpos[arm.qpos_ids]
+                qd[j] = data.qvel[arm.dof_ids]
+                tau[j] = torque(model, data)
+                data.ctrl[act] = tau[j] / gear
+                step2(model, data)
+        # the Coulomb term of the PD law, which the torque rows leave room for
         band = pd.coulomb_deadband
-        for j in range(steps):
-            mujoco.mj_step1(model, data)
-            q[j] = qpos[arm.qpos_ids]
-            torque = pd.torque(model, data)
-            qd = qvel[arm.dof_ids]
-            tau[j] = torque - fs * np.where(np.abs(qd) > band, np.sign(qd), 0.0)
-            data.ctrl[act] = torque / gear
-            mujoco.mj_step2(model, data)
+        tau -= arm.coulomb_nm * np.where(np.abs(qd) > band, np.sign(qd), 0.0)
         self.calls += 1
         return q, tau
