@@ -102,3 +102,15 @@ def test_two_compares_give_identical_tables_apart_from_timings(tmp_path: Path) -
         rows = _tables((out / "report.md").read_text())["paper"]
         reports.append([row[:-1] for row in rows])  # last column: governor step time (wall)
     assert reports[0] == reports[1]
+
+
+def test_elbow_swing_shows_why_the_nonlinear_free_response_matters(study: Path) -> None:
+    """The comparison's elbow swing: the single-point linearisation commands more than
+    the torque limit (measured 26 N m over on the shoulder), MPC-NSL does not."""
+    point = load_metrics(study, "elbow-swing", "governor-point")
+    nsl = load_metrics(study, "elbow-swing", "governor-constrained")
+    assert point["governor"]["prediction"] == "point"
+    assert nsl["governor"]["prediction"] == "nsl"
+    assert point["torque_violation_nm"][0] > 10.0
+    assert nsl["torque_violation_nm"] == [0.0, 0.0]
+    assert nsl["joint_violation_rad"] == [0.0, 0.0]

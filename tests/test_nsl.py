@@ -301,3 +301,56 @@ def test_no_deadline_by_default():
 def test_bad_prediction_settings_are_refused(field, value, match):
     with pytest.raises(ConfigError, match=match):
         RunConfig("governor-constrained", **{field: value})
+
+
+# ------------------------------------------------------------------------------ CLI
+
+
+def test_cli_prediction_and_deadline(tmp_path, capsys):
+    from helpers import call
+
+    out = tmp_path / "point"
+    code, stdout, _ = call(
+        [
+            "run",
+            "governor-constrained",
+            "--prediction",
+            "point",
+            "--target=0.49,3.248",
+            "--initial=0.655,-2.601",
+            "--duration",
+            "1",
+            "--deadline-ms",
+            "50",
+            "--no-recording",
+            "--out",
+            out,
+        ],
+        capsys,
+    )
+    assert code == 0, stdout
+    import json
+
+    metrics = json.loads((out / "metrics.json").read_text())
+    config = json.loads((out / "config.json").read_text())
+    assert metrics["governor"]["prediction"] == "point" == config["prediction"]
+    assert metrics["governor"]["deadline_ms"] == 50.0 == config["deadline_ms"]
+    assert metrics["torque_violation_nm"][0] > 10.0  # the swing breaks the point model
+
+
+@pytest.mark.parametrize(
+    ("argv", "message"),
+    [
+        (["--deadline-ms", "abc"], "refgov: error: --deadline-ms 'abc': expected a number\n"),
+        (["--deadline-ms", "0"], "refgov: error: deadline 0.0 ms: expected a positive time in ms\n"),
+        (["--prediction", "exact"], "invalid choice: 'exact'"),
+    ],
+)
+def test_cli_bad_prediction_settings_exit_2(argv, message, tmp_path, capsys):
+    from helpers import call
+
+    out = tmp_path / "bad"
+    code, _, err = call(["run", "governor-constrained", *argv, "--out", out], capsys)
+    assert code == 2
+    assert err.count("\n") == 1 and message in err
+    assert not out.exists()

@@ -79,6 +79,17 @@ def _build_parser() -> _Parser:
         "--solver", default="clarabel", help="qpsolvers backend of the governor (default clarabel)"
     )
     run.add_argument("--model", default=None, help="MJCF file (default models/two_link_arm.xml)")
+    run.add_argument(
+        "--prediction",
+        default="nsl",
+        choices=("nsl", "point"),
+        help="governor prediction: MPC-NSL (default) or one linearisation at the current state",
+    )
+    run.add_argument(
+        "--deadline-ms",
+        default=None,
+        help="real-time budget of one governor step in ms (default none: deterministic)",
+    )
 
     compare = sub.add_parser(
         "compare",
@@ -143,6 +154,8 @@ def _cmd_run(args: argparse.Namespace) -> int:
         quintic_time_s=_float("--quintic-time", args.quintic_time),
         pd_mode=args.pd_mode,
         solver=args.solver,
+        prediction=args.prediction,
+        deadline_ms=None if args.deadline_ms is None else _float("--deadline-ms", args.deadline_ms),
     )
     arm = load_arm(config.model)
     validate(config, arm)  # every bad-input error before anything touches the disk

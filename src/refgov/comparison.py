@@ -16,11 +16,15 @@ method                       layer above the PD                                 
 ``governor-constrained``     integrated MPC-NSL governor, constrained, 5.4        saturated
 ``conventional``             same MPC, layers independent (:mod:`refgov.baselines`) saturated
 ``scalar``                   scalar reference governor (Bemporad 1998)            saturated
+``governor-point``           the constrained governor with one linearisation at   saturated
+                             the current state for the whole horizon (not MPC-NSL)
 ============================ ==================================================== =========
 
 Cases: the paper's step; a target outside the joint range; a target near the q2 limit;
-the plant's inertia +-30 % against the nominal model used by the PD layer and the
-governors; a 1 kg payload at the tip; measurement noise on q and qdot (seeded).
+an elbow swing from one side of its range to the other (where the single-point
+linearisation breaks the torque limit and MPC-NSL does not); the plant's inertia +-30 %
+against the nominal model used by the PD layer and the governors; a 1 kg payload at the
+tip; measurement noise on q and qdot (seeded).
 """
 
 from __future__ import annotations
@@ -29,7 +33,7 @@ import json
 import shutil
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -66,6 +70,12 @@ CASES: tuple[Case, ...] = (
         True,
     ),
     Case(
+        "elbow-swing",
+        "elbow swing from -149 deg to beyond its +170 deg limit, shoulder 0.655 -> 0.49 rad",
+        {"target_rad": (0.49, 3.248), "initial_rad": (0.655, -2.601)},
+        True,
+    ),
+    Case(
         "inertia+30",
         "plant link inertias +30 % vs the nominal model",
         {"plant_inertia_scale": 1.3},
@@ -95,11 +105,13 @@ def _baseline(name: str) -> SupervisorFactory:
 
 @dataclass(frozen=True)
 class Method:
-    """A compared method: its label, scenario (plant + built-in layer), optional factory."""
+    """A compared method: its label, scenario (plant + built-in layer), optional factory,
+    and settings of its own (``RunConfig`` fields, applied before the case's)."""
 
     name: str
     scenario: str
     factory: Callable[[], SupervisorFactory] | None = None
+    settings: dict[str, Any] = field(default_factory=dict)
 
 
 METHODS: tuple[Method, ...] = (
@@ -109,6 +121,7 @@ METHODS: tuple[Method, ...] = (
     Method("governor-constrained", "governor-constrained"),
     Method("conventional", "governor-constrained", lambda: _baseline("conventional")),
     Method("scalar", "governor-constrained", lambda: _baseline("scalar")),
+    Method("governor-point", "governor-constrained", settings={"prediction": "point"}),
 )
 
 
@@ -136,7 +149,8 @@ def run_all(
         for method in methods:
             k += 1
             start = time.perf_counter()
-            config = replace(RunConfig(method.scenario, duration_s=duration_s), **case.settings)
+            config = RunConfig(method.scenario, duration_s=duration_s, **method.settings)
+            config = replace(config, **case.settings)
             factory = method.factory() if method.factory is not None else None
             result = run(config, arm, supervisor=factory, label=method.name)
             save(result, run_dir(out, case.name, method.name), recording=recording)
