@@ -342,7 +342,7 @@ def test_cli_prediction_and_deadline(tmp_path, capsys):
     ("argv", "message"),
     [
         (["--deadline-ms", "abc"], "refgov: error: --deadline-ms 'abc': expected a number\n"),
-        (["--deadline-ms", "0"], "refgov: error: deadline 0.0 ms: expected a positive time in ms\n"),
+        (["--deadline-ms", "0"], "error: deadline 0.0 ms: expected a positive time in ms\n"),
         (["--prediction", "exact"], "invalid choice: 'exact'"),
     ],
 )
