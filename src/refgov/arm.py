@@ -5,8 +5,14 @@ and exposes, looked up by name, what the other layers need: joint names, DoF and
 actuator indices, joint limits (``jnt_range``), torque limits (``actuator_ctrlrange``),
 and the viscous/Coulomb friction constants (``dof_damping``, ``dof_frictionloss``).
 
-Nothing here assumes two joints: any MJCF arm whose joints are hinges or slides, each
-driven by exactly one ``motor`` actuator, can be loaded.
+Nothing here assumes two joints: any MJCF arm whose actuated joints are hinges or slides,
+each driven by exactly one joint actuator, can be loaded. Torque ``motor`` actuators are
+used as they are; ``position``/``general`` servos are replaced by torque motors in memory
+(:mod:`refgov.adapter`), and the change is reported in :attr:`Arm.notes`. A joint without
+actuator is simulated as *passive* when its body tree holds no actuated joint and cannot
+touch the arm (a target marker, say); one that moves with the arm is refused. A joint
+without a range (``limited="false"`` and no ``range``) has the limits -inf, +inf: no
+joint rows, no joint violation.
 """
 
 from __future__ import annotations
@@ -17,7 +23,8 @@ from pathlib import Path
 import mujoco
 import numpy as np
 
-from refgov.errors import ModelError
+from refgov.adapter import is_torque_motor, torque_driven
+from refgov.errors import ConfigError, ModelError
 
 _PACKAGE_MODELS = Path(__file__).resolve().parent / "models"
 _REPO_MODELS = Path(__file__).resolve().parents[2] / "models"
@@ -25,16 +32,27 @@ _REPO_MODELS = Path(__file__).resolve().parents[2] / "models"
 DEFAULT_MODEL = "two_link_arm.xml"
 
 
+def shipped_models() -> list[Path]:
+    """The MJCF files that ship with refgov (``models/*.xml``), sorted by name."""
+    for folder in (_PACKAGE_MODELS, _REPO_MODELS):
+        if folder.is_dir():
+            return sorted(folder.glob("*.xml"))
+    return []
+
+
 def model_path(name: str | Path = DEFAULT_MODEL) -> Path:
-    """Resolve a model file: an existing path, or a file name under ``models/``."""
+    """Resolve a model file: an existing path, or a shipped model's file name (the
+    ``.xml`` may be left out: ``panda``)."""
     candidate = Path(name)
     if candidate.is_file():
         return candidate.resolve()
     if candidate.parent == Path("."):  # a bare file name: look in the packaged models
+        names = [candidate.name] if candidate.suffix else [candidate.name, f"{candidate.name}.xml"]
         for folder in (_PACKAGE_MODELS, _REPO_MODELS):
-            path = folder / candidate.name
-            if path.is_file():
-                return path
+            for file_name in names:
+                path = folder / file_name
+                if path.is_file():
+                    return path
     raise ModelError(
         f"model {str(name)!r} not found: expected an MJCF file path or a file name in "
         f"{_REPO_MODELS}"
@@ -59,6 +77,12 @@ class Arm:
         viscous_nms: ``(n,)`` viscous friction coefficient fd, N m s (``dof_damping``).
         coulomb_nm: ``(n,)`` Coulomb friction level fs, N m (``dof_frictionloss``).
         timestep_s: the physics step.
+        notes: what was changed on loading (servos replaced by motors, passive joints),
+            one line each, for the caller to show (the CLI prints them on stderr).
+        passive_joint_names: joints without actuator, simulated but not controlled.
+
+    ``joint_limits_rad`` holds the declared ``range`` of each joint, enforced by MuJoCo or
+    not (``joint_limits_enforced``); a joint without a range has -inf, +inf there.
     """
 
     path: Path
@@ -74,11 +98,59 @@ class Arm:
     viscous_nms: np.ndarray
     coulomb_nm: np.ndarray
     timestep_s: float
+    notes: tuple[str, ...] = ()
+    passive_joint_names: tuple[str, ...] = ()
 
     @property
     def n(self) -> int:
         """Number of actuated joints."""
         return len(self.joint_names)
+
+    @property
+    def name(self) -> str:
+        """The model's name (``<mujoco model=...>``), else the file's stem."""
+        return self.model.names[: self.model.names.index(b"\0")].decode() or self.path.stem
+
+    @property
+    def has_joint_limits(self) -> np.ndarray:
+        """``(n,)`` whether each joint has a declared range (finite limits)."""
+        return np.isfinite(self.joint_limits_rad).all(axis=1)
+
+    @property
+    def keyframe_names(self) -> tuple[str, ...]:
+        """The model's keyframes, in model order."""
+        return tuple(self.model.key(k).name for k in range(self.model.nkey))
+
+    def keyframe_q(self, name: str) -> np.ndarray:
+        """The joint angles of keyframe ``name``, ``(n,)`` (the arm joints' ``qpos``).
+
+        Raises:
+            ConfigError: the model has no keyframe of that name (the message lists them).
+        """
+        names = self.keyframe_names
+        if name not in names:
+            have = ", ".join(repr(k) for k in names) if names else "none"
+            raise ConfigError(
+                f"keyframe {name!r} not in model {self.path.name}: expected one of: {have}"
+            )
+        return self.model.key(name).qpos[self.qpos_ids].copy()
+
+    def numeric(self, name: str) -> np.ndarray | None:
+        """The model's ``<custom><numeric name=...>`` data, or None if absent."""
+        for k in range(self.model.nnumeric):
+            if self.model.numeric(k).name == name:
+                return np.asarray(self.model.numeric(k).data, dtype=float).copy()
+        return None
+
+    def text(self, name: str) -> str | None:
+        """The model's ``<custom><text name=...>`` data, or None if absent."""
+        model = self.model
+        for k in range(model.ntext):
+            start = int(model.name_textadr[k])
+            if model.names[start : model.names.index(b"\0", start)].decode() == name:
+                adr, size = int(model.text_adr[k]), int(model.text_size[k])
+                return bytes(model.text_data[adr : adr + size]).split(b"\0", 1)[0].decode()
+        return None
 
     def new_model(self) -> mujoco.MjModel:
         """A private copy of the compiled model (safe to modify)."""
@@ -142,7 +214,7 @@ def varied_arm(arm: Arm, *, inertia_scale: float = 1.0, payload_kg: float = 0.0)
         model.body_mass[last] = m1
         model.body_ipos[last] = c1
         model.body_inertia[last] = inertia
-    return arm_from_model(model, arm.path)
+    return arm_from_model(model, arm.path, notes=arm.notes)
 
 
 def _copy_model(model: mujoco.MjModel) -> mujoco.MjModel:
@@ -154,10 +226,14 @@ def _copy_model(model: mujoco.MjModel) -> mujoco.MjModel:
 def load_arm(name: str | Path = DEFAULT_MODEL) -> Arm:
     """Compile an MJCF arm and look up its joints and actuators by name.
 
+    ``position``/``general`` servo actuators are replaced by torque motors (see
+    :mod:`refgov.adapter`); :attr:`Arm.notes` says what was changed.
+
     Raises:
-        ModelError: the file is missing or does not compile, a joint is not a hinge or
-            slide, a joint has no motor (or more than one), or a torque limit is not
-            symmetric.
+        ModelError: the file is missing or does not compile, an actuated joint is not a
+            hinge or slide, a joint has more than one actuator, an actuator drives a
+            tendon or site, a passive joint moves with the arm, or a torque limit is
+            missing or not symmetric.
     """
     path = model_path(name)
     if mujoco.get_mjcb_control() is not None:
@@ -171,42 +247,71 @@ def load_arm(name: str | Path = DEFAULT_MODEL) -> Arm:
         model = mujoco.MjModel.from_xml_path(str(path))
     except Exception as exc:  # mujoco raises ValueError with the compiler's message
         raise ModelError(f"model {path} does not compile: {exc}") from exc
-    return arm_from_model(model, path)
+    _check_transmissions(model, path)
+    model, notes = torque_driven(path, model)
+    return arm_from_model(model, path, notes=tuple(notes))
 
 
-def arm_from_model(model: mujoco.MjModel, path: Path | None = None) -> Arm:
-    """Build an :class:`Arm` from an already compiled model."""
+def _check_transmissions(model: mujoco.MjModel, path: Path | str) -> None:
+    """Every actuator drives a joint: a tendon, site or body transmission is refused."""
+    for a in range(model.nu):
+        trn = int(model.actuator_trntype[a])
+        if trn != int(mujoco.mjtTrn.mjTRN_JOINT):
+            kind = mujoco.mjtTrn(trn).name.removeprefix("mjTRN_").lower()
+            raise ModelError(
+                f"actuator {model.actuator(a).name or a!r} in {Path(path).name} drives a {kind}: "
+                "expected joint actuators only (one per hinge or slide joint)"
+            )
+
+
+def arm_from_model(
+    model: mujoco.MjModel, path: Path | None = None, *, notes: tuple[str, ...] = ()
+) -> Arm:
+    """Build an :class:`Arm` from an already compiled model (its joint actuators must be
+    torque motors already: :func:`load_arm` converts servos, this does not)."""
+    where = path.name if path is not None else "<in-memory>"
+    _check_transmissions(model, where)
     hinge_or_slide = (int(mujoco.mjtJoint.mjJNT_HINGE), int(mujoco.mjtJoint.mjJNT_SLIDE))
     names: list[str] = []
     dofs: list[int] = []
     qposs: list[int] = []
     acts: list[int] = []
+    passive: list[int] = []
     for j in range(model.njnt):
         jname = model.joint(j).name
-        if int(model.jnt_type[j]) not in hinge_or_slide:
+        drivers = [a for a in range(model.nu) if int(model.actuator_trnid[a, 0]) == j]
+        if not drivers:
+            passive.append(j)
+            continue
+        if len(drivers) > 1:
             raise ModelError(
-                f"joint {jname!r} has type {int(model.jnt_type[j])}: expected a hinge or slide"
+                f"joint {jname!r} is driven by {len(drivers)} actuators: expected exactly one"
             )
-        drivers = [
-            a
-            for a in range(model.nu)
-            if int(model.actuator_trntype[a]) == int(mujoco.mjtTrn.mjTRN_JOINT)
-            and int(model.actuator_trnid[a, 0]) == j
-        ]
-        if len(drivers) != 1:
+        if int(model.jnt_type[j]) not in hinge_or_slide:
+            kind = mujoco.mjtJoint(int(model.jnt_type[j])).name.removeprefix("mjJNT_").lower()
             raise ModelError(
-                f"joint {jname!r} is driven by {len(drivers)} actuators: expected exactly one motor"
+                f"actuated joint {jname!r} is a {kind} joint: expected a hinge or slide"
             )
         if not jname:
             raise ModelError(f"joint {j} has no name: refgov looks joints up by name")
+        if not is_torque_motor(model, drivers[0]):
+            raise ModelError(
+                f"actuator {model.actuator(drivers[0]).name!r} is not a torque motor: load the "
+                "file with refgov.arm.load_arm, which replaces servos by motors"
+            )
         names.append(jname)
         dofs.append(int(model.jnt_dofadr[j]))
         qposs.append(int(model.jnt_qposadr[j]))
         acts.append(drivers[0])
     if not names:
-        raise ModelError("model has no actuated joints")
-    if model.nv != len(names):
-        raise ModelError(f"model has nv={model.nv} DoFs but {len(names)} actuated joints")
+        unactuated = [model.joint(j).name or f"#{j}" for j in passive]
+        raise ModelError(
+            f"model {where} has no actuated joints (joints without actuator: {unactuated}): "
+            "expected one motor, position or general actuator per hinge or slide joint"
+        )
+    passive_names = _check_passive(model, passive, acts)
+    if passive_names:
+        notes = (*notes, f"joints without actuator simulated as passive: {passive_names}")
     act = np.array(acts)
     dof = np.array(dofs)
     gear = model.actuator_gear[act, 0].copy()
@@ -222,7 +327,12 @@ def arm_from_model(model: mujoco.MjModel, path: Path | None = None) -> Arm:
             f"actuators {[model.actuator(a).name for a in acts]} need ctrllimited='true' "
             "and a positive ctrlrange: the torque limits come from the model"
         )
-    jnt = np.arange(model.njnt)
+    jnt = np.array([model.joint(name).id for name in names])
+    limits = model.jnt_range[jnt].copy()
+    enforced = model.jnt_limited[jnt].astype(bool).copy()
+    # a joint with no declared range (jnt_range 0 0) and not limited: no limits at all
+    unlimited = ~enforced & ~(limits[:, 0] < limits[:, 1])
+    limits[unlimited] = [-np.inf, np.inf]
     return Arm(
         path=path if path is not None else Path("<in-memory>"),
         model=model,
@@ -231,10 +341,54 @@ def arm_from_model(model: mujoco.MjModel, path: Path | None = None) -> Arm:
         qpos_ids=np.array(qposs),
         actuator_ids=act,
         gear=gear,
-        joint_limits_rad=model.jnt_range[jnt].copy(),
-        joint_limits_enforced=model.jnt_limited[jnt].astype(bool).copy(),
+        joint_limits_rad=limits,
+        joint_limits_enforced=enforced,
         torque_limits_nm=torque_hi.copy(),
         viscous_nms=model.dof_damping[dof].copy(),
         coulomb_nm=model.dof_frictionloss[dof].copy(),
         timestep_s=float(model.opt.timestep),
+        notes=notes,
+        passive_joint_names=tuple(passive_names),
     )
+
+
+def _check_passive(model: mujoco.MjModel, passive: list[int], acts: list[int]) -> list[str]:
+    """Names of the joints without actuator, if they can be simulated as passive: each in a
+    body tree with no actuated joint, with no geom that can touch the arm's, and no
+    equality or tendon in the model. Else a ModelError naming them."""
+    if not passive:
+        return []
+    names = [model.joint(j).name or f"#{j}" for j in passive]
+    root = model.body_rootid
+    arm_roots = {int(root[model.jnt_bodyid[int(model.actuator_trnid[a, 0])]]) for a in acts}
+    coupled = [
+        n for j, n in zip(passive, names, strict=True) if root[model.jnt_bodyid[j]] in arm_roots
+    ]
+    if coupled:
+        raise ModelError(
+            f"joints {coupled} have no actuator but move with the arm: expected one actuator "
+            "per arm joint (a passive joint is supported only on a body not attached to the arm)"
+        )
+    if model.neq or model.ntendon:
+        raise ModelError(
+            f"joints {names} have no actuator, and the model has equality constraints or "
+            "tendons that may couple them to the arm: expected one actuator per joint"
+        )
+    geom_root = root[model.geom_bodyid]
+    on_arm = np.isin(geom_root, list(arm_roots))
+    passive_roots = {int(root[model.jnt_bodyid[j]]) for j in passive}
+    on_passive = np.isin(geom_root, list(passive_roots))
+    ct, ca = model.geom_contype, model.geom_conaffinity
+    for g in np.nonzero(on_passive)[0]:
+        touching = on_arm & (((ct[g] & ca) | (ca[g] & ct)) != 0)
+        if touching.any():
+            raise ModelError(
+                f"joints {names} have no actuator and geom {model.geom(int(g)).name or g!r} "
+                "can collide with the arm: expected passive bodies that cannot touch it "
+                "(contype/conaffinity 0)"
+            )
+    if model.npair:
+        raise ModelError(
+            f"joints {names} have no actuator and the model has explicit contact pairs"
+        )
+    return names
