@@ -29,6 +29,21 @@
   <!-- 1 ms physics step (refgov default); the PD layer runs at every physics step. -->
   <option timestep="0.001" integrator="Euler" gravity="0 0 -9.81"/>
 
+  <!-- refgov's defaults for this arm (README, "Any arm"): the paper's case, Sec. 5 -->
+  <custom>
+    <text name="refgov_description"
+          data="the paper's horizontal 2-link arm (Benniran; Dixon et al. 2000), torque motors"/>
+    <!-- step to q_d = [1, 1] rad from rest at [0, 0] (paper, Sec. 5) -->
+    <numeric name="refgov_target" data="1 1"/>
+    <numeric name="refgov_initial" data="0 0"/>
+    <!-- Kp = diag(450, 60), Kd = diag(10, 0.7) (paper, Sec. 5.1) -->
+    <numeric name="refgov_kp" data="450 60"/>
+    <numeric name="refgov_kd" data="10 0.7"/>
+    <!-- psi = diag(18, 3), lambda = diag(0.003, 0.01) (paper, Sec. 5.3) -->
+    <numeric name="refgov_psi" data="18 3"/>
+    <numeric name="refgov_lam" data="0.003 0.01"/>
+  </custom>
+
   <default>
     <default class="arm">
       <joint type="hinge" axis="0 0 1" limited="false"/>

@@ -254,7 +254,10 @@ def write_figures(
                 runs[method.name] = {k: npz[k] for k in npz.files}
             runs[method.name]["config"] = json.loads((path / "config.json").read_text())
         any_cfg = next(iter(runs.values()))["config"]
-        limits = np.asarray(any_cfg["joint_limits_rad"])
+        # an unlimited side is null in config.json: nan here, and no line drawn
+        limits = np.array(
+            [[np.nan if v is None else v for v in row] for row in any_cfg["joint_limits_rad"]]
+        )
         tau_lim = np.asarray(any_cfg["torque_limits_nm"])
         names = any_cfg["joint_names"]
         n = len(names)
@@ -275,7 +278,7 @@ def write_figures(
             axes[0, j].plot(
                 first["t"], np.degrees(first["target"][:, j]), "k--", lw=0.8, label="target"
             )
-            for lim in limits[j]:
+            for lim in limits[j][np.isfinite(limits[j])]:
                 axes[0, j].axhline(np.degrees(lim), color="r", lw=0.8, ls=":")
                 axes[3, j].axhline(np.degrees(lim), color="r", lw=0.8, ls=":")
             for sign in (-1, 1):

@@ -1,7 +1,8 @@
 """Run metrics: pure functions of a trajectory. Lists are per joint.
 
 Keys carry their units (see :func:`compute_metrics`). Degrees appear only in
-``overshoot_deg``, which mirrors the paper's figures.
+``overshoot_deg``, which mirrors the paper's figures. A joint without limits has
+``[null, null]`` in ``joint_limits_rad`` and a ``joint_violation_rad`` of 0.
 """
 
 from __future__ import annotations
@@ -78,6 +79,11 @@ def iae_rad_s(t: np.ndarray, q: np.ndarray, target: np.ndarray) -> np.ndarray:
     return (np.abs(target - q) * dt[:, None]).sum(axis=0)
 
 
+def limits_json(limits: np.ndarray) -> list[list[float | None]]:
+    """``[[lo, hi], ...]`` for JSON: an unlimited side (+-inf) is ``null``."""
+    return [[float(v) if np.isfinite(v) else None for v in row] for row in limits]
+
+
 def compute_metrics(
     *,
     scenario: str,
@@ -110,7 +116,7 @@ def compute_metrics(
         "torque_violation_nm": lst(torque_violation_nm(tau_cmd, torque_limits)),
         "q_min_rad": lst(q.min(axis=0)),
         "q_max_rad": lst(q.max(axis=0)),
-        "joint_limits_rad": [lst(row) for row in joint_limits],
+        "joint_limits_rad": limits_json(joint_limits),
         "joint_violation_rad": lst(joint_violation_rad(q, joint_limits)),
         "overshoot_deg": lst(np.degrees(overshoot_rad(q, initial, goal))),
         "settling_time_s": settling_time_s(t, q, initial, goal),

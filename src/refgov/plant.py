@@ -3,6 +3,13 @@
 MuJoCo's control callback (``mjcb_control``) is process-global. :func:`control_callback`
 installs one in a context manager that always restores the previous callback, so that
 one run can never leak into the next, or into a test, even when the run raises.
+
+The PD torque is held constant over each physics step. With Euler and the implicit
+integrators MuJoCo calls the control callback once per ``mj_step``, at the step's start,
+so the PD runs inside it. RK4 calls it at each of its four stages; for an RK4 model the
+plant computes the torque itself before each step, at the step's state, and the callback
+leaves ``ctrl`` alone (otherwise the torque would change within the step and the recorded
+``tau_cmd`` would be the last stage's, not the one applied from t_k).
 """
 
 from __future__ import annotations
@@ -58,6 +65,9 @@ class Plant:
         self.model = arm.new_model()
         if not self.saturate:
             self.model.actuator_ctrllimited[arm.actuator_ids] = 0
+            self.model.actuator_forcelimited[arm.actuator_ids] = 0
+        self.held = int(self.model.opt.integrator) == int(mujoco.mjtIntegrator.mjINT_RK4)
+        self._control: ControlFn | None = None
         self.data = mujoco.MjData(self.model)
         # The PD layer's own model of the arm. By default it is the plant itself (exact
         # computed-torque cancellation); a nominal model different from the plant gives
@@ -95,8 +105,19 @@ class Plant:
         """A control callback that applies ``pd`` to this plant's data only.
 
         For any other ``MjData`` (a linearisation scratch, say) it does nothing, so the
-        governor's finite differences are never overwritten by the PD law.
+        governor's finite differences are never overwritten by the PD law. For an RK4
+        model it does nothing at all: :meth:`step` applies the PD before each step.
         """
+        if self.held:
+            self._control = self._control_fn(pd)
+
+            def held_callback(model: mujoco.MjModel, d: mujoco.MjData) -> None:
+                return None
+
+            return held_callback
+        return self._control_fn(pd)
+
+    def _control_fn(self, pd: PDLayer) -> ControlFn:
         data = self.data
         act = self.arm.actuator_ids
         gear = self.arm.gear
@@ -131,5 +152,10 @@ class Plant:
         return nominal_callback
 
     def step(self) -> None:
-        """Advance one physics step (the control callback runs inside)."""
+        """Advance one physics step (the control callback runs inside; for an RK4 model
+        the PD torque is computed here first, at the step's state, and held)."""
+        if self._control is not None:
+            mujoco.mj_fwdPosition(self.model, self.data)
+            mujoco.mj_fwdVelocity(self.model, self.data)
+            self._control(self.model, self.data)
         mujoco.mj_step(self.model, self.data)

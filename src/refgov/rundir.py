@@ -22,6 +22,7 @@ from typing import Any
 import numpy as np
 
 from refgov.errors import OutputError
+from refgov.metrics import limits_json
 from refgov.simulation import RunResult
 
 METRICS_FILE = "metrics.json"
@@ -93,7 +94,10 @@ def resolved_config(result: RunResult) -> dict[str, Any]:
         "physics_timestep_s": arm.timestep_s,
         "torque_saturation": result.config.scenario_spec.saturate,
         "governor": result.config.scenario_spec.governor,
-        "joint_limits_rad": arm.joint_limits_rad.tolist(),
+        "joint_limits_rad": limits_json(arm.joint_limits_rad),
+        "joint_limits_enforced": arm.joint_limits_enforced.tolist(),
+        "passive_joint_names": list(arm.passive_joint_names),
+        "model_notes": list(arm.notes),
         "torque_limits_nm": arm.torque_limits_nm.tolist(),
         "versions": versions(),
     }

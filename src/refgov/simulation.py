@@ -21,20 +21,32 @@ from typing import Any, Protocol
 import numpy as np
 
 from refgov.arm import DEFAULT_MODEL, Arm, load_arm, varied_arm
+from refgov.defaults import (
+    PAPER_DEFAULTS,
+    PAPER_INITIAL_RAD,
+    PAPER_TARGET_RAD,
+    VECTOR_FIELDS,
+    resolve,
+)
 from refgov.errors import ConfigError
 from refgov.metrics import compute_metrics
 from refgov.pd import COULOMB_DEADBAND_RAD_S, PDGains, PDLayer, PDMode
 from refgov.plant import Plant, control_callback
 from refgov.reference import Quintic, Reference, Step
 from refgov.scenarios import Scenario, get_scenario
+from refgov.validation import check_integrator, check_start
 
-PAPER_TARGET_RAD = (1.0, 1.0)
-PAPER_INITIAL_RAD = (0.0, 0.0)
+__all__ = ["PAPER_INITIAL_RAD", "PAPER_TARGET_RAD", "RunConfig", "RunResult", "run", "validate"]
 
 
 @dataclass(frozen=True)
 class RunConfig:
     """Everything that determines a run. Same config, same result.
+
+    ``None`` in ``target_rad``, ``initial_rad``, ``kp``, ``kd``, ``psi`` or ``lam`` means
+    the arm's default (:mod:`refgov.defaults`), resolved when the run meets its arm; on the
+    default model (the paper's arm) they are the paper's values, filled in at once. One
+    gain or weight is used for every joint. :attr:`RunResult.config` is resolved.
 
     Attributes:
         scenario: a name from :data:`refgov.scenarios.SCENARIOS`.
@@ -42,6 +54,7 @@ class RunConfig:
         initial_rad: rest position at t = 0 (paper: [0, 0]).
         duration_s: simulated time.
         model: MJCF file (path, or name under ``models/``).
+        keyframe: take the initial pose from this keyframe of the model.
         reference: ``"step"`` (paper eq. 10) or ``"quintic"`` (Corke's jtraj).
         quintic_time_s: duration of the quintic, when ``reference == "quintic"``.
         sample_time_s: Ts, the period of the layer above the PD.
@@ -63,21 +76,21 @@ class RunConfig:
     """
 
     scenario: str = "pd-unconstrained"
-    target_rad: tuple[float, ...] = PAPER_TARGET_RAD
-    initial_rad: tuple[float, ...] = PAPER_INITIAL_RAD
+    target_rad: tuple[float, ...] | None = None
+    initial_rad: tuple[float, ...] | None = None
     duration_s: float = 5.0
     model: str = DEFAULT_MODEL
     reference: str = "step"
     quintic_time_s: float = 2.0
     sample_time_s: float = 0.05
     pd_mode: str = "physics"
-    kp: tuple[float, ...] = (450.0, 60.0)
-    kd: tuple[float, ...] = (10.0, 0.7)
+    kp: tuple[float, ...] | None = None
+    kd: tuple[float, ...] | None = None
     solver: str = "clarabel"
     horizon: int = 60
     control_horizon: int = 4
-    psi: tuple[float, ...] = (18.0, 3.0)
-    lam: tuple[float, ...] = (0.003, 0.01)
+    psi: tuple[float, ...] | None = None
+    lam: tuple[float, ...] | None = None
     max_increment_rad: float | None = None
     plant_inertia_scale: float = 1.0
     payload_kg: float = 0.0
@@ -85,11 +98,19 @@ class RunConfig:
     noise_qd_rad_s: float = 0.0
     seed: int = 0
     extra: dict[str, Any] = field(default_factory=dict)
+    keyframe: str | None = None
 
     def __post_init__(self) -> None:
         get_scenario(self.scenario)
-        for name in ("target_rad", "initial_rad", "kp", "kd", "psi", "lam"):
+        if self.keyframe is not None and not (isinstance(self.keyframe, str) and self.keyframe):
+            raise ConfigError(f"keyframe {self.keyframe!r}: expected a keyframe name")
+        paper = self.model == DEFAULT_MODEL
+        for name in VECTOR_FIELDS:
             value = getattr(self, name)
+            if value is None:
+                if not paper or (name == "initial_rad" and self.keyframe is not None):
+                    continue  # the arm's default, resolved against the arm
+                value = PAPER_DEFAULTS[name]
             try:
                 arr = tuple(float(v) for v in value)
             except (TypeError, ValueError):
@@ -232,19 +253,17 @@ def build_supervisor(config: RunConfig, arm: Arm, reference: Reference) -> Super
 def validate(config: RunConfig, arm: Arm) -> tuple[Reference, int, int]:
     """Check ``config`` against ``arm``; returns (reference, substeps per Ts, steps).
 
+    The arm's defaults are resolved first (:func:`refgov.defaults.resolve`).
+
     Raises:
-        ConfigError: a vector has the wrong joint count, Ts is not a whole number of
-            physics steps, the run is shorter than two steps, or the governor's settings
-            do not fit the arm.
+        ConfigError: a vector has the wrong joint count, the keyframe is unknown, the
+            start is beyond an enforced joint limit, Ts is not a whole number of physics
+            steps, the run is shorter than two steps, or the governor's settings do not
+            fit the arm (including an integrator it cannot linearise).
     """
-    n = arm.n
-    for name in ("kp", "kd", "psi", "lam"):
-        if len(getattr(config, name)) != n:
-            raise ConfigError(
-                f"{name}={list(getattr(config, name))}: expected {n} values for joints "
-                f"{list(arm.joint_names)}"
-            )
-    reference = _reference(config, n)
+    config = resolve(config, arm)
+    reference = _reference(config, arm.n)
+    check_start(arm, config.initial_rad or ())
     h = arm.timestep_s
     substeps = config.sample_time_s / h
     if abs(substeps - round(substeps)) > 1e-9 or round(substeps) < 1:
@@ -258,6 +277,7 @@ def validate(config: RunConfig, arm: Arm) -> tuple[Reference, int, int]:
         from refgov.governor.solver import check_solver
 
         check_solver(config.solver)
+        check_integrator(arm)
     return reference, round(substeps), steps
 
 
@@ -274,7 +294,8 @@ def run(
     """Simulate ``config`` and return the arrays and metrics (writes no file).
 
     Args:
-        config: the settings.
+        config: the settings (the arm's defaults are resolved first; the result carries
+            the resolved config).
         arm: the nominal arm (compiled from ``config.model`` when None). The PD layer and
             the governor use it; the plant is the same arm unless ``config`` varies it.
         supervisor: build a different layer above the PD (e.g. a baseline governor)
@@ -283,6 +304,7 @@ def run(
     """
     arm = arm if arm is not None else load_arm(config.model)
     n = arm.n
+    config = resolve(config, arm)
     reference, n_sub, steps = validate(config, arm)
     spec = config.scenario_spec
     h = arm.timestep_s
