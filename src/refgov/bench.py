@@ -1,7 +1,9 @@
 """Speed benchmark of the governor: per-step time and closed-loop wall time per method.
 
 ``refgov bench`` runs the paper's constrained case (target [1, 1], 5 s, 1 ms physics) with
-refgov's governor on every installed qpsolvers backend. Methods are interleaved across
+refgov's governor on every installed qpsolvers backend; ``--model`` benches another arm on
+its default case (for the shipped arms: from the keyframe ``home`` to the model's
+``refgov_target``, :mod:`refgov.defaults`). Methods are interleaved across
 repeats so that machine drift affects all of them alike. Targets (measured here, not
 asserted in tests): median governor step <= 0.5 ms and p99 <= 2 ms with clarabel, and a
 5 s closed-loop run in <= 0.25 s wall.
@@ -18,7 +20,7 @@ from typing import Any
 import mujoco
 import numpy as np
 
-from refgov.arm import Arm, load_arm
+from refgov.arm import DEFAULT_MODEL, Arm, load_arm
 from refgov.metrics import percentiles
 from refgov.simulation import RunConfig, SupervisorFactory, run
 
@@ -120,10 +122,16 @@ def rows(methods: list[Method], reference: str | None = None) -> list[dict[str, 
     return out
 
 
-def solver_methods(solvers: list[str], duration_s: float = 5.0) -> list[Method]:
-    """refgov's constrained governor on the paper's case, one method per backend."""
+def solver_methods(
+    solvers: list[str], duration_s: float = 5.0, model: str = DEFAULT_MODEL
+) -> list[Method]:
+    """refgov's constrained governor on ``model``'s default case (the paper's case on the
+    paper's arm; see :mod:`refgov.defaults`), one method per backend."""
     return [
-        Method(f"refgov/{s}", RunConfig("governor-constrained", duration_s=duration_s, solver=s))
+        Method(
+            f"refgov/{s}",
+            RunConfig("governor-constrained", duration_s=duration_s, solver=s, model=model),
+        )
         for s in solvers
     ]
 

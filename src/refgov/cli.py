@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import re
 import sys
 from collections.abc import Sequence
 from pathlib import Path
@@ -40,6 +41,46 @@ def parse_angles(flag: str, text: str) -> tuple[float, ...]:
     return values
 
 
+def parse_values(flag: str, text: str) -> tuple[float, ...]:
+    """Parse ``"V"`` or ``"V1,V2,..."`` (one value for every joint, or one per joint)."""
+    parts = [p.strip() for p in text.split(",")]
+    try:
+        values = tuple(float(p) for p in parts)
+    except ValueError:
+        raise ConfigError(
+            f"{flag} {text!r}: expected one number for all joints or one per joint, "
+            "comma-separated, e.g. 100 or 100,80"
+        ) from None
+    if not all(v == v and abs(v) != float("inf") for v in values):
+        raise ConfigError(f"{flag} {text!r}: expected finite numbers")
+    return values
+
+
+VALUE_FLAGS = frozenset(
+    {"--target", "--initial", "--kp", "--kd", "--psi", "--lam", "--duration", "--quintic-time"}
+)
+"""Flags whose value may be negative (angles, numbers)."""
+
+_NEGATIVE = re.compile(r"^-(\d|\.\d)[0-9eE.,+\-\s]*$")
+
+
+def join_negative_values(argv: Sequence[str]) -> list[str]:
+    """``--target -0.3,2.6`` -> ``--target=-0.3,2.6``: argparse takes a value that starts
+    with '-' and is not a plain number for an option, and rejects the flag."""
+    out: list[str] = []
+    args = list(argv)
+    k = 0
+    while k < len(args):
+        tok = args[k]
+        if tok in VALUE_FLAGS and k + 1 < len(args) and _NEGATIVE.match(args[k + 1]):
+            out.append(f"{tok}={args[k + 1]}")
+            k += 2
+            continue
+        out.append(tok)
+        k += 1
+    return out
+
+
 def _build_parser() -> _Parser:
     parser = _Parser(
         prog="refgov",
@@ -48,15 +89,33 @@ def _build_parser() -> _Parser:
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
 
     sub.add_parser("scenarios", help="list the scenario names, one per line")
+    sub.add_parser("arms", help="list the shipped arm models: name, joints, description")
 
     run = sub.add_parser(
         "run",
         help="simulate one scenario and write its run directory",
-        description="Simulate one scenario. Angles in rad; use --target=-0.5,1 for negatives.",
+        description="Simulate one scenario. Angles in rad, one per joint, comma-separated; "
+        "defaults are the arm's (the paper's case on the paper's arm).",
     )
     run.add_argument("scenario", help="one of: " + ", ".join(SCENARIOS))
-    run.add_argument("--target", default="1,1", help="goal angles Q1,Q2 in rad (default 1,1)")
-    run.add_argument("--initial", default="0,0", help="rest angles at t=0 in rad (default 0,0)")
+    run.add_argument(
+        "--target", default=None, help="goal angles Q1,Q2,... in rad (default: the arm's; 1,1)"
+    )
+    run.add_argument(
+        "--initial", default=None, help="rest angles at t=0 in rad (default: the arm's; 0,0)"
+    )
+    run.add_argument(
+        "--keyframe", default=None, help="start from this keyframe of the model (e.g. home)"
+    )
+    for flag, what in (
+        ("--kp", "PD stiffness Kp, 1/s^2"),
+        ("--kd", "PD damping Kd, 1/s"),
+        ("--psi", "governor tracking weight psi"),
+        ("--lam", "governor increment weight lambda"),
+    ):
+        run.add_argument(
+            flag, default=None, help=f"{what}: one value for all joints or one per joint"
+        )
     run.add_argument("--duration", default="5", help="simulated time in s (default 5)")
     run.add_argument("--out", default=None, help="run directory (default runs/<scenario>)")
     run.add_argument("--no-recording", action="store_true", help="do not write recording.rrd")
@@ -78,7 +137,11 @@ def _build_parser() -> _Parser:
     run.add_argument(
         "--solver", default="clarabel", help="qpsolvers backend of the governor (default clarabel)"
     )
-    run.add_argument("--model", default=None, help="MJCF file (default models/two_link_arm.xml)")
+    run.add_argument(
+        "--model",
+        default=None,
+        help="MJCF file, or a shipped model's name (refgov arms); default two_link_arm",
+    )
 
     compare = sub.add_parser(
         "compare",
@@ -96,7 +159,11 @@ def _build_parser() -> _Parser:
     bench = sub.add_parser(
         "bench",
         help="time the governor per installed qpsolvers backend",
-        description="Per-step and closed-loop timings of the governor on the paper's case.",
+        description="Per-step and closed-loop timings of the governor on an arm's default "
+        "case (the paper's case on the paper's arm).",
+    )
+    bench.add_argument(
+        "--model", default=None, help="MJCF file or shipped model name (default two_link_arm)"
     )
     bench.add_argument("--json", default=None, help="also write the rows as JSON to PATH")
     bench.add_argument("--repeats", default="3", help="interleaved repeats per method (default 3)")
@@ -125,6 +192,22 @@ def _cmd_scenarios() -> int:
     return 0
 
 
+def _notes(arm: object) -> None:
+    for note in getattr(arm, "notes", ()):
+        sys.stderr.write(f"refgov: note: {note}\n")
+
+
+def _cmd_arms() -> int:
+    from refgov.arm import DEFAULT_MODEL, load_arm, shipped_models
+
+    for path in shipped_models():
+        arm = load_arm(path)
+        default = " (default)" if path.name == DEFAULT_MODEL else ""
+        about = arm.text("refgov_description") or ""
+        print(f"{path.stem:<14} {arm.n} joints  {about}{default}")
+    return 0
+
+
 def _cmd_run(args: argparse.Namespace) -> int:
     from refgov.arm import DEFAULT_MODEL, load_arm
     from refgov.rundir import commit, staged, write_files
@@ -133,10 +216,23 @@ def _cmd_run(args: argparse.Namespace) -> int:
     duration = _float("--duration", args.duration)
     if not duration > 0 or duration == float("inf"):
         raise ConfigError(f"--duration {args.duration!r}: expected a positive time in s")
+    if args.initial is not None and args.keyframe is not None:
+        raise ConfigError(
+            f"--initial {args.initial!r} and --keyframe {args.keyframe!r}: expected one of them"
+        )
+
+    def vector(flag: str, text: str | None, parse=parse_values) -> tuple[float, ...] | None:
+        return None if text is None else parse(flag, text)
+
     config = RunConfig(
         scenario=args.scenario,
-        target_rad=parse_angles("--target", args.target),
-        initial_rad=parse_angles("--initial", args.initial),
+        target_rad=vector("--target", args.target, parse_angles),
+        initial_rad=vector("--initial", args.initial, parse_angles),
+        keyframe=args.keyframe,
+        kp=vector("--kp", args.kp),
+        kd=vector("--kd", args.kd),
+        psi=vector("--psi", args.psi),
+        lam=vector("--lam", args.lam),
         duration_s=duration,
         model=args.model or DEFAULT_MODEL,
         reference=args.reference,
@@ -146,6 +242,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
     )
     arm = load_arm(config.model)
     validate(config, arm)  # every bad-input error before anything touches the disk
+    _notes(arm)
     out = Path(args.out) if args.out else Path("runs") / config.scenario
     with staged(out) as staging:
         result = run(config, arm)
@@ -183,7 +280,7 @@ def _cmd_compare(args: argparse.Namespace) -> int:
 def _cmd_bench(args: argparse.Namespace) -> int:
     import json
 
-    from refgov.arm import load_arm
+    from refgov.arm import DEFAULT_MODEL, load_arm
     from refgov.bench import (
         format_table,
         mj_step_floor_us,
@@ -193,7 +290,9 @@ def _cmd_bench(args: argparse.Namespace) -> int:
         run_methods,
         solver_methods,
     )
+    from refgov.defaults import resolve
     from refgov.governor.solver import available_solvers
+    from refgov.simulation import validate
 
     repeats = 1 if args.quick else int(_float("--repeats", args.repeats))
     if repeats < 1:
@@ -201,11 +300,18 @@ def _cmd_bench(args: argparse.Namespace) -> int:
     json_path = Path(args.json) if args.json else None
     if json_path is not None and json_path.exists() and json_path.is_dir():
         raise ConfigError(f"--json {args.json!r} is a directory: expected a file path")
-    arm = load_arm()
+    model = args.model or DEFAULT_MODEL
+    arm = load_arm(model)
     duration = 1.0 if args.quick else 5.0
-    methods = solver_methods(available_solvers(), duration_s=duration)
+    methods = solver_methods(available_solvers(), duration_s=duration, model=model)
+    case = resolve(methods[0].config, arm)
+    validate(case, arm)  # bad input (a start beyond a limit, RK4) before any timing
     if args.peers:
+        from refgov.peers.model import arm_parameters
+
+        arm_parameters(arm)  # the peers model the paper's arm only: refuse others early
         methods += peer_methods(duration_s=duration)
+    _notes(arm)
     run_methods(
         methods,
         repeats=repeats,
@@ -214,7 +320,13 @@ def _cmd_bench(args: argparse.Namespace) -> int:
     )
     table = rows(methods, reference="refgov/clarabel")
     floor = {"mj_step_us": mj_step_floor_us(arm), "qp_solve_ms": qp_floor_ms(methods)}
-    print(f"governor-constrained, paper case, {duration:g} s runs, {repeats} repeat(s)")
+    what = (
+        "paper case"
+        if model == DEFAULT_MODEL
+        else f"{arm.name} ({arm.n} joints), {_fmt(case.initial_rad or ())} -> "
+        f"{_fmt(case.target_rad or ())} rad"
+    )
+    print(f"governor-constrained, {what}, {duration:g} s runs, {repeats} repeat(s)")
     print(format_table(table))
     qp = floor["qp_solve_ms"]
     print(
@@ -237,7 +349,7 @@ def _fmt(values: Sequence[float]) -> str:
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``refgov`` console script."""
-    args = _build_parser().parse_args(argv)
+    args = _build_parser().parse_args(join_negative_values(sys.argv[1:] if argv is None else argv))
     if args.command == "bench" and "numpy" not in sys.modules:
         # One BLAS thread per process, so that every method is timed on one core alike
         # (multithreaded BLAS made SLSQP's median step 63 ms instead of 37 ms here).
@@ -246,6 +358,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         if args.command == "scenarios":
             return _cmd_scenarios()
+        if args.command == "arms":
+            return _cmd_arms()
         if args.command == "run":
             return _cmd_run(args)
         if args.command == "compare":
