@@ -105,9 +105,13 @@ def resolved_config(result: RunResult) -> dict[str, Any]:
 
 def recording_data(result: RunResult) -> Any:
     """The rerun recording's input, built from a result."""
-    from refgov.recording import RecordingData
+    from dataclasses import asdict
+
+    from refgov.geometry import geom_frames
+    from refgov.recording import ArmGeoms, RecordingData
 
     trace_fn = getattr(result.supervisor, "trace", None)
+    geoms = geom_frames(result.arm, result.t, result.q)
     return RecordingData(
         scenario=result.config.scenario,
         joint_names=list(result.arm.joint_names),
@@ -122,6 +126,7 @@ def recording_data(result: RunResult) -> Any:
         saturated=result.config.scenario_spec.saturate,
         arm_points_m=result.arm.chain_points(result.q),
         governor=trace_fn() if trace_fn is not None else None,
+        geoms=ArmGeoms(**asdict(geoms)) if geoms.kinds else None,
     )
 
 

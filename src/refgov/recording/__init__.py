@@ -1,0 +1,33 @@
+"""Rerun recordings of refgov runs (see :mod:`refgov.recording.recorder` for the entity
+paths).
+
+``write_recording`` writes one run; ``RecordingData`` (with an optional
+``GovernorTrace`` and ``ArmGeoms``) is what it takes; ``RecordingError`` is raised on
+inconsistent data. Modules: ``data`` (the dataclasses and their validation), ``style``
+(colours and send helpers), ``governor`` (the governor's views), ``blueprint`` (the
+default layout and the scenario text), ``recorder`` (the writer, on top).
+"""
+
+from __future__ import annotations
+
+from refgov.recording.data import (
+    GEOM_KINDS,
+    RESERVED_JOINT_NAMES,
+    ArmGeoms,
+    GovernorTrace,
+    RecordingData,
+    RecordingError,
+)
+from refgov.recording.recorder import write_recording
+from refgov.recording.style import TIMELINE
+
+__all__ = [
+    "GEOM_KINDS",
+    "RESERVED_JOINT_NAMES",
+    "TIMELINE",
+    "ArmGeoms",
+    "GovernorTrace",
+    "RecordingData",
+    "RecordingError",
+    "write_recording",
+]
