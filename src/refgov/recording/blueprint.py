@@ -1,10 +1,11 @@
 """The recording's default layout (a rerun blueprint) and its scenario text.
 
 Up to :data:`COMPACT_JOINTS` joints, each joint has a row of two plots (angle, torque)
-beside the 3D arm and the governor's views. More joints go into tabs, each a grid of two
-columns: joint angles, torques, tracking errors and, for governor runs, the predictions;
-only the first plot of a grid shows its legend (every joint's plot uses the same
-colours, listed in the scenario text), so that no legend covers a small plot.
+beside the 3D arm and the governor's views (the prediction plots side by side). More
+joints go into tabs, each a grid of two columns: joint angles, torques, tracking errors
+and, for governor runs, the predictions; only the first plot of a grid shows its legend
+(every joint's plot uses the same colours, listed in the scenario text), so that no
+legend covers a small plot.
 """
 
 from __future__ import annotations
@@ -126,8 +127,9 @@ def build_blueprint(v: Validated) -> rrb.Blueprint:
         right_parts: list[rrb.Container | rrb.View] = [top_right]
         shares = [3.0]
         if v.governor is not None:
-            right_parts += [rrb.Vertical(*predictions), _governor_status(v.governor)]
-            shares += [1.2 + 0.8 * n, 1.5]
+            # side by side: each plot keeps about the frame's 1.7:1 aspect
+            right_parts += [rrb.Horizontal(*predictions), _governor_status(v.governor)]
+            shares = [2.5, 2.0, 1.5]
     else:
         tabs: list[rrb.Container | rrb.View] = [
             rrb.Grid(*angles, grid_columns=2, name="joint angles"),

@@ -258,7 +258,8 @@ def fallback_summary(gov: ValidatedGovernor) -> str:
         )
     counts = {kind: gov.fallback_kind.count(kind) for kind in sorted(set(gov.fallback_kind))}
     listed = ", ".join(f"{kind}: {c}" for kind, c in counts.items())
-    return f"{e} fallbacks in {k} governor updates ({listed}), each logged at its time"
+    plural = "s" if e > 1 else ""
+    return f"{e} fallback{plural} in {k} governor updates ({listed}), each logged at its time"
 
 
 def _log_fallbacks(stream: rr.RecordingStream, gov: ValidatedGovernor) -> None:
