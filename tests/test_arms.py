@@ -97,7 +97,7 @@ def test_the_arms_defaults():
     assert config.initial_rad == tuple(panda.keyframe_q("home"))
     np.testing.assert_allclose(config.target_rad, panda.numeric("refgov_target"))
     assert config.kp == (100.0,) * 7 and config.kd == (20.0,) * 7
-    assert config.psi == (10.0,) * 7 and config.lam == (0.01,) * 7
+    assert config.psi == (10.0,) * 7 and config.lam == (1.0,) * 7
     # one value for all joints; resolving twice changes nothing
     one = resolve(RunConfig("pd-saturated", model="panda", kp=(50.0,), keyframe="home"), panda)
     assert one.kp == (50.0,) * 7

@@ -76,8 +76,12 @@ DEFAULT_DAMPING_RATIO = 1.0
 DEFAULT_PSI = 10.0
 """Generic tracking weight per joint and sample, 1/rad^2."""
 
-DEFAULT_LAM = 0.01
-"""Generic increment weight per joint and move, 1/rad^2."""
+DEFAULT_LAM = 1.0
+"""Generic increment weight per joint and move, 1/rad^2. Measured on both shipped arms
+(governor-constrained, 3 s, the default move and 5 random targets within 1 rad of home
+each): lambda = 0.01 overshot by up to 8.6 deg and the 7-DOF arm's commanded torque
+passed its limit by up to 14.7 N m on one target; lambda = 1 overshot by at most 4.4 deg,
+with no violation, settling 0.02-0.12 s later."""
 
 DEFAULT_MOVE_RAD = 0.5
 """Generic default move of every joint from the initial pose, rad."""
