@@ -289,17 +289,33 @@ MARKER = """
 """
 
 
-def test_an_unattached_marker_is_simulated_as_passive(tmp_path):
+FREE_MARKER = """
+    <body name="ball" pos="0.5 0.3 0.4">
+      <freejoint name="ball"/>
+      <geom type="sphere" size="0.02" contype="0" conaffinity="0" mass="0.1"/>
+    </body>
+"""
+
+
+@pytest.mark.parametrize(
+    ("marker", "qpos", "passive"),
+    [
+        (MARKER, "0 0", ("target_x", "target_y")),
+        (FREE_MARKER, "0.5 0.3 0.4 1 0 0 0", ("ball",)),  # falls under gravity, untouched
+    ],
+    ids=["slides", "free-joint"],
+)
+def test_an_unattached_marker_is_simulated_as_passive(tmp_path, marker, qpos, passive):
     xml = SERVO_ARM.format(
         actuators=MOTOR_ACTUATORS.format(f1=50, f2=20), f1=1, kp=1, kv=1, damping=0
     )
-    xml = xml.replace("  </worldbody>", MARKER + "  </worldbody>").replace(
-        'qpos="0.2 -0.4"', 'qpos="0.2 -0.4 0 0"'
+    xml = xml.replace("  </worldbody>", marker + "  </worldbody>").replace(
+        'qpos="0.2 -0.4"', f'qpos="0.2 -0.4 {qpos}"'
     )
     arm = load_arm(_write(tmp_path, "marker.xml", xml))
     assert arm.joint_names == ("j1", "j2")
-    assert arm.passive_joint_names == ("target_x", "target_y")
-    assert any("passive" in note and "target_x" in note for note in arm.notes)
+    assert arm.passive_joint_names == passive
+    assert any("passive" in note and passive[0] in note for note in arm.notes)
     config = RunConfig(
         "governor-constrained", keyframe="home", target_rad=(0.8, 0.3), duration_s=1.0
     )

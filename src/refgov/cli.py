@@ -27,33 +27,30 @@ class _Parser(argparse.ArgumentParser):
         raise SystemExit(EXIT_BAD_INPUT)
 
 
+def _numbers(flag: str, text: str, expected: str, finite: str) -> tuple[float, ...]:
+    """Comma-separated floats, or a ConfigError naming the flag, the value and ``expected``."""
+    try:
+        values = tuple(float(p.strip()) for p in text.split(","))
+    except ValueError:
+        raise ConfigError(f"{flag} {text!r}: expected {expected}") from None
+    if not all(v == v and abs(v) != float("inf") for v in values):
+        raise ConfigError(f"{flag} {text!r}: expected {finite}")
+    return values
+
+
 def parse_angles(flag: str, text: str) -> tuple[float, ...]:
     """Parse ``"Q1,Q2"`` (rad) into floats, naming the flag and the value on failure."""
-    parts = [p.strip() for p in text.split(",")]
-    try:
-        values = tuple(float(p) for p in parts)
-    except ValueError:
-        raise ConfigError(
-            f"{flag} {text!r}: expected comma-separated angles in rad, e.g. 1,1"
-        ) from None
-    if not all(v == v and abs(v) != float("inf") for v in values):
-        raise ConfigError(f"{flag} {text!r}: expected finite angles in rad")
-    return values
+    return _numbers(flag, text, "comma-separated angles in rad, e.g. 1,1", "finite angles in rad")
 
 
 def parse_values(flag: str, text: str) -> tuple[float, ...]:
     """Parse ``"V"`` or ``"V1,V2,..."`` (one value for every joint, or one per joint)."""
-    parts = [p.strip() for p in text.split(",")]
-    try:
-        values = tuple(float(p) for p in parts)
-    except ValueError:
-        raise ConfigError(
-            f"{flag} {text!r}: expected one number for all joints or one per joint, "
-            "comma-separated, e.g. 100 or 100,80"
-        ) from None
-    if not all(v == v and abs(v) != float("inf") for v in values):
-        raise ConfigError(f"{flag} {text!r}: expected finite numbers")
-    return values
+    return _numbers(
+        flag,
+        text,
+        "one number for all joints or one per joint, comma-separated, e.g. 100 or 100,80",
+        "finite numbers",
+    )
 
 
 VALUE_FLAGS = frozenset(
