@@ -22,6 +22,7 @@ from typing import Any
 import numpy as np
 
 from refgov.errors import OutputError
+from refgov.metrics import limits_json
 from refgov.simulation import RunResult
 
 METRICS_FILE = "metrics.json"
@@ -93,7 +94,10 @@ def resolved_config(result: RunResult) -> dict[str, Any]:
         "physics_timestep_s": arm.timestep_s,
         "torque_saturation": result.config.scenario_spec.saturate,
         "governor": result.config.scenario_spec.governor,
-        "joint_limits_rad": arm.joint_limits_rad.tolist(),
+        "joint_limits_rad": limits_json(arm.joint_limits_rad),
+        "joint_limits_enforced": arm.joint_limits_enforced.tolist(),
+        "passive_joint_names": list(arm.passive_joint_names),
+        "model_notes": list(arm.notes),
         "torque_limits_nm": arm.torque_limits_nm.tolist(),
         "versions": versions(),
     }
@@ -101,9 +105,13 @@ def resolved_config(result: RunResult) -> dict[str, Any]:
 
 def recording_data(result: RunResult) -> Any:
     """The rerun recording's input, built from a result."""
-    from refgov.recording import RecordingData
+    from dataclasses import asdict
+
+    from refgov.geometry import geom_frames
+    from refgov.recording import ArmGeoms, RecordingData
 
     trace_fn = getattr(result.supervisor, "trace", None)
+    geoms = geom_frames(result.arm, result.t, result.q)
     return RecordingData(
         scenario=result.config.scenario,
         joint_names=list(result.arm.joint_names),
@@ -118,6 +126,7 @@ def recording_data(result: RunResult) -> Any:
         saturated=result.config.scenario_spec.saturate,
         arm_points_m=result.arm.chain_points(result.q),
         governor=trace_fn() if trace_fn is not None else None,
+        geoms=ArmGeoms(**asdict(geoms)) if geoms.kinds else None,
     )
 
 

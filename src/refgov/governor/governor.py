@@ -334,6 +334,11 @@ class Governor:
         return r, self._zero, self._zero
 
     @property
+    def bounds(self) -> list[Any]:
+        """This step's output bounds (joint, torque; empty when unconstrained)."""
+        return self.refiner.bounds
+
+    @property
     def lin_drift(self) -> dict[str, float]:
         """Largest change of A_h, B_h, T_x, T_r along the run (see
         :func:`refgov.governor.report.linearization_drift`)."""
@@ -541,8 +546,10 @@ class Governor:
                 if skip_first:
                     continue
                 values = y[1:, bound.channels]
-                room_hi = np.minimum(VERIFIED_SLACK * JOINT_MARGIN_RAD, limits[:, 1] - bound.hi)
-                room_lo = np.minimum(VERIFIED_SLACK * JOINT_MARGIN_RAD, bound.lo - limits[:, 0])
+                # fmin: an unlimited side (inf - inf = nan) keeps the slack
+                with np.errstate(invalid="ignore"):
+                    room_hi = np.fmin(VERIFIED_SLACK * JOINT_MARGIN_RAD, limits[:, 1] - bound.hi)
+                    room_lo = np.fmin(VERIFIED_SLACK * JOINT_MARGIN_RAD, bound.lo - limits[:, 0])
             else:
                 values = y[:, bound.channels]
                 room_hi = room_lo = VERIFIED_SLACK * TORQUE_MARGIN * bound.scale
