@@ -486,12 +486,39 @@ def test_skipped_constraint_stages_change_nothing(arm, linearizer):
         np.testing.assert_allclose(fast.torque, slow.torque, rtol=0, atol=1e-9)
 
 
-def test_constraint_stages_stay_on_when_the_model_has_limits(arm):
+def test_scratch_model_drops_joint_limits_keeps_other_constraints(arm):
+    """The prediction model has no joint-limit constraint (the rows keep the arm inside
+    its range, where that force is zero): with limits only, the stages are skipped; an
+    equality constraint keeps them on."""
     model = arm.new_model()
     model.jnt_limited[:] = 1
     limited = arm_from_model(model)
     dsbl = mujoco.mjtDisableBit
-    assert Linearizer(limited, KP, KD).model.opt.disableflags & int(dsbl.mjDSBL_CONSTRAINT) == 0
+    lin = Linearizer(limited, KP, KD)
+    assert not lin.model.jnt_limited.any()
+    assert limited.model.jnt_limited.all()  # the arm (the plant's model) keeps them
+    assert lin.model.opt.disableflags & int(dsbl.mjDSBL_CONSTRAINT)
+    spec = mujoco.MjSpec.from_file(str(arm.path))
+    spec.add_equality(type=mujoco.mjtEq.mjEQ_JOINT, name1="shoulder", name2="elbow", active=False)
+    coupled = arm_from_model(spec.compile(), arm.path)
+    assert Linearizer(coupled, KP, KD).model.opt.disableflags & int(dsbl.mjDSBL_CONSTRAINT) == 0
+
+
+def test_prediction_on_a_limit_is_finite_and_the_arm_moves():
+    """The Panda started on its joint-4 limit: MuJoCo's limit force is active there, and
+    in the prediction model it overflowed the horizon (every step held the reference)."""
+    result = run(
+        RunConfig(
+            "governor-constrained",
+            model="panda",
+            initial_rad=(0, 0, 0, -0.0698, 0, 0, 0),
+            duration_s=2.0,
+        )
+    )
+    gov = result.metrics["governor"]
+    assert gov["fallbacks"] == {}
+    assert max(result.metrics["torque_violation_nm"]) == 0.0
+    assert np.abs(result.metrics["final_admissible_error_rad"]).max() < 1e-3
 
 
 def test_scratch_model_has_no_friction_and_arm_keeps_it(arm, linearizer, runs):

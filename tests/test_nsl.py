@@ -354,3 +354,24 @@ def test_cli_bad_prediction_settings_exit_2(argv, message, tmp_path, capsys):
     assert code == 2
     assert err.count("\n") == 1 and message in err
     assert not out.exists()
+
+
+def test_cli_warns_of_fallbacks(tmp_path, capsys, monkeypatch):
+    """A run that completes on fallbacks is never silent: one warning line on stderr."""
+    from helpers import call
+    from refgov.governor.solver import QPResult
+
+    def failing(P, q, G, h, solver):
+        return QPResult(False, "forced failure (test)", None, 0.0, solver)
+
+    monkeypatch.setattr(governor_module, "solve_qp", failing)
+    out = tmp_path / "held"
+    code, _, err = call(
+        ["run", "governor-constrained", "--duration", "0.5", "--no-recording", "--out", out],
+        capsys,
+    )
+    assert code == 0
+    assert err == (
+        f"refgov: warning: governor fallbacks {{'hold': 10}} in 10 steps "
+        f"(see {out / 'metrics.json'}, 'events')\n"
+    )

@@ -259,6 +259,12 @@ def _cmd_run(args: argparse.Namespace) -> int:
         write_files(result, staging, recording=not args.no_recording)
         commit(staging, out)
     m = result.metrics
+    gov = m.get("governor") or {}
+    if gov.get("fallbacks"):
+        sys.stderr.write(
+            f"refgov: warning: governor fallbacks {gov['fallbacks']} in {gov['steps']} steps "
+            f"(see {out / 'metrics.json'}, 'events')\n"
+        )
     print(f"{config.scenario}: wrote {out}")
     print(f"  peak commanded torque [N m]  {_fmt(m['peak_commanded_torque_nm'])}")
     print(f"  torque violation [N m]       {_fmt(m['torque_violation_nm'])}")

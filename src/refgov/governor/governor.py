@@ -286,28 +286,40 @@ class Governor:
         self._friction = None  # this step's, computed when first needed
         self._lin = lin
         t1 = time.perf_counter()
-        prediction = predict(
-            lin,
-            x0=x,
-            r_prev=self.r_prev,
-            v=self.v,
-            substeps=self.substeps,
-            horizon=s.horizon,
-            control_horizon=s.control_horizon,
-        )
-        if self.free_response is not None:
-            last = self.last_plan
-            previous = None if last is None or last.how == "hold" else last.z
-            if NOMINAL == "held":
-                previous = None
-            z_nominal = nominal_plan(previous, n, prediction.nz)
-            self.nsl_log.append(self.free_response.apply(prediction, lin, z_nominal))
-        q_des = self.reference.positions(t_s + self._sample_t)
-        P, qv = tracking_cost(prediction, q_des, self._weights)
+        # a prediction that overflows (an unstable linearisation) is caught below
+        with np.errstate(over="ignore", invalid="ignore"):
+            prediction = predict(
+                lin,
+                x0=x,
+                r_prev=self.r_prev,
+                v=self.v,
+                substeps=self.substeps,
+                horizon=s.horizon,
+                control_horizon=s.control_horizon,
+            )
+            finite = bool(np.isfinite(prediction.XA0).all() and np.isfinite(prediction.SA).all())
+            if self.free_response is not None and finite:
+                last = self.last_plan
+                previous = None if last is None or last.how == "hold" else last.z
+                if NOMINAL == "held":
+                    previous = None
+                z_nominal = nominal_plan(previous, n, prediction.nz)
+                self.nsl_log.append(self.free_response.apply(prediction, lin, z_nominal))
+            q_des = self.reference.positions(t_s + self._sample_t)
+            P, qv = tracking_cost(prediction, q_des, self._weights)
         box = self.increment.box(prediction.nz)
         t2 = time.perf_counter()
 
-        plan, build_extra, solve_ms = self._solve(t_s, prediction, P, qv, box)
+        if finite and np.isfinite(P).all() and np.isfinite(qv).all():
+            plan, build_extra, solve_ms = self._solve(t_s, prediction, P, qv, box)
+        else:  # never a silent garbage plan: say why the reference is held
+            detail = f"prediction not finite at q = {np.round(q, 6).tolist()} rad"
+            self.events.append((t_s, "hold", detail))
+            plan, build_extra, solve_ms = (
+                Plan(np.zeros(prediction.nz), prediction, "hold", 0, 0),
+                0.0,
+                0.0,
+            )
         z = plan.z
         dr0 = z[:n]
         at_bound = s.max_increment_rad * (1 - 1e-6)

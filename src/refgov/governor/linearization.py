@@ -18,6 +18,9 @@ from MuJoCo:
 * folding in: A_h = A_o + B_o T_x, B_h = B_o T_r, c_h = f(x0, r0) - A_h x0 - B_h r0,
   where f is one ``mj_step`` of the scratch model at the linearisation point.
 
+Joint limits. The scratch model has no joint-limit constraint (the governor keeps the arm
+inside its range, where that force is zero).
+
 Dry friction. The plant models Coulomb friction as ``frictionloss``, which MuJoCo
 implements as a soft constraint that holds the arm at rest (stiction). Differencing it
 across qdot = 0 gives a meaningless closed-loop A. The PD law compensates it with
@@ -109,6 +112,13 @@ class Linearizer:
         self.model = arm.new_model()
         self.model.dof_frictionloss[:] = 0.0
         self.model.actuator_ctrllimited[:] = 0  # the prediction model never saturates
+        self.model.actuator_forcelimited[:] = 0
+        # no joint-limit constraint: the governor's rows keep the arm inside its range,
+        # where MuJoCo's limit force is zero; an arm resting on a limit made it active,
+        # and its stiffness (about 1e4 times the PD's) overflowed the 3000-step
+        # prediction (measured on the Panda started on its joint-4 limit: every step
+        # fell back to holding the reference)
+        self.model.jnt_limited[:] = 0
         _skip_empty_constraint_stages(self.model)
         self.data = mujoco.MjData(self.model)
         nv, nu = self.model.nv, self.model.nu
