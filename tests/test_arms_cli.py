@@ -212,9 +212,15 @@ def test_bench_any_arm_quick(capsys, tmp_path):
         ["bench", "--model", "ur5e", "--quick", "--json", tmp_path / "b.json"], capsys
     )
     assert code == 0, err
-    assert "ur5e (6 joints)" in out.splitlines()[0]
+    assert "  ur5e (6 joints), " in out.splitlines()[2]
     rows = json.loads((tmp_path / "b.json").read_text())["rows"]
-    assert rows and all(len(r["peak_commanded_torque_nm"]) == 6 for r in rows)
+    # the paper's arm first, as the reference the ratios are taken to, then the arm
+    assert rows[0]["method"] == "two_link_arm/refgov/clarabel"
+    assert rows[0]["ratio_to_default"] == 1.0 == rows[0]["p99_ratio_to_default"]
+    arm_rows = rows[1:]
+    assert arm_rows and all(r["method"].startswith("ur5e/refgov/") for r in arm_rows)
+    assert all(len(r["peak_commanded_torque_nm"]) == 6 == r["joints"] for r in arm_rows)
     for r in rows:  # the constrained governor keeps the torque limits on this move
         assert max(r["torque_violation_nm"]) <= 1e-6, r["method"]
         assert np.isfinite(r["step_ms"]["p99"])
+        assert r["ratio_to_default"] == r["step_ms"]["median"] / rows[0]["step_ms"]["median"]

@@ -1,12 +1,13 @@
 """Speed benchmark of the governor: per-step time and closed-loop wall time per method.
 
 ``refgov bench`` runs the paper's constrained case (target [1, 1], 5 s, 1 ms physics) with
-refgov's governor on every installed qpsolvers backend; ``--model`` benches another arm on
-its default case (for the shipped arms: from the keyframe ``home`` to the model's
-``refgov_target``, :mod:`refgov.defaults`). Methods are interleaved across
-repeats so that machine drift affects all of them alike. Targets (measured here, not
-asserted in tests): median governor step <= 0.5 ms and p99 <= 2 ms with clarabel, and a
-5 s closed-loop run in <= 0.25 s wall.
+refgov's governor on every installed qpsolvers backend, and the same case with the
+single-point prediction (``refgov/clarabel-point``), so that MPC-NSL's cost is measured
+beside it. ``--model`` (repeatable) benches other arms on their default cases (for the
+shipped arms: from the keyframe ``home`` to the model's ``refgov_target``,
+:mod:`refgov.defaults`) in the same run, beside the paper arm with clarabel as the
+reference. Methods are interleaved across repeats so that machine drift affects all of
+them alike. Every figure is measured and printed, never asserted in tests.
 """
 
 from __future__ import annotations
@@ -32,6 +33,7 @@ class Method:
     name: str
     config: RunConfig
     factory: SupervisorFactory | None = None
+    arm: Arm | None = None  # None: the run's arm (run_methods' ``arm``)
     steps_ms: list[float] = field(default_factory=list)
     wall_s: list[float] = field(default_factory=list)
     parts_ms: dict[str, list[float]] = field(default_factory=dict)
@@ -75,7 +77,7 @@ def run_methods(
     for method in methods:  # warm-up: imports, caches, first-call costs
         run(
             replace(method.config, duration_s=0.2),
-            arm,
+            method.arm or arm,
             supervisor=method.factory,
         )
     for rep in range(repeats):
@@ -83,7 +85,7 @@ def run_methods(
             if progress is not None:
                 progress(f"repeat {rep + 1}/{repeats}: {method.name}")
             gc.collect()  # each run starts from a collected heap, whatever ran before it
-            result = run(method.config, arm, supervisor=method.factory)
+            result = run(method.config, method.arm or arm, supervisor=method.factory)
             times = _step_times(result.supervisor)
             method.steps_ms.extend(times.get("step_ms", []))
             for key, values in times.items():
@@ -97,19 +99,22 @@ def rows(methods: list[Method], reference: str | None = None) -> list[dict[str, 
     """One JSON-ready row per method."""
     out: list[dict[str, Any]] = []
     base = next((m for m in methods if m.name == reference), methods[0] if methods else None)
-    base_median = percentiles(base.steps_ms)["median"] if base else None
+    base_step = percentiles(base.steps_ms) if base else {"median": None, "p99": None}
+
+    def ratio(value: float | None, to: float | None) -> float | None:
+        return value / to if value is not None and to else None
+
     for m in methods:
         step = percentiles(m.steps_ms)
         metrics = m.metrics or {}
         out.append(
             {
                 "method": m.name,
+                "arm": (m.arm.name if m.arm is not None else None),
+                "joints": len(metrics.get("peak_commanded_torque_nm") or []),
                 "step_ms": step,
-                "ratio_to_default": (
-                    step["median"] / base_median
-                    if step["median"] is not None and base_median
-                    else None
-                ),
+                "ratio_to_default": ratio(step["median"], base_step["median"]),
+                "p99_ratio_to_default": ratio(step["p99"], base_step["p99"]),
                 "parts_ms": {k: percentiles(v) for k, v in m.parts_ms.items() if k != "step_ms"},
                 "wall_s": percentiles(m.wall_s),
                 "iae_rad_s": metrics.get("iae_rad_s"),
@@ -123,17 +128,32 @@ def rows(methods: list[Method], reference: str | None = None) -> list[dict[str, 
 
 
 def solver_methods(
-    solvers: list[str], duration_s: float = 5.0, model: str = DEFAULT_MODEL
+    solvers: list[str],
+    duration_s: float = 5.0,
+    model: str = DEFAULT_MODEL,
+    *,
+    prefix: str = "",
+    arm: Arm | None = None,
 ) -> list[Method]:
     """refgov's constrained governor on ``model``'s default case (the paper's case on the
-    paper's arm; see :mod:`refgov.defaults`), one method per backend."""
+    paper's arm; see :mod:`refgov.defaults`), one method per backend, named
+    ``<prefix>refgov/<solver>``."""
     return [
         Method(
-            f"refgov/{s}",
+            f"{prefix}refgov/{s}",
             RunConfig("governor-constrained", duration_s=duration_s, solver=s, model=model),
+            arm=arm,
         )
         for s in solvers
     ]
+
+
+def point_method(duration_s: float = 5.0) -> Method:
+    """The paper's case with the single-point prediction (``prediction="point"``)."""
+    return Method(
+        "refgov/clarabel-point",
+        RunConfig("governor-constrained", duration_s=duration_s, prediction="point"),
+    )
 
 
 def peer_methods(duration_s: float = 5.0) -> list[Method]:
@@ -159,26 +179,39 @@ def qp_floor_ms(methods: list[Method], name: str = "refgov/clarabel") -> float |
 
 def format_table(table: list[dict[str, Any]]) -> str:
     """A fixed-width text table of :func:`rows`."""
+    width = max([22, *(len(r["method"]) + 1 for r in table)])
     header = (
-        f"{'method':<22} {'step med ms':>11} {'step p99 ms':>11} {'x default':>9} "
-        f"{'run wall s':>10} {'IAE rad s':>16} {'peak tau N m':>16} {'viol tau/q':>12}"
+        f"{'method':<{width}} {'step med ms':>11} {'step p99 ms':>11} {'x default':>9} "
+        f"{'p99 x':>6} {'run wall s':>10} {'IAE rad s':>16} {'peak tau N m':>16} "
+        f"{'viol tau/q':>12}"
     )
     lines = [header, "-" * len(header)]
     for r in table:
         med = r["step_ms"]["median"]
         p99 = r["step_ms"]["p99"]
         ratio = r["ratio_to_default"]
+        p99_ratio = r.get("p99_ratio_to_default")
         iae = r["iae_rad_s"] or []
         peak = r["peak_commanded_torque_nm"] or []
         tv = max(r["torque_violation_nm"] or [0.0])
         jv = max(r["joint_violation_rad"] or [0.0])
         lines.append(
-            f"{r['method']:<22} {med if med is not None else float('nan'):>11.3f} "
+            f"{r['method']:<{width}} {med if med is not None else float('nan'):>11.3f} "
             f"{p99 if p99 is not None else float('nan'):>11.3f} "
             f"{ratio if ratio is not None else float('nan'):>9.2f} "
+            f"{p99_ratio if p99_ratio is not None else float('nan'):>6.2f} "
             f"{r['wall_s']['median'] or float('nan'):>10.3f} "
-            f"{', '.join(f'{v:.3f}' for v in iae):>16} "
-            f"{', '.join(f'{v:.1f}' for v in peak):>16} "
+            f"{_joints(iae, '{:.3f}', sum, 'sum'):>16} "
+            f"{_joints(peak, '{:.1f}', max, 'max'):>16} "
             f"{tv:>5.2g}/{jv:<6.2g}"
         )
     return "\n".join(lines)
+
+
+def _joints(
+    values: list[float], fmt: str, summary: Callable[[list[float]], float], how: str
+) -> str:
+    """Per-joint values for up to two joints, else one summary (``how``: its name)."""
+    if len(values) <= 2:
+        return ", ".join(fmt.format(v) for v in values)
+    return f"{how} {fmt.format(summary(values))}"

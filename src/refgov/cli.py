@@ -171,7 +171,11 @@ def _build_parser() -> _Parser:
         "case (the paper's case on the paper's arm).",
     )
     bench.add_argument(
-        "--model", default=None, help="MJCF file or shipped model name (default two_link_arm)"
+        "--model",
+        action="append",
+        default=None,
+        help="also bench this arm (MJCF file or shipped model name; repeatable), beside the "
+        "paper's arm",
     )
     bench.add_argument("--json", default=None, help="also write the rows as JSON to PATH")
     bench.add_argument("--repeats", default="3", help="interleaved repeats per method (default 3)")
@@ -301,6 +305,7 @@ def _cmd_bench(args: argparse.Namespace) -> int:
         format_table,
         mj_step_floor_us,
         peer_methods,
+        point_method,
         qp_floor_ms,
         rows,
         run_methods,
@@ -316,39 +321,57 @@ def _cmd_bench(args: argparse.Namespace) -> int:
     json_path = Path(args.json) if args.json else None
     if json_path is not None and json_path.exists() and json_path.is_dir():
         raise ConfigError(f"--json {args.json!r} is a directory: expected a file path")
-    model = args.model or DEFAULT_MODEL
-    arm = load_arm(model)
+    models = list(dict.fromkeys(args.model or []))
+    paper = load_arm(DEFAULT_MODEL)
     duration = 1.0 if args.quick else 5.0
-    methods = solver_methods(available_solvers(), duration_s=duration, model=model)
-    case = resolve(methods[0].config, arm)
-    validate(case, arm)  # bad input (a start beyond a limit, RK4) before any timing
-    if args.peers:
-        from refgov.peers.model import arm_parameters
+    solvers = available_solvers()
+    if not models:
+        methods = solver_methods(solvers, duration_s=duration)
+        methods.append(point_method(duration_s=duration))
+        reference = "refgov/clarabel"
+    else:  # the paper's arm (clarabel) as the reference, then each arm, every backend
+        reference = f"{paper.name}/refgov/clarabel"
+        methods = solver_methods(["clarabel"], duration_s=duration, prefix=f"{paper.name}/")
+        for model in models:
+            arm = load_arm(model)
+            arm_methods = solver_methods(
+                solvers, duration_s=duration, model=model, prefix=f"{arm.name}/", arm=arm
+            )
+            case = resolve(arm_methods[0].config, arm)
+            validate(case, arm)  # bad input (a start beyond a limit, RK4) before any timing
+            if args.peers:
+                from refgov.peers.model import arm_parameters
 
-        arm_parameters(arm)  # the peers model the paper's arm only: refuse others early
+                arm_parameters(arm)  # the peers model the paper's arm only: refuse others
+            _notes(arm)
+            methods += arm_methods
+    if args.peers:
         methods += peer_methods(duration_s=duration)
-    _notes(arm)
     run_methods(
         methods,
         repeats=repeats,
-        arm=arm,
+        arm=paper,
         progress=lambda msg: print(f"  {msg}", file=sys.stderr),
     )
-    table = rows(methods, reference="refgov/clarabel")
-    floor = {"mj_step_us": mj_step_floor_us(arm), "qp_solve_ms": qp_floor_ms(methods)}
-    what = (
-        "paper case"
-        if model == DEFAULT_MODEL
-        else f"{arm.name} ({arm.n} joints), {_fmt(case.initial_rad or ())} -> "
-        f"{_fmt(case.target_rad or ())} rad"
-    )
-    print(f"governor-constrained, {what}, {duration:g} s runs, {repeats} repeat(s)")
+    table = rows(methods, reference=reference)
+    floor = {"mj_step_us": mj_step_floor_us(paper), "qp_solve_ms": qp_floor_ms(methods, reference)}
+    if not models:
+        print(f"governor-constrained, paper case, {duration:g} s runs, {repeats} repeat(s)")
+    else:
+        print(f"governor-constrained, {duration:g} s runs, {repeats} repeat(s), each arm's case:")
+        print(f"  {paper.name} ({paper.n} joints): the paper case (reference)")
+        for method in methods:
+            if method.arm is not None and method.name.endswith("/refgov/clarabel"):
+                case = resolve(method.config, method.arm)
+                print(
+                    f"  {method.arm.name} ({method.arm.n} joints), "
+                    f"{_fmt(case.initial_rad or ())} -> {_fmt(case.target_rad or ())} rad"
+                )
     print(format_table(table))
     qp = floor["qp_solve_ms"]
     print(
-        f"floor: one bare mj_step = {floor['mj_step_us']:.2f} us; "
-        f"QP solve alone (refgov/clarabel, median) = "
-        + (f"{qp:.3f} ms" if qp is not None else "n/a")
+        f"floor: one bare mj_step ({paper.name}) = {floor['mj_step_us']:.2f} us; "
+        f"QP solve alone ({reference}, median) = " + (f"{qp:.3f} ms" if qp is not None else "n/a")
     )
     if json_path is not None:
         try:
