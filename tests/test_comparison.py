@@ -82,8 +82,10 @@ def test_every_table_value_comes_from_metrics_json(study: Path, tmp_path: Path) 
 def test_integrated_constrained_governor_has_no_violation_in_nominal_cases(study: Path) -> None:
     for case in NOMINAL:
         m = load_metrics(study, case.name, "governor-constrained")
-        assert m["torque_violation_nm"] == [0.0, 0.0], case.name
-        assert m["joint_violation_rad"] == [0.0, 0.0], case.name
+        n = len(m["torque_limit_nm"])
+        assert n == {"ur5e": 6, "panda": 7}.get(case.name, 2)
+        assert m["torque_violation_nm"] == [0.0] * n, case.name
+        assert m["joint_violation_rad"] == [0.0] * n, case.name
 
 
 def test_the_comparison_is_not_vacuous(study: Path) -> None:
@@ -114,3 +116,12 @@ def test_elbow_swing_shows_why_the_nonlinear_free_response_matters(study: Path) 
     assert point["torque_violation_nm"][0] > 10.0
     assert nsl["torque_violation_nm"] == [0.0, 0.0]
     assert nsl["joint_violation_rad"] == [0.0, 0.0]
+
+
+@pytest.mark.parametrize("case", ["ur5e", "panda"])
+def test_shipped_arms_pd_alone_breaks_the_limits_the_governor_keeps(study: Path, case: str) -> None:
+    pd = load_metrics(study, case, "pd-saturated")
+    gov = load_metrics(study, case, "governor-constrained")
+    assert max(pd["torque_violation_nm"]) > 100.0
+    assert max(gov["torque_violation_nm"]) == 0.0
+    assert max(abs(e) for e in gov["final_admissible_error_rad"]) < 1e-3

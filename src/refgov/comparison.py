@@ -24,7 +24,9 @@ Cases: the paper's step; a target outside the joint range; a target near the q2 
 an elbow swing from one side of its range to the other (where the single-point
 linearisation breaks the torque limit and MPC-NSL does not); the plant's inertia +-30 %
 against the nominal model used by the PD layer and the governors; a 1 kg payload at the
-tip; measurement noise on q and qdot (seeded).
+tip; measurement noise on q and qdot (seeded); and the shipped 6- and 7-DOF arms (gravity,
+Menagerie parameters) on a move from ``home`` that drives their shoulders into their
+torque limits.
 """
 
 from __future__ import annotations
@@ -33,7 +35,7 @@ import json
 import shutil
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -89,6 +91,22 @@ CASES: tuple[Case, ...] = (
     ),
     Case("payload", "1 kg point payload at the tool tip (plant only)", {"payload_kg": 1.0}, False),
     Case(
+        "ur5e",
+        "UR5e-class 6-DOF arm with gravity, from home: pan 2 rad and lift the shoulder to -3 rad",
+        {"model": "ur5e", "keyframe": "home", "target_rad": (2.0, -3.0, 0.5, -1.571, -1.571, 0.0)},
+        True,
+    ),
+    Case(
+        "panda",
+        "Franka-Panda-class 7-DOF arm with gravity, from home: reach out (joints 1, 2 to 2.5, 1.5)",
+        {
+            "model": "panda",
+            "keyframe": "home",
+            "target_rad": (2.5, 1.5, 0.0, -1.0, 0.0, 1.571, -0.785),
+        },
+        True,
+    ),
+    Case(
         "noise",
         "Gaussian noise on the governor's q (1 mrad) and qdot (10 mrad/s), seed 1",
         {"noise_q_rad": 1e-3, "noise_qd_rad_s": 1e-2, "seed": 1},
@@ -141,18 +159,23 @@ def run_all(
     arm: Arm | None = None,
 ) -> list[tuple[Case, Method]]:
     """Run every (case, method) and save each run directory; returns what ran."""
-    arm = arm if arm is not None else load_arm()
+    paper = arm if arm is not None else load_arm()
+    arms: dict[str, Arm] = {}
     done: list[tuple[Case, Method]] = []
     total = len(cases) * len(methods)
     k = 0
     for case in cases:
+        model = case.settings.get("model")
+        case_arm = paper if model is None else arms.setdefault(model, load_arm(model))
         for method in methods:
             k += 1
             start = time.perf_counter()
-            config = RunConfig(method.scenario, duration_s=duration_s, **method.settings)
-            config = replace(config, **case.settings)
+            # one constructor call: an arm's own defaults fill what neither sets
+            config = RunConfig(
+                method.scenario, duration_s=duration_s, **{**method.settings, **case.settings}
+            )
             factory = method.factory() if method.factory is not None else None
-            result = run(config, arm, supervisor=factory, label=method.name)
+            result = run(config, case_arm, supervisor=factory, label=method.name)
             save(result, run_dir(out, case.name, method.name), recording=recording)
             done.append((case, method))
             if progress is not None:
@@ -275,7 +298,7 @@ def write_figures(
         tau_lim = np.asarray(any_cfg["torque_limits_nm"])
         names = any_cfg["joint_names"]
         n = len(names)
-        fig, axes = plt.subplots(4, n, figsize=(6 * n, 13), sharex=True)
+        fig, axes = plt.subplots(4, n, figsize=(min(6 * n, 28), 13), sharex=True, squeeze=False)
         for k, (name, data) in enumerate(runs.items()):
             t = data["t"]
             color = f"C{k}"
