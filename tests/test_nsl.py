@@ -375,3 +375,37 @@ def test_cli_warns_of_fallbacks(tmp_path, capsys, monkeypatch):
         f"refgov: warning: governor fallbacks {{'hold': 10}} in 10 steps "
         f"(see {out / 'metrics.json'}, 'events')\n"
     )
+
+
+# ------------------------------------------------------------------------ recording
+
+
+def _entity_rows(path) -> dict[str, int]:
+    from rerun.chunk import RrdReader
+
+    rows: dict[str, int] = {}
+    for chunk in RrdReader(path).stream():
+        if not chunk.is_static:
+            rows[chunk.entity_path] = rows.get(chunk.entity_path, 0) + chunk.num_rows
+    return rows
+
+
+def test_recording_shows_what_mpc_nsl_added(tmp_path, arm):
+    from refgov.rundir import save
+
+    result = run(RunConfig("governor-constrained", duration_s=1.0, **SWING), arm)
+    out = save(result, tmp_path / "nsl")
+    rows = _entity_rows(out / "recording.rrd")
+    steps = result.metrics["governor"]["steps"]
+    for joint in ("shoulder", "elbow"):
+        assert rows[f"/governor/nsl/{joint}/point_gap"] == steps
+        assert rows[f"/governor/nsl/{joint}/correction"] == steps
+        assert rows[f"/governor/prediction/{joint}/relinearized"] == steps
+    assert rows["/governor/nsl/segments"] == rows["/governor/nsl/simulated"] == steps
+    trace = result.supervisor.trace()
+    # the swing is relinearised along its way, and its near-limit samples simulated
+    assert trace.nsl.relinearized.any() and trace.nsl.simulated.any()
+    assert trace.nsl.point_gap_nm.max() > 10.0  # what the single point missed, N m
+    point = run(RunConfig("governor-constrained", duration_s=1.0, prediction="point", **SWING), arm)
+    rows = _entity_rows(save(point, tmp_path / "point") / "recording.rrd")
+    assert not any(path.startswith("/governor/nsl") for path in rows)

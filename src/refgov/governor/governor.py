@@ -206,6 +206,7 @@ class Governor:
     active_log: list[int] = field(init=False, default_factory=list)
     nsl_log: list[FreeResponseInfo] = field(init=False, default_factory=list)
     verify_log: list[float] = field(init=False, default_factory=list)
+    simulated_log: list[bool] = field(init=False, default_factory=list)
     events: list[tuple[float, str, str]] = field(init=False, default_factory=list)
     timings: dict[str, list[float]] = field(init=False)
     refinements: list[int] = field(init=False, default_factory=list)
@@ -272,6 +273,7 @@ class Governor:
         t0 = time.perf_counter()
         self._step_start = t0
         self._solves = 0
+        self._simulated = False
         n = self.arm.n
         x = np.concatenate((q, qd))
         if self.r_prev is None:
@@ -338,6 +340,7 @@ class Governor:
         self.pred_log.append(xa[:n, 1:].T.copy())
         self.active_log.append(plan.active)
         self.refinements.append(plan.refinements)
+        self.simulated_log.append(self._simulated)
         t3 = time.perf_counter()
         self.timings["linearize_ms"].append((t1 - t0) * 1e3)
         self.timings["build_ms"].append((t2 - t1) * 1e3 + build_extra)
@@ -529,6 +532,7 @@ class Governor:
                 near = self._near_bounds(y + correction)
         if near:  # the friction could carry it over: what the plant will do
             q_sim, tau_sim = self.sample_check.simulate(x0, r0, prediction.substeps)
+            self._simulated = True
             correction[:, :n] = q_sim - y[:, :n]
             correction[:, n:] = tau_sim - y[:, n:]
         self.verify_log.append(float(np.abs(correction[:, n:]).max()))

@@ -118,6 +118,33 @@ def governor_summary(gov: Governor) -> dict[str, Any]:
     }
 
 
+def _nsl_trace(gov: Governor) -> Any:
+    """MPC-NSL's part of the recording (None with the single-point prediction)."""
+    from refgov.recording import NslTrace
+
+    if gov.free_response is None:
+        return None
+    n, Np, K = gov.arm.n, gov.settings.horizon, len(gov.t_log)
+    log = gov.nsl_log[:K]
+    zero = np.zeros(n)
+    if len(log) < K:  # a step that held on a non-finite prediction has no entry
+        return None
+    relinearized = np.zeros((K, Np), dtype=bool)
+    for k, info in enumerate(log):
+        starts = [i for i in info.segment_starts if 0 < i <= Np]
+        relinearized[k, np.asarray(starts, dtype=int) - 1] = True
+    return NslTrace(
+        point_gap_nm=np.asarray(
+            [zero if i.point_gap_nm is None else i.point_gap_nm for i in log]
+        ).reshape(K, n),
+        correction_nm=np.asarray(
+            [zero if i.max_correction_nm is None else i.max_correction_nm for i in log]
+        ).reshape(K, n),
+        relinearized=relinearized,
+        simulated=np.asarray(gov.simulated_log[:K], dtype=bool),
+    )
+
+
 def governor_trace(gov: Governor) -> Any:
     """The governor's data for the rerun recording."""
     from refgov.recording import GovernorTrace
@@ -134,4 +161,5 @@ def governor_trace(gov: Governor) -> Any:
         active_constraints=np.asarray(gov.active_log, dtype=int),
         fallback_t_s=np.asarray([tt for tt, _ in fallback], dtype=float),
         fallback_kind=[kind for _, kind in fallback],
+        nsl=_nsl_trace(gov),
     )

@@ -15,6 +15,7 @@ from refgov.recording.data import (
     RESERVED_JOINT_NAMES,
     ArmGeoms,
     GovernorTrace,
+    NslTrace,
     RecordingData,
     RecordingError,
 )
@@ -27,6 +28,7 @@ __all__ = [
     "TIMELINE",
     "ArmGeoms",
     "GovernorTrace",
+    "NslTrace",
     "RecordingData",
     "RecordingError",
     "write_recording",

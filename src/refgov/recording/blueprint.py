@@ -98,7 +98,7 @@ def _governor_status(gov: ValidatedGovernor) -> rrb.Container:
     contents = ["+ /governor/active_constraints"]
     if gov.fallback_t_s.shape[0]:  # the markers exist only when there were fallbacks
         contents.append("+ /governor/fallback_marker/**")
-    return rrb.Horizontal(
+    views: list[rrb.View] = [
         rrb.TimeSeriesView(
             origin="/governor",
             contents=contents,
@@ -108,7 +108,19 @@ def _governor_status(gov: ValidatedGovernor) -> rrb.Container:
             plot_legend=_legend(True),
         ),
         rrb.TextLogView(origin="/governor/fallbacks", name="governor fallbacks (log)"),
-    )
+    ]
+    if gov.nsl is not None:
+        views.insert(
+            1,
+            rrb.TimeSeriesView(
+                origin="/governor/nsl",
+                contents=["+ /governor/nsl/*/point_gap", "+ /governor/nsl/*/correction"],
+                name="MPC-NSL: linear vs nonlinear free torque (N m)",
+                axis_x=linked,
+                plot_legend=_legend(True),
+            ),
+        )
+    return rrb.Horizontal(*views)
 
 
 def build_blueprint(v: Validated) -> rrb.Blueprint:

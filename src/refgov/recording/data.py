@@ -23,7 +23,7 @@ IntArray = npt.NDArray[np.int64]
 #: Joint names that would collide with fixed entity paths under ``governor/``
 #: (``governor/<name>/reference``) or ``governor/prediction/`` (``.../frame``).
 RESERVED_JOINT_NAMES = frozenset(
-    {"prediction", "active_constraints", "fallbacks", "fallback_marker", "frame"}
+    {"prediction", "active_constraints", "fallbacks", "fallback_marker", "frame", "nsl"}
 )
 
 #: The shapes :class:`ArmGeoms` can hold (MuJoCo's sphere is an ellipsoid here).
@@ -56,6 +56,7 @@ class GovernorTrace:
         fallback_t_s: ``(E,)`` times of fallback events, s.
         fallback_kind: ``E`` labels of the fallback events, e.g. ``"soft"``,
             ``"shifted"``, ``"hold"``.
+        nsl: what MPC-NSL added at each update (None for ``prediction="point"``).
     """
 
     t_s: np.ndarray
@@ -65,6 +66,30 @@ class GovernorTrace:
     active_constraints: np.ndarray
     fallback_t_s: np.ndarray
     fallback_kind: list[str]
+    nsl: NslTrace | None = None
+
+
+@dataclass(frozen=True, eq=False)
+class NslTrace:
+    """What MPC-NSL's free response added at each governor update (``K`` updates,
+    ``Np`` predicted samples, ``n`` joints).
+
+    Attributes:
+        point_gap_nm: ``(K, n)`` largest gap between the nonlinear free torque and the
+            single-point linearisation's along the nominal plan, N m (what
+            ``prediction="point"`` would have got wrong).
+        correction_nm: ``(K, n)`` largest nonlinear correction the prediction carried,
+            N m (how far its linearisations along the plan were from the nonlinear one).
+        relinearized: ``(K, Np)`` whether the torque map was relinearised at the start
+            of predicted sample i + 1 (the sample of ``predicted_q_rad[:, i]``).
+        simulated: ``(K,)`` whether the applied sample was verified by simulating the
+            nonlinear closed loop (it came near a bound).
+    """
+
+    point_gap_nm: np.ndarray
+    correction_nm: np.ndarray
+    relinearized: np.ndarray
+    simulated: np.ndarray
 
 
 @dataclass(frozen=True, eq=False)
@@ -148,6 +173,15 @@ class ValidatedGovernor:
     active_constraints: IntArray
     fallback_t_s: FloatArray
     fallback_kind: list[str]
+    nsl: ValidatedNsl | None = None
+
+
+@dataclass(frozen=True, eq=False)
+class ValidatedNsl:
+    point_gap_nm: FloatArray
+    correction_nm: FloatArray
+    relinearized: npt.NDArray[np.bool_]
+    simulated: npt.NDArray[np.bool_]
 
 
 @dataclass(frozen=True, eq=False)
@@ -276,6 +310,27 @@ def validate_governor(gov: GovernorTrace, n: int) -> ValidatedGovernor:
         active_constraints=active.astype(np.int64),
         fallback_t_s=fallback_t,
         fallback_kind=list(kinds),
+        nsl=None if gov.nsl is None else validate_nsl(gov.nsl, k, n_pred, n),
+    )
+
+
+def validate_nsl(nsl: NslTrace, k: int, n_pred: int, n: int) -> ValidatedNsl:
+    if not isinstance(nsl, NslTrace):
+        raise RecordingError(f"governor.nsl must be an NslTrace or None, got {type(nsl).__name__}")
+    gap = float_array("governor.nsl.point_gap_nm", nsl.point_gap_nm, (k, n), ("K", "n"))
+    corr = float_array("governor.nsl.correction_nm", nsl.correction_nm, (k, n), ("K", "n"))
+    flags = []
+    for name, value, shape, dims in (
+        ("relinearized", nsl.relinearized, (k, n_pred), ("K", "Np")),
+        ("simulated", nsl.simulated, (k,), ("K",)),
+    ):
+        arr = np.asarray(value)
+        if arr.dtype != np.bool_:
+            raise RecordingError(f"governor.nsl.{name} has dtype {arr.dtype}, expected bool")
+        float_array(f"governor.nsl.{name}", arr.astype(np.float64), shape, dims)
+        flags.append(np.ascontiguousarray(arr))
+    return ValidatedNsl(
+        point_gap_nm=gap, correction_nm=corr, relinearized=flags[0], simulated=flags[1]
     )
 
 

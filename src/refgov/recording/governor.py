@@ -18,7 +18,7 @@ import numpy as np
 import numpy.typing as npt
 import rerun as rr
 
-from refgov.recording.data import FloatArray, Validated, ValidatedGovernor
+from refgov.recording.data import FloatArray, Validated, ValidatedGovernor, ValidatedNsl
 from refgov.recording.style import (
     COLOR_AXES,
     COLOR_GOV_REF,
@@ -245,7 +245,78 @@ def log_governor(stream: rr.RecordingStream, v: Validated, gov: ValidatedGoverno
                 radius=1.0,
                 label=f"{name} actual q",
             )
+        if gov.nsl is not None:
+            _log_nsl(stream, v, gov, gov.nsl, frame_list)
     _log_fallbacks(stream, gov)
+
+
+def _log_nsl(
+    stream: rr.RecordingStream,
+    v: Validated,
+    gov: ValidatedGovernor,
+    nsl: ValidatedNsl,
+    frame_list: list[PredictionFrame],
+) -> None:
+    """MPC-NSL's own entities: per joint, how far the single-point linearisation and
+    the per-segment linearisations were from the nonlinear free response (N m); per
+    update, the relinearisation points (markers on the prediction plots) and whether
+    the applied sample was simulated."""
+    for j, (name, part) in enumerate(zip(v.names, v.parts, strict=True)):
+        for key, values, label, width in (
+            ("point_gap", nsl.point_gap_nm, "single point off by", LINE_WIDTH_PX),
+            ("correction", nsl.correction_nm, "linearised off by", 1.0),
+        ):
+            path = f"governor/nsl/{part}/{key}"
+            send_scalars(stream, path, gov.t_s, np.ascontiguousarray(values[:, j]))
+            stream.log(
+                path,
+                rr.SeriesLines(
+                    colors=[joint_color(j) if key == "point_gap" else COLOR_GOV_REF],
+                    names=[f"{name}: {label}"],
+                    widths=[width],
+                    interpolation_mode=rr.components.InterpolationMode.StepAfter,
+                ),
+                static=True,
+                strict=True,
+            )
+        frame = frame_list[j]
+        horizon = gov.predicted_t_s - gov.t_s[:, None]
+        points = [
+            np.stack(
+                [
+                    frame.x(horizon[i, nsl.relinearized[i]]),
+                    frame.y(gov.predicted_q_rad[i, nsl.relinearized[i], j]),
+                ],
+                axis=-1,
+            )
+            for i in range(gov.t_s.shape[0])
+        ]
+        path = f"governor/prediction/{part}/relinearized"
+        stream.log(
+            path,
+            rr.Points2D.from_fields(
+                colors=[COLOR_AXES], radii=rr.Radius.ui_points(3.0), labels=["relinearised"]
+            ),
+            static=True,
+            strict=True,
+        )
+        counts = [len(p) for p in points]
+        flat = np.concatenate(points) if sum(counts) else np.zeros((0, 2))
+        send_columns(stream, path, gov.t_s, rr.Points2D.columns(positions=flat).partition(counts))
+    for key, values, label in (
+        ("segments", 1.0 + nsl.relinearized.sum(axis=1), "torque linearisations"),
+        ("simulated", nsl.simulated.astype(np.float64), "applied sample simulated (1)"),
+    ):
+        path = f"governor/nsl/{key}"
+        send_scalars(stream, path, gov.t_s, np.ascontiguousarray(values, dtype=np.float64))
+        stream.log(
+            path,
+            rr.SeriesPoints(
+                colors=[COLOR_AXES], names=[label], markers=["circle"], marker_sizes=[2.0]
+            ),
+            static=True,
+            strict=True,
+        )
 
 
 def fallback_summary(gov: ValidatedGovernor) -> str:
