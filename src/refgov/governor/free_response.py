@@ -58,6 +58,10 @@ Measured over 60 random motions: 1, 4, 6, 8 or 16 segments give the same violati
 (none) and solves within 1.3 %; with the reference-held free response instead of the
 shifted plan, 1 segment let one case pass its torque limit by 8.7 N m and 16 did not."""
 
+NEAR_SAMPLES = 8
+"""Samples from the start (at least the moves') evaluated at every stride; later ones at
+their start only (the correction is interpolated across them)."""
+
 STRIDE = 25
 """Physics steps between two nonlinear evaluations inside a sample (0, 25, 50 with the
 paper's m = 50). The sample about to be applied is verified at every physics step
@@ -157,35 +161,34 @@ class FreeResponse:
             np.abs(xa_nom[n:nx, :Np] - end[n:, None]).max(axis=0) > RELINEARIZE_QD_RAD_S / 5
         )
         tail = int(np.flatnonzero(moving)[-1]) + 1 if moving.any() else 0
-        # greedy scan in Python floats (a numpy call per sample costs more than the scan)
-        rows = xa_nom[:nx, :Np].T.tolist()
-        ref = rows[0]
-        thresholds = [RELINEARIZE_Q_RAD] * n + [RELINEARIZE_QD_RAD_S] * n
-        s_ = 0
-        for i in range(1, Np):
-            x_i = rows[i]
-            if i == tail:  # one map at the final state for the settled tail
-                far = any(
-                    abs(a - b) > t / 5
-                    for a, b, t in zip(end.tolist(), ref, thresholds, strict=True)
-                )
-                if far:
-                    xr = xa_nom[: nx + n, Np].copy()
-                    maps.append(self.linearizer.torque_map_at(xr))
-                    points.append(xr)
-                    starts.append(i)
-                    s_ += 1
-                seg[i:] = s_
+        # greedy: from each segment's point, jump to the first sample far from it
+        X = xa_nom[:nx, :Np]
+        thresholds = np.concatenate(
+            (np.full(n, RELINEARIZE_Q_RAD), np.full(n, RELINEARIZE_QD_RAD_S))
+        )[:, None]
+        start, ref = 0, lin.x0
+        limit = tail if tail < Np else Np
+        while len(maps) < MAX_SEGMENTS - 1:
+            far = np.flatnonzero(
+                (np.abs(X[:, start + 1 : limit] - ref[:, None]) > thresholds).any(axis=0)
+            )
+            if not far.size:
                 break
-            far = any(abs(a - b) > t for a, b, t in zip(x_i, ref, thresholds, strict=True))
-            if far and len(maps) < MAX_SEGMENTS - 1:
-                xr = xa_nom[: nx + n, i].copy()
+            start = start + 1 + int(far[0])
+            xr = xa_nom[: nx + n, start].copy()
+            maps.append(self.linearizer.torque_map_at(xr))
+            points.append(xr)
+            starts.append(start)
+            seg[start:] = len(maps) - 1
+            ref = X[:, start]
+        if 0 < tail < Np:  # one map at the final state for the settled tail
+            end_far = bool((np.abs(end - ref) > thresholds[:, 0] / 5).any())
+            if end_far:
+                xr = xa_nom[: nx + n, Np].copy()
                 maps.append(self.linearizer.torque_map_at(xr))
                 points.append(xr)
-                starts.append(i)
-                ref = x_i
-                s_ += 1
-            seg[i] = s_
+                starts.append(tail)
+                seg[tail:] = len(maps) - 1
         return seg, maps, points, starts
 
     def _linear_enough(
@@ -269,6 +272,13 @@ class FreeResponse:
             # tolerance (dist >= dist_max / sqrt(ratio)), in angle or in velocity
             cut = float(np.sqrt(1.0 / ratio))
             todo = (dq >= cut * dq.max()) | (dqd >= cut * dqd.max())
+            # far samples (after the moves and the near horizon) are evaluated at their
+            # start only: their end is the next sample's start (the reference no longer
+            # jumps there), and the correction is linear in between
+            far = max(prediction.control_horizon, NEAR_SAMPLES)
+            grid = todo.reshape(Np, J.size)
+            grid[far:, 1:] = False
+            grid[Np - 1, -1] |= bool(far < Np)  # the horizon's end has no next sample
             todo[probes] = False
             rest = np.flatnonzero(todo)
             if rest.size:
@@ -276,6 +286,19 @@ class FreeResponse:
                 d[rest] = exact_rest - model(rest)
                 point_exact.append((rest, exact_rest))
             info.evaluations += int(rest.size)
+            if far < Np - 1:
+                D = d.reshape(Np, J.size, n)
+                starts = np.arange(far, Np - 1)
+                ends = starts * J.size + J.size - 1
+                nxt = (starts + 1) * J.size  # the next sample's start: same state, same r
+                done = np.zeros(X.shape[0], dtype=bool)
+                done[probes] = True
+                done[rest] = True
+                have = done[nxt]
+                # exact there = d + model at the next start, so d at the end = that - model
+                d[ends[have]] = d[nxt[have]] + model(nxt[have]) - model(ends[have])
+                w = (J[1:-1] / m)[None, :, None]
+                D[far : Np - 1, 1:-1] = (1 - w) * D[far : Np - 1, :1] + w * D[far : Np - 1, -1:]
             D = d.reshape(Np, J.size, n)
             info.evaluated_samples = int(np.count_nonzero(np.abs(D).max(axis=(1, 2))))
             offset = np.zeros((m, 2 * n, Np))
