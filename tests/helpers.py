@@ -43,3 +43,113 @@ def run_rerun(*args: str) -> subprocess.CompletedProcess[str]:
     return subprocess.run(
         [str(exe), *args], capture_output=True, text=True, timeout=120, env=env, check=False
     )
+
+
+# ------------------------------------------------------------ recording contents
+
+
+def rrd_entities(path: Path) -> dict[str, dict[str, int]]:
+    """Entity paths of the recording store in an .rrd file (without rerun's internal
+    ``/__...`` paths), each with its number of ``static`` and ``temporal`` rows.
+
+    Read back with rerun's own reader, so it checks what a viewer would find in the
+    file, not how refgov's recorder is written.
+    """
+    from rerun.chunk import RrdReader
+
+    out: dict[str, dict[str, int]] = {}
+    for chunk in RrdReader(path).stream():
+        if chunk.entity_path.startswith("/__"):
+            continue
+        rows = out.setdefault(chunk.entity_path, {"static": 0, "temporal": 0})
+        rows["static" if chunk.is_static else "temporal"] += chunk.num_rows
+    return out
+
+
+def rrd_scalars(path: Path, entity: str) -> tuple[list[float], list[float]]:
+    """(times s, values) of the temporal ``Scalars`` rows logged at ``entity``."""
+    from rerun.chunk import RrdReader
+
+    times: list[float] = []
+    values: list[float] = []
+    for chunk in RrdReader(path).stream():
+        if chunk.entity_path != entity or chunk.is_static:
+            continue
+        for row in chunk.to_record_batch().to_pylist():
+            (value,) = row["Scalars:scalars"]
+            times.append(row["time"].total_seconds())
+            values.append(value)
+    return times, values
+
+
+PREDICTION_FRAME = "/governor/prediction/frame/"
+"""Prefix of the prediction plot's static frame (axes, ticks, joint-limit lines)."""
+
+
+def documented_entities(
+    joints: list[str],
+    *,
+    governor: bool,
+    fallback_kinds: set[str] | frozenset[str] = frozenset(),
+    joint_limits: bool = True,
+    torque_limits: bool = True,
+) -> set[str]:
+    """The entity paths the README's run-directory contract promises in recording.rrd,
+    apart from the family under ``governor/prediction/frame/`` (checked separately).
+
+    ``joint_limits`` / ``torque_limits``: whether every joint has finite limits (an
+    unlimited side has no limit line).
+    """
+    paths = {"/arm", "/arm/joints", "/scenario"}
+    for j in joints:
+        paths |= {f"/joints/{j}/{leaf}" for leaf in ("q", "reference", "target")}
+        if joint_limits:
+            paths |= {f"/joints/{j}/limit_lo", f"/joints/{j}/limit_hi"}
+        paths |= {f"/torques/{j}/commanded", f"/torques/{j}/applied"}
+        if torque_limits:
+            paths |= {f"/torques/{j}/limit_lo", f"/torques/{j}/limit_hi"}
+        paths.add(f"/errors/{j}")
+    if governor:
+        paths.add("/governor/active_constraints")
+        for j in joints:
+            paths |= {
+                f"/governor/{j}/reference",
+                f"/governor/prediction/{j}",
+                f"/governor/prediction/{j}/actual",
+            }
+        if fallback_kinds:
+            paths.add("/governor/fallbacks")
+            paths |= {f"/governor/fallback_marker/{kind}" for kind in fallback_kinds}
+    return paths
+
+
+def check_documented_recording(
+    path: Path,
+    joints: list[str],
+    *,
+    governor: bool,
+    fallback_kinds: set[str] | frozenset[str] = frozenset(),
+) -> dict[str, dict[str, int]]:
+    """Assert that the .rrd file holds exactly the documented entities; returns them.
+
+    Everything outside ``governor/prediction/frame/**`` must match the documented set
+    exactly. That family must exist for a governor run, hold only static data (it is
+    the plot's frame), and draw a joint-limit line for every joint.
+    """
+    found = rrd_entities(path)
+    frame = {p for p in found if p.startswith(PREDICTION_FRAME)}
+    expected = documented_entities(joints, governor=governor, fallback_kinds=fallback_kinds)
+    rest = set(found) - frame
+    assert rest == expected, (
+        f"missing {sorted(expected - rest)}, not documented {sorted(rest - expected)}"
+    )
+    if governor:
+        assert frame, "governor/prediction/frame/** is missing"
+        assert all(found[p]["temporal"] == 0 for p in frame), sorted(frame)
+        for j in joints:
+            assert any(j in p.removeprefix(PREDICTION_FRAME).split("/") for p in frame), (
+                f"no joint-limit line for {j} in {sorted(frame)}"
+            )
+    else:
+        assert not frame
+    return found
