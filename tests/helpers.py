@@ -68,6 +68,7 @@ def rrd_entities(path: Path) -> dict[str, dict[str, int]]:
 
 def rrd_scalars(path: Path, entity: str) -> tuple[list[float], list[float]]:
     """(times s, values) of the temporal ``Scalars`` rows logged at ``entity``."""
+    import pyarrow as pa
     from rerun.chunk import RrdReader
 
     times: list[float] = []
@@ -75,9 +76,10 @@ def rrd_scalars(path: Path, entity: str) -> tuple[list[float], list[float]]:
     for chunk in RrdReader(path).stream():
         if chunk.entity_path != entity or chunk.is_static:
             continue
-        for row in chunk.to_record_batch().to_pylist():
-            (value,) = row["Scalars:scalars"]
-            times.append(row["time"].total_seconds())
+        batch = chunk.to_record_batch()
+        # the duration timeline in integer nanoseconds (timedelta would round to us)
+        times += [ns * 1e-9 for ns in batch.column("time").cast(pa.int64()).to_pylist()]
+        for (value,) in batch.column("Scalars:scalars").to_pylist():
             values.append(value)
     return times, values
 

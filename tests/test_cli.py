@@ -286,8 +286,30 @@ def test_good_run_prints_a_summary(tmp_path, capsys):
     )
     assert code == 0
     assert err == ""
-    assert stdout.splitlines()[0] == f"pd-saturated: wrote {out}"
-    assert "peak commanded torque" in stdout
+    lines = stdout.splitlines()
+    assert lines[0] == f"pd-saturated: wrote {out}"
+    m = json.loads((out / "metrics.json").read_text())
+    printed = {}
+    for line in lines[1:]:
+        label, _, value = line.strip().partition("  ")
+        printed[label] = value.strip()
+
+    def vector(key: str) -> list[float]:
+        return [float(v) for v in printed[key].strip("[]").split(",")]
+
+    # each printed figure is its metrics.json value, to the 4 significant digits shown
+    for label, key in (
+        ("peak commanded torque [N m]", "peak_commanded_torque_nm"),
+        ("torque violation [N m]", "torque_violation_nm"),
+        ("joint violation [rad]", "joint_violation_rad"),
+        ("overshoot [deg]", "overshoot_deg"),
+        ("final error [rad]", "final_error_rad"),
+    ):
+        np.testing.assert_allclose(vector(label), m[key], rtol=5e-4, atol=0, err_msg=label)
+    assert printed["settling time [s]"] == str(m["settling_time_s"])
+    # the paper's step saturates both joints at once: the figures are not all zero
+    assert min(vector("torque violation [N m]")) > 0
+    assert "DIVERGED" not in stdout
 
 
 def test_rerun_into_same_out_replaces_it(tmp_path, capsys):

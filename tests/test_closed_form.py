@@ -6,6 +6,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from refgov.governor import build_governor
+from refgov.governor.solver import FEASIBILITY_TOL
 from refgov.simulation import RunConfig, run
 
 # measured: max |dq| 2e-6 rad (paper case) and 1e-6 rad (+30 % inertia) over 3 s; the
@@ -34,4 +36,59 @@ def test_a_candidate_violating_a_carried_row_is_not_taken():
     """Regression: rows already in the working set were not counted as violations, so a
     closed-form candidate that broke one of them was accepted (+30 % inertia: 387 N m)."""
     result = run(RunConfig("governor-constrained", plant_inertia_scale=1.3, duration_s=1.0))
-    assert max(result.metrics["peak_commanded_torque_nm"]) < 300.0
+    peak = np.asarray(result.metrics["peak_commanded_torque_nm"])
+    limit = result.arm.torque_limits_nm
+    # Each joint against its own limit. The governor has no margin for model error
+    # (README, known limits): measured 253.5 / 35.3 N m against 225.2 / 36.4, i.e.
+    # joint 1 12.6 % over, joint 2 within. 15 % bounds the model error's share.
+    assert np.all(peak <= 1.15 * limit), (peak, limit)
+
+
+class _Checked:
+    """The scenario's governor, with every closed-form plan checked as it is taken."""
+
+    plans: list[float]
+
+    def __init__(self, config, arm, reference):
+        self.gov = build_governor(config, arm, reference)
+        self.plans = []
+
+    def update(self, t_s, q, qd):
+        out = self.gov.update(t_s, q, qd)
+        plan = self.gov.last_plan
+        if plan is not None and plan.how == "closed-form":
+            self.plans.append(_worst_excess(self.gov, plan))
+        return out
+
+    def summary(self):
+        return self.gov.summary()
+
+
+def _worst_excess(gov, plan) -> float:
+    """The plan's largest excess over the increment box and over every joint and torque
+    row at every physics step of the horizon (scaled as the rows are; <= 0: kept)."""
+    n = gov.arm.n
+    box = float(np.abs(plan.z).max()) - gov.increment.max_rad
+    Y = plan.prediction.outputs_by_step(plan.z)  # (m, ny, Np)
+    Y[0, :n, 0] = Y[1, :n, 0]  # the current angle is no row: no reference changes it
+    rows = [float(b.excess(Y.max(axis=0), Y.min(axis=0)).max()) for b in gov.bounds]
+    return max([box, *rows])
+
+
+@pytest.mark.parametrize(
+    "settings",
+    [
+        {},
+        {"plant_inertia_scale": 1.3},
+        {"target_rad": (0.5, -2.9)},  # a long move to near q2's lower limit
+        {"plant_inertia_scale": 1.3, "noise_q_rad": 1e-3, "noise_qd_rad_s": 1e-2},
+    ],
+    ids=["paper", "inertia+30", "q2-near-lo", "inertia+30-noise"],
+)
+def test_closed_form_plans_keep_every_row(settings):
+    """A closed-form plan is taken only if it satisfies the increment box and every
+    modelled row, whatever rows were carried from earlier steps."""
+    result = run(RunConfig("governor-constrained", duration_s=3.0, **settings), supervisor=_Checked)
+    plans = result.supervisor.plans
+    assert len(plans) > 10  # the shortcut is used (measured 50-53 of 60 steps)
+    assert max(plans) <= FEASIBILITY_TOL, max(plans)

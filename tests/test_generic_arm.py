@@ -3,13 +3,14 @@ through the PD layer, the governor, the metrics and the recording."""
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 import mujoco
 import numpy as np
 import pytest
 
-from helpers import run_rerun
+from helpers import check_documented_recording, rrd_scalars, run_rerun
 from refgov.arm import load_arm
 from refgov.rundir import save
 from refgov.simulation import RunConfig, run
@@ -91,12 +92,42 @@ def test_the_model_is_read_by_name_with_three_joints(model_file: Path) -> None:
 
 def test_pd_and_governor_run_on_three_joints(model_file: Path, governed) -> None:
     pd = run(_config(model_file, "pd-unconstrained"))
+    goal = np.array([0.5, -0.5, 0.8])
     for result in (pd, governed):
         assert result.q.shape == (3000, 3)
-        for key in ("peak_commanded_torque_nm", "overshoot_deg", "iae_rad_s", "final_error_rad"):
-            assert len(result.metrics[key]) == 3, key
         assert all(np.all(np.isfinite(a)) for a in result.arrays().values())
+        m = result.metrics
+        # per joint, in joint order, the values of the arrays
+        np.testing.assert_array_equal(
+            m["peak_commanded_torque_nm"], np.abs(result.tau_cmd).max(axis=0)
+        )
+        np.testing.assert_array_equal(m["final_error_rad"], goal - result.q[-1])
+        np.testing.assert_allclose(
+            m["iae_rad_s"], np.abs(result.target - result.q).sum(axis=0) * 1e-3, rtol=1e-9
+        )
+        np.testing.assert_allclose(
+            m["overshoot_deg"], np.degrees(np.maximum(_past_goal(result.q, goal), 0.0))
+        )
     assert governed.metrics["governor"]["steps"] == 60
+    # The PD's first command, at rest: M(q0) Kp (goal - q0) + G(q0). Gravity is the whole
+    # bias at rest; a PD that dropped it, or mixed the joints up, would differ.
+    arm = pd.arm
+    data = mujoco.MjData(arm.model)
+    mujoco.mj_forward(arm.model, data)
+    mass = np.zeros((3, 3))
+    mujoco.mj_fullM(arm.model, data, mass)
+    expected = mass @ (KP * goal) + data.qfrc_bias
+    np.testing.assert_allclose(pd.tau_cmd[0], expected, rtol=0, atol=1e-9)
+    # the PD alone is handed the goal itself; the governor moves its reference there
+    np.testing.assert_array_equal(pd.q_ref, np.tile(goal, (3000, 1)))
+    assert np.abs(governed.q_ref[0] - goal).max() > 0.1
+    np.testing.assert_allclose(governed.q_ref[-1], goal, rtol=0, atol=0.02)
+
+
+def _past_goal(q: np.ndarray, goal: np.ndarray) -> np.ndarray:
+    """Largest excursion past the goal in the direction of travel from 0."""
+    direction = np.sign(goal)
+    return ((q - goal) * direction).max(axis=0)
 
 
 def test_governor_keeps_the_torque_limits_against_gravity(governed) -> None:
@@ -126,5 +157,23 @@ def test_three_joint_run_directory_and_recording(governed, tmp_path: Path) -> No
         "config.json",
         "recording.rrd",
     }
-    result = run_rerun("rrd", "verify", str(out / "recording.rrd"))
+    rrd = out / "recording.rrd"
+    result = run_rerun("rrd", "verify", str(rrd))
     assert result.returncode == 0, result.stderr
+    metrics = json.loads((out / "metrics.json").read_text())
+    assert metrics == json.loads(json.dumps(governed.metrics))
+    config = json.loads((out / "config.json").read_text())
+    assert config["joint_names"] == ["j1", "j2", "j3"]
+    assert config["torque_limits_nm"] == [150.0, 150.0, 150.0]
+    with np.load(out / "trajectory.npz") as npz:
+        assert npz["q"].shape == (3000, 3)
+        np.testing.assert_array_equal(npz["tau_cmd"], governed.tau_cmd)
+    found = check_documented_recording(
+        rrd,
+        ["j1", "j2", "j3"],
+        governor=True,
+        fallback_kinds=set(metrics["governor"]["fallbacks"]),
+    )
+    assert found["/joints/j3/q"]["temporal"] == 3000
+    _, values = rrd_scalars(rrd, "/torques/j3/commanded")
+    np.testing.assert_array_equal(values, governed.tau_cmd[:, 2])

@@ -342,16 +342,28 @@ def test_constrained_governor_keeps_limits_where_pd_does_not(runs, paper_step):
 
 def test_start_outside_joint_limits(runs):
     result = runs("governor-constrained", (1.0, 1.0), (1.2, 0.0), 3.0)  # q1 = 68.8 deg
-    gov = result.metrics["governor"]
+    summary = result.metrics["governor"]
+    events = [(t, kind) for t, kind, _ in result.supervisor.events]
     lim = result.arm.joint_limits_rad
     assert result.q[0, 0] > lim[0, 1]
-    assert gov["fallbacks"] or gov["qp_failures"] > 0
+    # No reference keeps q1 inside its limit during the first sample (it is already
+    # past it), so the hard QP of the first step is infeasible, and so is the relaxed
+    # one: the soft QP, the stage that accepts a violation, must plan that step.
+    assert events[:2] == [(0.0, "qp_failed"), (0.0, "soft")]
+    assert result.supervisor.events[0][2] != ""  # with the solver's status
+    # never a shifted plan or a held reference: each failure found a solution
+    kinds = {kind for _, kind in events}
+    assert kinds <= {"qp_failed", "relaxed", "soft"}, events
+    assert summary["qp_failures"] == sum(kind == "qp_failed" for _, kind in events)
+    # the failures end once q1 is back inside (within a sample of getting there)
+    inside = np.nonzero(result.q[:, 0] <= lim[0, 1])[0]
+    assert inside.size
+    back_s = result.t[inside[0]]
+    assert max(t for t, _ in events) <= back_s + SAMPLE_S
     _assert_torque_within_limits(result)
     assert np.all(result.q[-1] <= lim[:, 1] + JOINT_TOL_RAD)
     assert np.all(result.q[-1] >= lim[:, 0] - JOINT_TOL_RAD)
     # once q1 is back inside its range it stays there
-    inside = np.nonzero(result.q[:, 0] <= lim[0, 1])[0]
-    assert inside.size
     assert result.q[inside[0] :, 0].max() <= lim[0, 1] + JOINT_TOL_RAD
 
 

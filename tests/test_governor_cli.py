@@ -6,10 +6,10 @@ import json
 import math
 
 import mujoco
+import numpy as np
 import pytest
-from rerun.chunk import RrdReader
 
-from helpers import call, run_rerun
+from helpers import call, check_documented_recording, run_rerun
 from refgov.cli import main
 from refgov.governor.solver import available_solvers
 
@@ -37,26 +37,53 @@ def constrained_run(tmp_path_factory):
     return code, out
 
 
-def _check_governor_entry(gov: dict, solver: str, steps: int) -> None:
+def _check_governor_entry(metrics: dict, solver: str, steps: int) -> None:
+    """The ``governor`` entry of a paper-case run's metrics.json, against the run."""
+    gov = metrics["governor"]
     assert gov.keys() >= GOVERNOR_KEYS, GOVERNOR_KEYS - gov.keys()
     assert gov["solver"] == solver
     assert gov["steps"] == steps
-    assert isinstance(gov["qp_failures"], int) and gov["qp_failures"] >= 0
-    assert isinstance(gov["fallbacks"], dict)
-    assert all(isinstance(v, int) and v > 0 for v in gov["fallbacks"].values())
-    counts: dict[str, int] = {}
-    for event in gov["events"]:
-        if event["kind"] != "qp_failed":
-            counts[event["kind"]] = counts.get(event["kind"], 0) + 1
-    if len(gov["events"]) < 100:  # the events list is capped at 100
-        assert gov["fallbacks"] == counts
+    assert gov["constrained"] is True
+    assert gov["max_increment_rad"] == 1.0  # the constrained default
+    assert gov["disturbance_gain"] == 0.0  # v(k) off by default
+    # the paper's case never fails a QP and never reaches the refinement cap (README)
+    assert gov["qp_failures"] == 0
+    assert gov["fallbacks"] == {}
+    assert gov["events"] == []
+    assert gov["refinement_cap_steps"] == 0
+    # every step is either a closed-form step or a solver step, and both happen: the
+    # transient needs the solver, the rest of the run does not
+    assert gov["closed_form_steps"] + gov["solver_steps"] == steps
+    assert gov["closed_form_steps"] > 0 and gov["solver_steps"] > 0
+    assert gov["solve_ms"]["max"] > 0 and gov["solve_call_ms"]["max"] > 0
+    # a step contains its linearisation, build and solve: each statistic of step_ms is
+    # at least the same statistic of the others (order statistics of a_i >= b_i)
     for key in TIMING_KEYS:
         stats = gov[key]
         assert set(stats) == {"median", "p99", "max"}, (key, stats)
-        # solve_ms is 0 on steps that need no solver (closed-form minimiser feasible)
-        low = 0.0 if key == "solve_ms" else 1e-12
-        assert all(isinstance(v, float) and math.isfinite(v) and v >= low for v in stats.values())
-        assert stats["median"] <= stats["p99"] <= stats["max"], (key, stats)
+        assert all(isinstance(v, float) and math.isfinite(v) for v in stats.values())
+        assert 0.0 <= stats["median"] <= stats["p99"] <= stats["max"], (key, stats)
+        for stat in ("median", "p99", "max"):
+            assert gov["step_ms"][stat] >= stats[stat], (key, stat)
+    assert gov["linearize_ms"]["median"] > 0
+    # the steps run inside the timed loop, in ms: at least half of them take the median
+    wall_ms = metrics["wall_s"] * 1e3
+    assert gov["step_ms"]["max"] <= wall_ms
+    assert 0.5 * steps * gov["step_ms"]["median"] <= wall_ms
+
+
+def _check_references(out, steps: int) -> None:
+    """trajectory.npz: the PD's reference changes only at the governor's updates, every
+    Ts, one update per counted step, starting where the arm rests."""
+    with np.load(out / "trajectory.npz") as npz:
+        q_ref, q = npz["q_ref"], npz["q"]
+    n_sub = round(0.05 / 0.001)
+    assert len(q_ref) == steps * n_sub
+    blocks = q_ref.reshape(steps, n_sub, -1)
+    np.testing.assert_array_equal(blocks, np.repeat(blocks[:, :1], n_sub, axis=1))
+    assert np.all(np.abs(np.diff(blocks[:, 0], axis=0)).max(axis=1) <= 1.0 + 1e-6)
+    # the first move leaves the rest position by at most one increment
+    assert np.abs(q_ref[0] - q[0]).max() <= 1.0 + 1e-6
 
 
 def test_run_writes_governor_metrics(constrained_run):
@@ -64,7 +91,8 @@ def test_run_writes_governor_metrics(constrained_run):
     assert code == 0
     metrics = json.loads((out / "metrics.json").read_text())
     assert metrics["scenario"] == "governor-constrained"
-    _check_governor_entry(metrics["governor"], "clarabel", steps=20)  # 1 s / 0.05 s
+    _check_governor_entry(metrics, "clarabel", steps=20)  # 1 s / 0.05 s
+    _check_references(out, steps=20)
     config = json.loads((out / "config.json").read_text())
     assert config["solver"] == "clarabel"
     # the constraints held on this run as well
@@ -78,14 +106,14 @@ def test_recording_with_governor_verifies(constrained_run):
     assert rrd.is_file() and rrd.stat().st_size > 0
     verify = run_rerun("rrd", "verify", str(rrd))
     assert verify.returncode == 0, verify.stdout + verify.stderr
-    paths = {chunk.entity_path for chunk in RrdReader(rrd).stream()}
-    for path in (
-        "/governor/shoulder/reference",
-        "/governor/elbow/reference",
-        "/governor/prediction/shoulder",
-        "/governor/active_constraints",
-    ):
-        assert path in paths, sorted(p for p in paths if p.startswith("/governor"))
+    metrics = json.loads((out / "metrics.json").read_text())
+    found = check_documented_recording(
+        rrd,
+        ["shoulder", "elbow"],
+        governor=True,
+        fallback_kinds=set(metrics["governor"]["fallbacks"]),
+    )
+    assert found["/governor/active_constraints"]["temporal"] == metrics["governor"]["steps"]
 
 
 @pytest.mark.skipif("daqp" not in available_solvers(), reason="daqp not installed")
@@ -107,7 +135,8 @@ def test_run_with_daqp_records_it(tmp_path, capsys):
     )
     assert code == 0, err
     metrics = json.loads((out / "metrics.json").read_text())
-    _check_governor_entry(metrics["governor"], "daqp", steps=20)
+    _check_governor_entry(metrics, "daqp", steps=20)
+    _check_references(out, steps=20)
     assert json.loads((out / "config.json").read_text())["solver"] == "daqp"
     assert metrics["torque_violation_nm"] == [0.0, 0.0]
 

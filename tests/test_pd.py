@@ -232,7 +232,10 @@ def _double_integrator_zoh(kp, kd, period):
     return phi - gamma @ np.array([[kp, kd]])
 
 
-def test_zoh_closed_loop_spectral_radius_above_one():
+def test_paper_arithmetic_zoh_double_integrator_spectral_radius():
+    """The paper's arithmetic only (no refgov code): the README's 1.031 / 1.020 are the
+    discrete eigenvalue magnitudes of the ideal double integrator qdd = u under the PD
+    law with u held over Ts. The project's own loop is checked in the next test."""
     rho = [
         max(abs(np.linalg.eigvals(_double_integrator_zoh(kp, kd, TS))))
         for kp, kd in zip(KP, KD, strict=True)
@@ -242,10 +245,65 @@ def test_zoh_closed_loop_spectral_radius_above_one():
     assert min(rho) > 1.0
 
 
-def test_per_physics_step_closed_loop_is_stable(arm):
-    # PD at every physics step h = 1 ms, semi-implicit Euler: v' = v + h a, q' = q + h v'.
+def _sample_map(arm, mode: PDMode, steps: int, r: np.ndarray) -> np.ndarray:
+    """Jacobian of x = [q; qdot] -> x after ``steps`` physics steps of refgov's PDLayer
+    on the MuJoCo arm (reference r set at the start, as the layer above sets it), about
+    rest at q = r. Dry friction is removed: MuJoCo's soft frictionloss holds the arm at
+    rest, which no Jacobian describes."""
+    model = arm.new_model()
+    model.dof_frictionloss[:] = 0.0
+    data = mujoco.MjData(model)
+    pd = PDLayer(arm, PDGains.paper(), mode)
+
+    def advance(x):
+        data.qpos[:], data.qvel[:] = x[:2], x[2:]
+        pd.set_reference(r, np.zeros(2), np.zeros(2))
+        for _ in range(steps):
+            mujoco.mj_forward(model, data)
+            data.ctrl[:] = pd.torque(model, data)
+            mujoco.mj_step(model, data)
+        return np.concatenate([data.qpos, data.qvel])
+
+    x0 = np.concatenate([r, np.zeros(2)])
+    eps = 1e-6
+    columns = []
+    for c in range(4):
+        e = np.zeros(4)
+        e[c] = eps
+        columns.append((advance(x0 + e) - advance(x0 - e)) / (2 * eps))
+    return np.array(columns).T
+
+
+def _joint_radius(jac: np.ndarray, j: int) -> float:
+    block = jac[np.ix_([j, j + 2], [j, j + 2])]
+    return float(max(abs(np.linalg.eigvals(block))))
+
+
+def test_zoh_pd_loop_is_unstable_physics_rate_loop_is_stable(arm):
+    """refgov's PD layer on the MuJoCo arm, over one Ts: holding the torque (``zoh``)
+    gives spectral radius > 1 on each joint, the PD at every physics step < 1."""
+    n_sub = round(TS / arm.timestep_s)
+    r = np.array([0.3, 0.5])
+    zoh = _sample_map(arm, PDMode.ZOH, n_sub, r)
+    physics = _sample_map(arm, PDMode.PHYSICS, n_sub, r)
+    # the whole coupled map, and each joint's own block
+    assert max(abs(np.linalg.eigvals(zoh))) > 1.005
+    assert max(abs(np.linalg.eigvals(physics))) < 0.99
+    rho_zoh = [_joint_radius(zoh, j) for j in range(2)]
+    rho_physics = [_joint_radius(physics, j) for j in range(2)]
+    # measured 1.0241 / 1.0150: below the ideal double integrator's 1.031 / 1.020,
+    # since the arm's viscous friction, compensated only at the sample, damps the hold
+    ideal = [1.031, 1.020]
+    for j in range(2):
+        assert 1.005 < rho_zoh[j] < ideal[j], rho_zoh
+        # measured 0.778 / 0.983 per Ts (0.995 / 0.9997 per physics step)
+        assert rho_physics[j] < 0.99, rho_physics
+    # one physics step: the semi-implicit Euler step of the PD law, stable on its own
+    one = _sample_map(arm, PDMode.PHYSICS, 1, r)
     h = arm.timestep_s
-    for kp, kd in zip(KP, KD, strict=True):
+    for j, (kp, kd) in enumerate(zip(KP, KD, strict=True)):
         step_v = np.array([[1.0, 0.0], [-h * kp, 1.0 - h * kd]])
         step_q = np.array([[1.0, h], [0.0, 1.0]])
-        assert max(abs(np.linalg.eigvals(step_q @ step_v))) < 1.0
+        ideal_rho = max(abs(np.linalg.eigvals(step_q @ step_v)))
+        assert _joint_radius(one, j) < 1.0
+        assert _joint_radius(one, j) == pytest.approx(ideal_rho, abs=1e-3)

@@ -124,8 +124,20 @@ def test_peer_keeps_the_limits_and_tracks(peer_runs, arm, peer):
     assert max(m["joint_violation_rad"]) <= 1e-3
     assert abs(m["final_error_rad"][0]) < 0.01
     assert abs(m["final_error_rad"][1]) < 0.02
-    for key in ("median", "p99", "max"):
-        assert gov["step_ms"][key] is not None and gov["step_ms"][key] > 0
+    # the step timings are those of the run's own steps, in ms: the peers' steps are
+    # nearly all of the closed loop's wall time (its 3000 PD physics steps take ~0.1 s)
+    sup = result.supervisor
+    assert len(sup.step_ms) == gov["steps"]
+    assert gov["step_ms"] == {
+        "median": float(np.median(sup.step_ms)),
+        "p99": float(np.percentile(sup.step_ms, 99)),
+        "max": float(max(sup.step_ms)),
+    }
+    total_s = sum(sup.step_ms) / 1e3
+    assert 0.8 * m["wall_s"] <= total_s <= m["wall_s"], (total_s, m["wall_s"])
+    # each step includes its NLP solve
+    assert np.all(np.asarray(sup.solve_ms) <= np.asarray(sup.step_ms))
+    assert gov["solve_ms"]["median"] <= gov["step_ms"]["median"]
     # the returned plans satisfy the model's rows (re-checked at every physics step)
     assert gov["max_plan_violation"]["torque_nm"] < 1e-3
     assert gov["max_plan_violation"]["joint_rad"] < 1e-6

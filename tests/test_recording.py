@@ -10,7 +10,7 @@ import pytest
 import rerun as rr
 from rerun.chunk import RrdReader
 
-from helpers import run_rerun
+from helpers import check_documented_recording, rrd_scalars, run_rerun
 from refgov.errors import OutputError
 from refgov.recording import (
     GovernorTrace,
@@ -163,10 +163,19 @@ def test_global_recording_untouched(tmp_path: Path) -> None:
 
 def test_creates_parent_and_overwrites(tmp_path: Path) -> None:
     out = tmp_path / "nested" / "dir" / "run.rrd"
-    write_recording(out, _data(2, governor=False))
-    first = out.stat().st_size
-    write_recording(out, _data(3, governor=True))
-    assert out.stat().st_size > first
+    write_recording(out, _data(2, governor=False), recording_id="first")
+    assert (RrdReader(out).recordings()[0]).recording_id == "first"
+    second = _data(3, governor=True)
+    write_recording(out, second, recording_id="second")
+    # the file is the second recording alone: its id, its three joints, its governor
+    (recording,) = RrdReader(out).recordings()
+    assert recording.recording_id == "second"
+    check_documented_recording(
+        out, JOINT_NAMES, governor=True, fallback_kinds=set(second.governor.fallback_kind)
+    )
+    _, values = rrd_scalars(out, "/joints/wrist/q")
+    np.testing.assert_array_equal(values, second.q_rad[:, 2])
+    assert [p.name for p in out.parent.iterdir()] == ["run.rrd"]  # no temporary left
 
 
 def test_unlimited_torque_omits_limit_lines(tmp_path: Path) -> None:
