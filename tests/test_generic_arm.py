@@ -4,6 +4,7 @@ through the PD layer, the governor, the metrics and the recording."""
 from __future__ import annotations
 
 import json
+from dataclasses import replace
 from pathlib import Path
 
 import mujoco
@@ -177,3 +178,27 @@ def test_three_joint_run_directory_and_recording(governed, tmp_path: Path) -> No
     assert found["/joints/j3/q"]["temporal"] == 3000
     _, values = rrd_scalars(rrd, "/torques/j3/commanded")
     np.testing.assert_array_equal(values, governed.tau_cmd[:, 2])
+
+
+def test_a_geared_motor_gives_the_same_joint_torques(tmp_path: Path) -> None:
+    """Torques are joint torques whatever the motor's gear: the paper's arm with gear 50
+    motors (ctrlrange scaled to the same joint torque limits) runs as the direct one."""
+    text = (Path(load_arm().path)).read_text()
+    geared = text.replace('gear="1"', 'gear="50"')
+    geared = geared.replace('ctrlrange="-225.2 225.2"', 'ctrlrange="-4.504 4.504"')
+    geared = geared.replace('ctrlrange="-36.4 36.4"', 'ctrlrange="-0.728 0.728"')
+    assert geared.count('gear="50"') == 1 and "4.504" in geared and "0.728" in geared
+    model = tmp_path / "geared_arm.xml"
+    model.write_text(geared)
+    config = RunConfig("pd-saturated", duration_s=0.5)
+    direct = run(config)
+    result = run(replace(config, model=str(model)))
+    np.testing.assert_array_equal(result.arm.gear, [50.0, 50.0])
+    np.testing.assert_allclose(result.arm.torque_limits_nm, [225.2, 36.4], rtol=1e-12)
+    # saturated in joint torque: the applied torque is the command clipped at the limits
+    limits = result.arm.torque_limits_nm
+    np.testing.assert_allclose(
+        result.tau_applied, np.clip(result.tau_cmd, -limits, limits), rtol=1e-9, atol=1e-9
+    )
+    np.testing.assert_allclose(result.tau_applied, direct.tau_applied, rtol=1e-9, atol=1e-6)
+    np.testing.assert_allclose(result.q, direct.q, rtol=0, atol=1e-9)

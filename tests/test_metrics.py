@@ -111,3 +111,13 @@ def test_run_settling_times_use_each_joints_band():
     # both settle (measured 0.145 s and 0.239 s), joint 1 in its 2 mrad band
     assert all(s is not None for s in m["settling_time_s"])
     assert np.abs(result.q[-1, 0] - 0.1) <= 0.002
+
+
+def test_percentiles_of_step_times():
+    values = np.arange(1.0, 101.0)  # 1..100 ms
+    assert metrics.percentiles(values) == {
+        "median": 50.5,
+        "p99": pytest.approx(99.01),
+        "max": 100.0,
+    }
+    assert metrics.percentiles([]) == {"median": None, "p99": None, "max": None}

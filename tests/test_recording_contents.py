@@ -139,3 +139,25 @@ def test_recorded_governor_reference_is_the_one_sent(written_runs) -> None:
         np.testing.assert_allclose(times, result.t[::n_sub], rtol=0, atol=1e-9)
         # the PD held each governor reference from its update on
         np.testing.assert_array_equal(values, result.q_ref[::n_sub, j])
+
+
+def test_recorded_errors_are_target_minus_q(written_runs) -> None:
+    result, rrd = written_runs["governor"]
+    for j, name in enumerate(result.arm.joint_names):
+        times, values = rrd_scalars(rrd, f"/errors/{name}")
+        np.testing.assert_allclose(times, result.t, rtol=0, atol=1e-9)
+        np.testing.assert_array_equal(values, result.target[:, j] - result.q[:, j])
+
+
+def test_recorded_fallback_markers_are_the_runs_events(written_runs) -> None:
+    result, rrd = written_runs["governor"]
+    gov = result.supervisor
+    active = dict(zip(gov.t_log, gov.active_log, strict=True))
+    events = [(t, kind) for t, kind, _ in gov.events if kind != "qp_failed"]
+    assert events
+    for kind in {k for _, k in events}:
+        times, levels = rrd_scalars(rrd, f"/governor/fallback_marker/{kind}")
+        at = [t for t, k in events if k == kind]
+        np.testing.assert_allclose(times, at, rtol=0, atol=1e-9)
+        # drawn at the active-constraint count of that step's update
+        assert levels == [float(active[t]) for t in at]

@@ -123,3 +123,27 @@ def test_cli_bad_recording_data_exits_2_and_leaves_nothing(tmp_path, monkeypatch
     assert stdout == ""
     assert err.splitlines() == ["refgov: error: q_rad (shape (200, 2)) contains NaN (injected)"]
     assert list(tmp_path.iterdir()) == []
+
+
+def test_recorder_failure_leaves_no_temporary_file(tmp_path, monkeypatch, result):
+    """A failure inside the recorder, after it opened its temporary file, leaves neither
+    that file nor a recording behind."""
+    import rerun as rr
+
+    from refgov.rundir import recording_data
+
+    calls = {"n": 0}
+    original = rr.send_columns
+
+    def send_columns(*args, **kwargs):
+        calls["n"] += 1
+        if calls["n"] == 5:
+            raise OSError(errno.ENOSPC, "No space left on device (injected)")
+        return original(*args, **kwargs)
+
+    monkeypatch.setattr(rr, "send_columns", send_columns)
+    out = tmp_path / "run.rrd"
+    with pytest.raises(OSError, match="injected"):
+        refgov.recording.write_recording(out, recording_data(result))
+    assert calls["n"] == 5
+    assert list(tmp_path.iterdir()) == []
