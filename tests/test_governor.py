@@ -251,6 +251,12 @@ def test_constrained_governor_summary(runs, case):
     assert summary["closed_form_steps"] + summary["solver_steps"] == summary["steps"]
     assert summary["solve_ms"]["max"] > 0  # the transient needs the solver
     assert summary["refinement_cap_steps"] == 0  # every plan was screened clean
+    # Every step of these cases is planned by the hard QP, also where the arm rests at a
+    # limit: there the arm creeps a few micro-radians into the 1 mrad back-off, and the
+    # step's joint bound gives way to it (README, "an arm resting inside the margin")
+    # instead of the hard QP failing at every step.
+    assert summary["qp_failures"] == 0
+    assert summary["fallbacks"] == {}
     counts = _event_counts(gov.events)
     assert summary["fallbacks"] == {k: v for k, v in counts.items() if k != "qp_failed"}
     # every fallback follows a failed hard QP of the same step, logged as "qp_failed"
@@ -325,6 +331,11 @@ def test_a_binding_increment_bound_holds_on_every_move(scenario):
     refs = np.asarray(gov.r_log)
     moves = np.diff(np.vstack([result.q[0], refs]), axis=0)
     assert np.abs(moves).max() <= bound + 1e-6
+    # the applied steps are those whose applied move is at the bound; the active ones
+    # (some planned move at it) include them
+    at_bound = np.abs(moves).max(axis=1) >= bound * (1 - 1e-6)
+    assert summary["increment_bound_applied_steps"] == int(at_bound.sum())
+    assert summary["increment_bound_active_steps"] > summary["increment_bound_applied_steps"]
     assert summary["solver_steps"] > 0  # the closed form broke the box: the QP ran
 
 
@@ -351,14 +362,19 @@ def test_start_outside_joint_limits(runs):
     # one: the soft QP, the stage that accepts a violation, must plan that step.
     assert events[:2] == [(0.0, "qp_failed"), (0.0, "soft")]
     assert result.supervisor.events[0][2] != ""  # with the solver's status
+    # q1 is back inside within the next sample (measured at 0.089 s), so from the
+    # second step on dropping the first sample's joint rows is enough: the relaxed QP,
+    # which comes before the soft one in the chain, is the stage taken
+    inside = np.nonzero(result.q[:, 0] <= lim[0, 1])[0]
+    assert inside.size
+    back_s = result.t[inside[0]]
+    assert SAMPLE_S < back_s <= 2 * SAMPLE_S
+    assert events[2:4] == [(SAMPLE_S, "qp_failed"), (SAMPLE_S, "relaxed")]
     # never a shifted plan or a held reference: each failure found a solution
     kinds = {kind for _, kind in events}
     assert kinds <= {"qp_failed", "relaxed", "soft"}, events
     assert summary["qp_failures"] == sum(kind == "qp_failed" for _, kind in events)
     # the failures end once q1 is back inside (within a sample of getting there)
-    inside = np.nonzero(result.q[:, 0] <= lim[0, 1])[0]
-    assert inside.size
-    back_s = result.t[inside[0]]
     assert max(t for t, _ in events) <= back_s + SAMPLE_S
     _assert_torque_within_limits(result)
     assert np.all(result.q[-1] <= lim[:, 1] + JOINT_TOL_RAD)

@@ -51,6 +51,9 @@ def _check_governor_entry(metrics: dict, solver: str, steps: int) -> None:
     assert gov["fallbacks"] == {}
     assert gov["events"] == []
     assert gov["refinement_cap_steps"] == 0
+    # the 1 rad increment bound binds in some plans, never on an applied move (README)
+    assert gov["increment_bound_active_steps"] > 0
+    assert gov["increment_bound_applied_steps"] == 0
     # every step is either a closed-form step or a solver step, and both happen: the
     # transient needs the solver, the rest of the run does not
     assert gov["closed_form_steps"] + gov["solver_steps"] == steps

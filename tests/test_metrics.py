@@ -121,3 +121,22 @@ def test_percentiles_of_step_times():
         "max": 100.0,
     }
     assert metrics.percentiles([]) == {"median": None, "p99": None, "max": None}
+
+
+def test_joint_violation_below_and_above_are_each_measured():
+    limits = np.array([[-0.5, 1.0], [-2.0, 2.0]])
+    # joint 1 only below its lower limit, joint 2 only above its upper one
+    q = np.array([[-0.8, 0.0], [0.2, 2.25], [0.9, 1.0]])
+    np.testing.assert_allclose(
+        metrics.joint_violation_rad(q, limits), [0.3, 0.25], rtol=0, atol=1e-12
+    )
+
+
+def test_iae_on_a_non_uniform_grid():
+    # the rectangle rule weights each sample by its own step (a diverged run's last
+    # step, or any grid handed to the function)
+    t = np.array([0.0, 0.1, 0.5])
+    q = np.array([[0.0], [0.5], [1.0]])
+    target = np.ones((3, 1))
+    # 1.0 * 0.1 + 0.5 * 0.4 + 0.0 * 0.4
+    np.testing.assert_allclose(metrics.iae_rad_s(t, q, target), [0.3], rtol=0, atol=1e-12)

@@ -1,0 +1,546 @@
+"""Mutation check: does the test suite catch the bugs users would hit?
+
+Applies a curated list of realistic mutants (one small change each, in
+``src/refgov/governor/``, ``metrics.py``, ``rundir.py``, ``recording.py`` and
+``simulation.py``), one at a time, to a private copy of the repository, and runs the
+suite's fast subset on each with ``-x``. A mutant is *killed* when a test fails (or the
+run times out), *survived* when every test passes. The working tree is never modified.
+
+    python tools/mutation_check.py              # every mutant, prints the score
+    python tools/mutation_check.py --list       # the catalogue
+    python tools/mutation_check.py --only S5 G1 # some of them
+
+The score is killed / (mutants - equivalent). A mutant marked ``equivalent`` changes no
+behaviour a user can observe (its reason is given); it is still run, and the check
+reports it if it is killed (then the mark is wrong). Exit code: 0 when every
+non-equivalent mutant is killed, 1 when one survived, 2 when the unmutated suite fails
+or a mutant no longer applies (its ``old`` text is not found exactly once: the code
+changed; update the catalogue).
+
+Not run in CI: it takes several minutes (each mutant runs up to the whole fast subset).
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import re
+import shutil
+import subprocess
+import sys
+import tempfile
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+COPY = ("src", "tests", "models", "pyproject.toml", "README.md")
+FAST_SUBSET = [
+    "-x",
+    "-q",
+    "-p",
+    "no:cacheprovider",
+    "--ignore=tests/test_peers.py",  # the CasADi/SLSQP peers: ~20 s, no mutated module
+    "--ignore=tests/test_comparison.py",  # report and figures: ~6 s, no mutated module
+]
+
+
+@dataclass(frozen=True)
+class Mutant:
+    id: str
+    path: str  # relative to src/refgov/
+    old: str
+    new: str
+    what: str
+    equivalent: str = ""  # why the mutant changes no observable behaviour
+
+
+MUTANTS: list[Mutant] = [
+    # ------------------------------------------------------------------ metrics.py
+    Mutant(
+        "S1",
+        "metrics.py",
+        "band = np.maximum(SETTLING_BAND * np.abs(goal - initial), SETTLING_FLOOR_RAD)",
+        "band = np.maximum(SETTLING_BAND * np.full_like(goal, abs(goal[0] - initial[0])),"
+        " SETTLING_FLOOR_RAD)",
+        "every joint's settling band from joint 1's step",
+    ),
+    Mutant(
+        "M1",
+        "metrics.py",
+        "elif outside[-1] == len(t) - 1:",
+        "elif outside[-1] == len(t):",
+        "a joint outside its band at the end counts as settled",
+    ),
+    Mutant(
+        "M2",
+        "metrics.py",
+        "out.append(float(t[outside[-1] + 1]))",
+        "out.append(float(t[outside[-1]]))",
+        "settling time one sample early (the last sample outside the band)",
+    ),
+    Mutant(
+        "M3",
+        "metrics.py",
+        "return np.maximum(np.abs(tau_cmd).max(axis=0) - limits, 0.0)",
+        "return np.maximum(tau_cmd.max(axis=0) - limits, 0.0)",
+        "torque violation ignores negative torques",
+    ),
+    Mutant(
+        "M4",
+        "metrics.py",
+        "below = limits[:, 0] - q.min(axis=0)",
+        "below = 0.0 * q.min(axis=0)",
+        "joint violation ignores the lower limit",
+    ),
+    Mutant(
+        "M5",
+        "metrics.py",
+        "excursion = np.where(direction != 0, past.max(axis=0), np.abs(q - goal).max(axis=0))",
+        "excursion = past.max(axis=0)",
+        "overshoot of a joint with no step is 0",
+    ),
+    Mutant(
+        "M6",
+        "metrics.py",
+        '"final_error_rad": lst(goal - q[-1]),',
+        '"final_error_rad": lst(q[-1] - goal),',
+        "final error with the wrong sign",
+    ),
+    Mutant(
+        "M7",
+        "metrics.py",
+        '"p99": float(np.percentile(a, 99)),',
+        '"p99": float(np.percentile(a, 95)),',
+        "p99 is the 95th percentile",
+    ),
+    Mutant(
+        "M8",
+        "metrics.py",
+        "return (np.abs(target - q) * dt[:, None]).sum(axis=0)",
+        "return np.abs(target - q).sum(axis=0) * dt[0]",
+        "IAE assumes a uniform grid",
+        equivalent="every run's time grid is uniform (t = k h): the same numbers",
+    ),
+    # --------------------------------------------------------------- simulation.py
+    Mutant(
+        "S4",
+        "simulation.py",
+        "rng = np.random.default_rng(config.seed)",
+        "rng = np.random.default_rng()",
+        "measurement noise from an unseeded generator",
+    ),
+    Mutant(
+        "N1",
+        "simulation.py",
+        "rng = np.random.default_rng(config.seed)",
+        "rng = np.random.default_rng(0)",
+        "the seed is ignored",
+    ),
+    Mutant(
+        "N2",
+        "simulation.py",
+        "qdm += rng.normal(0.0, config.noise_qd_rad_s, n)",
+        "qdm += rng.normal(0.0, config.noise_q_rad, n)",
+        "velocity noise drawn with the angle's sigma",
+    ),
+    Mutant(
+        "N3",
+        "simulation.py",
+        "qm, qdm = q[k].copy(), qd[k].copy()",
+        "qm, qdm = q[k], qd[k]",
+        "the noise is added into the recorded trajectory (aliasing)",
+    ),
+    Mutant(
+        "N4",
+        "simulation.py",
+        "q_ref[k : k + n_sub] = pd.q_ref  # held until the next update",
+        "q_ref[k] = pd.q_ref",
+        "the held reference is recorded on the update rows only",
+    ),
+    Mutant(
+        "N5",
+        "simulation.py",
+        "    tau_applied *= gear\n",
+        "",
+        "applied torque in motor units, not joint torque",
+    ),
+    Mutant(
+        "N6",
+        "simulation.py",
+        "if data.time < tk:",
+        "if data.time < 0:",
+        "a diverged run is not detected",
+    ),
+    # ------------------------------------------------------------------- rundir.py
+    Mutant(
+        "S3",
+        "rundir.py",
+        "        shutil.rmtree(staging, ignore_errors=True)\n        _remove_empty(created)",
+        "        _remove_empty(created)",
+        "the staging folder is left behind when writing fails",
+    ),
+    Mutant(
+        "R1",
+        "rundir.py",
+        "        shutil.rmtree(staging, ignore_errors=True)\n        _remove_empty(created)",
+        "        shutil.rmtree(staging, ignore_errors=True)",
+        "parent folders created for a failed run are left behind",
+    ),
+    Mutant(
+        "R2",
+        "rundir.py",
+        "    except BaseException:\n        shutil.rmtree(staging",
+        "    except Exception:\n        shutil.rmtree(staging",
+        "an interrupt (Ctrl-C) while writing leaves the staging folder",
+    ),
+    Mutant(
+        "R3",
+        "rundir.py",
+        "    if old is not None:\n        shutil.rmtree(old, ignore_errors=True)",
+        "    if old is not None:\n        pass",
+        "the replaced run is left beside the new one",
+    ),
+    Mutant(
+        "R4",
+        "rundir.py",
+        "    if recording:\n        from refgov.recording import write_recording",
+        "    if True:\n        from refgov.recording import write_recording",
+        "--no-recording is ignored",
+    ),
+    # ---------------------------------------------------------------- recording.py
+    Mutant(
+        "S2a",
+        "recording.py",
+        "        _log_prediction_frame(stream, v, frame)\n",
+        "",
+        "no governor/prediction/frame/** (axes, ticks, limit lines of the 2D plot)",
+    ),
+    Mutant(
+        "S2b",
+        "recording.py",
+        '_limit_line(stream, f"{tbase}/limit_hi", f"{name} +τmax {kind} (N·m)", tau_max, t_span)',
+        "pass",
+        "no torques/<joint>/limit_hi",
+    ),
+    Mutant(
+        "S2c",
+        "recording.py",
+        "        for kind in kinds:\n            mask = kind_arr == kind",
+        "        for kind in kinds[:0]:\n            mask = kind_arr == kind",
+        "no governor/fallback_marker/<kind>",
+    ),
+    Mutant(
+        "C1",
+        "recording.py",
+        '_limit_line(stream, f"{tbase}/limit_hi", f"{name} +τmax {kind} (N·m)", tau_max, t_span)',
+        '_limit_line(stream, f"{tbase}/limit_hi", f"{name} +τmax {kind} (N·m)", -tau_max, t_span)',
+        "the upper torque limit line drawn at -limit",
+    ),
+    Mutant(
+        "C2",
+        "recording.py",
+        "error = v.target_rad - v.q_rad",
+        "error = v.q_rad - v.target_rad",
+        "recorded error with the wrong sign",
+    ),
+    Mutant(
+        "C3",
+        "recording.py",
+        'idx = np.searchsorted(gov.t_s, gov.fallback_t_s, side="right") - 1',
+        'idx = np.searchsorted(gov.t_s, gov.fallback_t_s, side="left") - 1',
+        "fallback markers at the previous update's level",
+    ),
+    Mutant(
+        "C4",
+        "recording.py",
+        "_scalars(stream, path, gov.t_s, np.ascontiguousarray(gov.reference_rad[:, j]))",
+        "_scalars(stream, path, gov.t_s, np.ascontiguousarray(gov.reference_rad[:, 0]))",
+        "every joint's governor reference is joint 1's",
+    ),
+    Mutant(
+        "C5",
+        "recording.py",
+        "            stream.disconnect()\n            tmp.unlink(missing_ok=True)",
+        "            stream.disconnect()",
+        "the recorder's temporary file is left behind on failure",
+    ),
+    # ------------------------------------------------------------------- governor/
+    Mutant(
+        "S5",
+        "governor/governor.py",
+        "self.v = self.v + self.settings.disturbance_gain * (x - self.x_pred)",
+        "self.v = self.v - self.settings.disturbance_gain * (x - self.x_pred)",
+        "disturbance estimate v(k) updated with the wrong sign",
+    ),
+    Mutant(
+        "G1",
+        "governor/governor.py",
+        "if self._screen(prediction, z, skip_first=False, xa=xa)[0]:",
+        "if self._screen(prediction, z, skip_first=False, xa=xa)[1]:",
+        "closed form judged by new rows only (a broken carried row passes)",
+    ),
+    Mutant(
+        "G2",
+        "governor/governor.py",
+        "self.x_pred = xa[: 2 * n, 1]",
+        "self.x_pred = xa[: 2 * n, 0]",
+        "x_pred is the current state, not the one-sample prediction",
+    ),
+    Mutant(
+        "G3",
+        "governor/governor.py",
+        "r = self.r_prev + dr0",
+        "r = self.r_prev + z[n : 2 * n]",
+        "the second planned move is applied instead of the first",
+    ),
+    Mutant(
+        "G4",
+        "governor/governor.py",
+        'for stage in ("qp", "relaxed", "soft"):',
+        'for stage in ("qp", "soft"):',
+        "no relaxed stage in the fallback chain",
+    ),
+    Mutant(
+        "G5",
+        "governor/governor.py",
+        "shifted = np.vstack([prev[1:], np.zeros((1, n))]).reshape(nz)",
+        "shifted = np.vstack([prev[:-1], np.zeros((1, n))]).reshape(nz)",
+        "the previous plan is not shifted by one sample",
+    ),
+    Mutant(
+        "G6",
+        "governor/governor.py",
+        'if self.last_plan is not None and self.last_plan.how != "hold":',
+        "if self.last_plan is not None:",
+        "a held reference is 'shifted' instead of held",
+    ),
+    Mutant(
+        "G7",
+        "governor/governor.py",
+        "MAX_REFINEMENTS = 12",
+        "MAX_REFINEMENTS = 2",
+        "refinement cap 2: plans not checked clean",
+    ),
+    Mutant(
+        "G8",
+        "governor/governor.py",
+        "Y[0, :n, 0] = Y[1, :n, 0]",
+        "pass",
+        "the current angle (no reference changes it) is screened as a row",
+    ),
+    Mutant(
+        "G9",
+        "governor/governor.py",
+        "        if self._joint_box is None or all(",
+        "        if True or all(",
+        "an arm resting inside the joint margin keeps the full margin",
+    ),
+    Mutant(
+        "G10",
+        "governor/governor.py",
+        "self._weights = CostWeights.build(s.psi, s.lam, s.horizon, s.control_horizon)",
+        "self._weights = CostWeights.build(s.lam, s.psi, s.horizon, s.control_horizon)",
+        "tracking and increment weights swapped",
+    ),
+    Mutant(
+        "G11",
+        "governor/governor.py",
+        "KEEP_TOL = 0.05",
+        "KEEP_TOL = -1.0",
+        "no rows carried to the next step",
+        equivalent="the working set only decides how fast the QP is found: every plan is "
+        "still screened at every physics step until clean (measured: same run within the "
+        "QP tolerance, more solves)",
+    ),
+    Mutant(
+        "G12",
+        "governor/governor.py",
+        "SEED_JUMP_ROWS = True",
+        "SEED_JUMP_ROWS = False",
+        "QPs start without the jump torque rows",
+        equivalent="a speed-up only: the rows it seeds are found by the screening "
+        "otherwise (more re-solves, the same plans within the QP tolerance)",
+    ),
+    Mutant(
+        "G13",
+        "governor/governor.py",
+        "if float(np.abs(dr0).max()) >= at_bound:",
+        "if float(np.abs(z).max()) >= at_bound:",
+        "increment_bound_applied_steps counts planned moves, not applied ones",
+    ),
+    Mutant(
+        "P1",
+        "governor/prediction.py",
+        'return _cached(("ramp", m), lambda: np.arange(m) / m)',
+        'return _cached(("ramp", m), lambda: np.arange(1, m + 1) / m)',
+        "the disturbance enters one physics step early inside a sample",
+    ),
+    Mutant(
+        "P2",
+        "governor/prediction.py",
+        "        Zs[:nx, -1] += v\n",
+        "",
+        "v(k) left out of the sample-to-sample prediction",
+    ),
+    Mutant(
+        "L1",
+        "governor/linearization.py",
+        "torque[:, n:nx] -= mass * self.kd",
+        "torque[:, n:nx] += mass * self.kd",
+        "torque Jacobian with the wrong sign of the D term",
+    ),
+    Mutant(
+        "L2",
+        "governor/linearization.py",
+        "self.model.dof_frictionloss[:] = 0.0",
+        "pass",
+        "the prediction model keeps MuJoCo's dry friction",
+    ),
+    Mutant(
+        "K1",
+        "governor/constraints.py",
+        "hi=limits_rad[:, 1] - margin_rad,",
+        "hi=limits_rad[:, 1] + margin_rad,",
+        "the upper joint margin points outwards",
+    ),
+    Mutant(
+        "K2",
+        "governor/constraints.py",
+        "bound = limit_nm * (1.0 - margin) - coulomb_nm",
+        "bound = limit_nm * (1.0 - margin)",
+        "the torque bound leaves no room for the PD's Coulomb term",
+    ),
+    Mutant(
+        "K3",
+        "governor/solver.py",
+        "FEASIBILITY_TOL = 1e-6",
+        "FEASIBILITY_TOL = 1e-1",
+        "solver results and plans accepted 10 % over a row",
+    ),
+]
+
+
+def _copy_repo(dest: Path) -> None:
+    for name in COPY:
+        src = ROOT / name
+        if src.is_dir():
+            shutil.copytree(src, dest / name, ignore=shutil.ignore_patterns("__pycache__"))
+        else:
+            shutil.copy2(src, dest / name)
+
+
+def _pytest(copy: Path, extra: list[str], timeout_s: float) -> tuple[str, str, float]:
+    """Run the fast subset in ``copy``; returns (outcome, first failing test, seconds)."""
+    env = dict(os.environ)
+    env["PYTHONPATH"] = str(copy / "src")  # ahead of the editable install's path
+    env["PYTHONDONTWRITEBYTECODE"] = "1"
+    env.setdefault("MPLBACKEND", "Agg")
+    cmd = [sys.executable, "-m", "pytest", *FAST_SUBSET, *extra]
+    t0 = time.perf_counter()
+    try:
+        proc = subprocess.run(
+            cmd, cwd=copy, env=env, capture_output=True, text=True, timeout=timeout_s
+        )
+    except subprocess.TimeoutExpired:
+        return "timeout", "", time.perf_counter() - t0
+    seconds = time.perf_counter() - t0
+    if proc.returncode == 0:
+        return "passed", "", seconds
+    found = re.search(r"^(?:FAILED|ERROR) (\S+)", proc.stdout, re.MULTILINE)
+    first = found.group(1) if found else proc.stdout.strip().splitlines()[-1:]
+    return "failed", str(first if isinstance(first, str) else " ".join(first)), seconds
+
+
+def _check_imports_copy(copy: Path) -> None:
+    env = dict(os.environ, PYTHONPATH=str(copy / "src"))
+    out = subprocess.run(
+        [sys.executable, "-c", "import refgov; print(refgov.__file__)"],
+        cwd=copy,
+        env=env,
+        capture_output=True,
+        text=True,
+        check=True,
+    ).stdout.strip()
+    if not Path(out).is_relative_to(copy):
+        raise SystemExit(f"refgov imports from {out}, not from the copy {copy}")
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--list", action="store_true", help="print the catalogue and exit")
+    parser.add_argument("--only", nargs="+", metavar="ID", help="run these mutants only")
+    parser.add_argument(
+        "--pytest-args", default="", help="extra pytest arguments (e.g. a -k selection)"
+    )
+    args = parser.parse_args(argv)
+
+    mutants = MUTANTS
+    if args.only:
+        unknown = set(args.only) - {m.id for m in MUTANTS}
+        if unknown:
+            parser.error(f"unknown mutant ids {sorted(unknown)}")
+        mutants = [m for m in MUTANTS if m.id in args.only]
+    if args.list:
+        for m in mutants:
+            mark = f"  [equivalent: {m.equivalent}]" if m.equivalent else ""
+            print(f"{m.id:4} {m.path:28} {m.what}{mark}")
+        return 0
+
+    extra = args.pytest_args.split()
+    with tempfile.TemporaryDirectory(prefix="refgov-mutants-") as tmp:
+        copy = Path(tmp)
+        _copy_repo(copy)
+        _check_imports_copy(copy)
+        outcome, first, baseline_s = _pytest(copy, extra, timeout_s=1800)
+        print(f"unmutated fast subset: {outcome} in {baseline_s:.1f} s", flush=True)
+        if outcome != "passed":
+            print(f"the unmutated suite must pass first ({first})")
+            return 2
+        timeout_s = max(60.0, 4 * baseline_s)
+        results: list[tuple[Mutant, str, str, float]] = []
+        stale = []
+        for m in mutants:
+            target = copy / "src" / "refgov" / m.path
+            original = target.read_text()
+            if original.count(m.old) != 1:
+                stale.append(m)
+                print(f"{m.id:4} STALE ({m.old!r} found {original.count(m.old)} times)")
+                continue
+            target.write_text(original.replace(m.old, m.new))
+            try:
+                outcome, first, seconds = _pytest(copy, extra, timeout_s)
+            finally:
+                target.write_text(original)
+            status = "survived" if outcome == "passed" else "killed"
+            if outcome == "timeout":
+                first = f"(timeout after {timeout_s:.0f} s)"
+            note = " (marked equivalent)" if m.equivalent else ""
+            print(f"{m.id:4} {status:8} {seconds:6.1f} s  {m.what}{note}  {first}", flush=True)
+            results.append((m, status, first, seconds))
+
+    killed = [r for r in results if r[1] == "killed"]
+    survived = [r for r in results if r[1] == "survived"]
+    equivalent = [r for r in survived if r[0].equivalent]
+    real = [r for r in survived if not r[0].equivalent]
+    wrong_marks = [r for r in killed if r[0].equivalent]
+    scored = len(results) - len(equivalent)
+    print()
+    print(
+        f"score: {len(killed)} killed of {scored} non-equivalent mutants"
+        + (f" = {100 * len(killed) / scored:.0f} %" if scored else "")
+        + f" ({len(equivalent)} equivalent survivors, {len(stale)} stale)"
+    )
+    for m, *_ in equivalent:
+        print(f"  equivalent {m.id}: {m.what}: {m.equivalent}")
+    for m, *_ in real:
+        print(f"  SURVIVED {m.id}: {m.path}: {m.what}")
+    for m, *_ in wrong_marks:
+        print(f"  {m.id} is marked equivalent but was killed: check the mark")
+    if stale:
+        return 2
+    return 1 if real else 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
