@@ -120,7 +120,6 @@ MUTANTS: list[Mutant] = [
         "return (np.abs(target - q) * dt[:, None]).sum(axis=0)",
         "return np.abs(target - q).sum(axis=0) * dt[0]",
         "IAE assumes a uniform grid",
-        equivalent="every run's time grid is uniform (t = k h): the same numbers",
     ),
     # --------------------------------------------------------------- simulation.py
     Mutant(
@@ -349,9 +348,11 @@ MUTANTS: list[Mutant] = [
         "KEEP_TOL = 0.05",
         "KEEP_TOL = -1.0",
         "no rows carried to the next step",
-        equivalent="the working set only decides how fast the QP is found: every plan is "
-        "still screened at every physics step until clean (measured: same run within the "
-        "QP tolerance, more solves)",
+        equivalent="the working set only decides how fast the QP's optimum is found: "
+        "every plan is still screened at every physics step until clean. Measured on the "
+        "7 test cases and +30 % inertia: same violations and fallbacks, 0 cap steps, "
+        "runs within 3e-5 rad in transients (3 mrad where the arm rests at a limit, "
+        "inside the PD's stiction band), -3 to +2 solves per run",
     ),
     Mutant(
         "G12",
@@ -359,8 +360,10 @@ MUTANTS: list[Mutant] = [
         "SEED_JUMP_ROWS = True",
         "SEED_JUMP_ROWS = False",
         "QPs start without the jump torque rows",
-        equivalent="a speed-up only: the rows it seeds are found by the screening "
-        "otherwise (more re-solves, the same plans within the QP tolerance)",
+        equivalent="a speed-up only: the screening finds the rows it seeds. Measured on "
+        "the 7 test cases and +30 % inertia: same violations and fallbacks, 0 cap steps, "
+        "runs within 1e-5 rad in transients (3 mrad at rest on a limit, inside the "
+        "stiction band), 0 to 7 more solves per run",
     ),
     Mutant(
         "G13",
@@ -417,6 +420,34 @@ MUTANTS: list[Mutant] = [
         "FEASIBILITY_TOL = 1e-6",
         "FEASIBILITY_TOL = 1e-1",
         "solver results and plans accepted 10 % over a row",
+    ),
+    Mutant(
+        "Q1",
+        "governor/qp.py",
+        "err = f.reshape(n, -1) - q_desired.T",
+        "err = q_desired.T - f.reshape(n, -1)",
+        "tracking cost with the wrong sign of the error",
+    ),
+    Mutant(
+        "Q2",
+        "governor/qp.py",
+        "    G[np.arange(nb + k, nb + 2 * k), np.arange(nz, nz + k)] = -1.0\n",
+        "",
+        "soft QP slacks may go negative",
+    ),
+    Mutant(
+        "V1",
+        "governor/solver.py",
+        "    if residual > FEASIBILITY_TOL:",
+        "    if False:",
+        "a solver's x is not checked against the rows",
+    ),
+    Mutant(
+        "V2",
+        "governor/solver.py",
+        "if not solution.found or x is None:",
+        "if x is None:",
+        "qpsolvers' found flag is not checked",
     ),
 ]
 
