@@ -282,12 +282,12 @@ def test_good_run_config(good_run):
 def test_good_run_prints_a_summary(tmp_path, capsys):
     out = tmp_path / "run"
     code, stdout, err = call(
-        ["run", "pd-saturated", "--duration", "0.1", "--out", out, "--no-recording"], capsys
+        ["run", "pd-unconstrained", "--duration", "1", "--out", out, "--no-recording"], capsys
     )
     assert code == 0
     assert err == ""
     lines = stdout.splitlines()
-    assert lines[0] == f"pd-saturated: wrote {out}"
+    assert lines[0] == f"pd-unconstrained: wrote {out}"
     m = json.loads((out / "metrics.json").read_text())
     printed = {}
     for line in lines[1:]:
@@ -307,8 +307,11 @@ def test_good_run_prints_a_summary(tmp_path, capsys):
     ):
         np.testing.assert_allclose(vector(label), m[key], rtol=5e-4, atol=0, err_msg=label)
     assert printed["settling time [s]"] == str(m["settling_time_s"])
-    # the paper's step saturates both joints at once: the figures are not all zero
-    assert min(vector("torque violation [N m]")) > 0
+    # the paper's step: joint 1 settles (0.78 s), joint 2 does not; no two printed
+    # figures coincide, so a line that printed another key's values would fail above
+    assert m["settling_time_s"][0] is not None and m["settling_time_s"][1] is None
+    shown = [tuple(vector(label)) for label in printed if label != "settling time [s]"]
+    assert len(set(shown)) == len(shown) == 5
     assert "DIVERGED" not in stdout
 
 

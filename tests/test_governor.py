@@ -248,6 +248,10 @@ def test_constrained_governor_summary(runs, case):
             stats,
         )
         assert stats["median"] <= stats["p99"] <= stats["max"], (name, stats)
+    # a step's time contains its linearisation, build and solve (disjoint intervals)
+    t = {name: np.asarray(gov.timings[name]) for name in gov.timings}
+    parts = t["linearize_ms"] + t["build_ms"] + t["solve_ms"]
+    assert np.all(t["step_ms"] >= parts * (1 - 1e-9)), (t["step_ms"] - parts).min()
     assert summary["closed_form_steps"] + summary["solver_steps"] == summary["steps"]
     assert summary["solve_ms"]["max"] > 0  # the transient needs the solver
     assert summary["refinement_cap_steps"] == 0  # every plan was screened clean
