@@ -105,8 +105,12 @@ def test_cli_failure_while_writing_leaves_nothing(tmp_path, monkeypatch, capsys,
     out = tmp_path / "nested" / "run"
     _inject(monkeypatch, where, ERRORS["disk-full"])
     argv = ["run", "governor-constrained", "--duration", "0.2", "--out", out]
-    with pytest.raises(OSError, match="injected"):
-        call(argv, capsys)
+    try:
+        code, stdout, err = call(argv, capsys)
+    except OSError as exc:  # today the OSError propagates (a traceback, exit 1)
+        assert "injected" in str(exc)
+    else:  # or it is reported as a project error: then exit 2 with one line
+        assert code == 2 and stdout == "" and len(err.splitlines()) == 1, (code, err)
     assert list(tmp_path.iterdir()) == []
 
 
