@@ -282,12 +282,37 @@ def test_good_run_config(good_run):
 def test_good_run_prints_a_summary(tmp_path, capsys):
     out = tmp_path / "run"
     code, stdout, err = call(
-        ["run", "pd-saturated", "--duration", "0.1", "--out", out, "--no-recording"], capsys
+        ["run", "pd-unconstrained", "--duration", "1", "--out", out, "--no-recording"], capsys
     )
     assert code == 0
     assert err == ""
-    assert stdout.splitlines()[0] == f"pd-saturated: wrote {out}"
-    assert "peak commanded torque" in stdout
+    lines = stdout.splitlines()
+    assert lines[0] == f"pd-unconstrained: wrote {out}"
+    m = json.loads((out / "metrics.json").read_text())
+    printed = {}
+    for line in lines[1:]:
+        label, _, value = line.strip().partition("  ")
+        printed[label] = value.strip()
+
+    def vector(key: str) -> list[float]:
+        return [float(v) for v in printed[key].strip("[]").split(",")]
+
+    # each printed figure is its metrics.json value, to the 4 significant digits shown
+    for label, key in (
+        ("peak commanded torque [N m]", "peak_commanded_torque_nm"),
+        ("torque violation [N m]", "torque_violation_nm"),
+        ("joint violation [rad]", "joint_violation_rad"),
+        ("overshoot [deg]", "overshoot_deg"),
+        ("final error [rad]", "final_error_rad"),
+    ):
+        np.testing.assert_allclose(vector(label), m[key], rtol=5e-4, atol=0, err_msg=label)
+    assert printed["settling time [s]"] == str(m["settling_time_s"])
+    # the paper's step: joint 1 settles (0.78 s), joint 2 does not; no two printed
+    # figures coincide, so a line that printed another key's values would fail above
+    assert m["settling_time_s"][0] is not None and m["settling_time_s"][1] is None
+    shown = [tuple(vector(label)) for label in printed if label != "settling time [s]"]
+    assert len(set(shown)) == len(shown) == 5
+    assert "DIVERGED" not in stdout
 
 
 def test_rerun_into_same_out_replaces_it(tmp_path, capsys):
