@@ -10,22 +10,29 @@ from refgov.governor import build_governor
 from refgov.governor.solver import FEASIBILITY_TOL
 from refgov.simulation import RunConfig, run
 
-# measured: max |dq| 2e-6 rad (paper case) and 1e-6 rad (+30 % inertia) over 3 s; the
-# QP backend's own tolerance (~1e-8 on the increments) is what the runs differ by
-Q_TOL_RAD = 1e-4
+# With the single-point prediction the QP is one convex problem per step: measured max
+# |dq| 2e-6 rad (paper case) and 1e-6 rad (+30 % inertia) over 3 s, the QP backend's own
+# tolerance (~1e-8 on the increments). With MPC-NSL the QP of a step is corrected at the
+# plans it verifies, so the rows the closed-form candidate added change which plans are
+# verified on the way, and the accepted plan moves within the verification's acceptance
+# band (its room: 0.1 mrad of the joint margin, 0.01 % of a torque limit): measured
+# 1.9e-4 rad (paper case), the references 1 mrad apart in the transient.
+Q_TOL_RAD = {"point": 1e-4, "nsl": 1e-3}
 
 
+@pytest.mark.parametrize("prediction", ["point", "nsl"])
 @pytest.mark.parametrize(
     "settings", [{}, {"plant_inertia_scale": 1.3}], ids=["paper", "inertia+30"]
 )
-def test_closed_form_steps_do_not_change_the_run(settings):
+def test_closed_form_steps_do_not_change_the_run(settings, prediction):
+    settings = {**settings, "prediction": prediction}
     shortcut = run(RunConfig("governor-constrained", duration_s=3.0, **settings))
     solver = run(
         RunConfig("governor-constrained", duration_s=3.0, extra={"closed_form": False}, **settings)
     )
     assert shortcut.metrics["governor"]["closed_form_steps"] > 10  # the shortcut is used
     assert solver.metrics["governor"]["closed_form_steps"] == 0
-    assert np.abs(shortcut.q - solver.q).max() <= Q_TOL_RAD
+    assert np.abs(shortcut.q - solver.q).max() <= Q_TOL_RAD[prediction]
     for key in ("torque_violation_nm", "joint_violation_rad"):
         np.testing.assert_allclose(
             shortcut.metrics[key], solver.metrics[key], rtol=0, atol=1e-3, err_msg=key

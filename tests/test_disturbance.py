@@ -35,6 +35,9 @@ def _drive(arm, alpha: float):
         "governor-constrained",
         target_rad=(0.5, 0.4),
         initial_rad=(0.3, 0.2),
+        # the one-sample prediction of the linear model: MPC-NSL's is the simulated
+        # plant's (friction included), which this test's "plant" (that model) is not
+        prediction="point",
         extra={"disturbance_gain": alpha},
     )
     reference = Step(np.array(config.initial_rad), np.array(config.target_rad))

@@ -50,7 +50,6 @@ from scipy.linalg.lapack import dposv
 from refgov.arm import Arm
 from refgov.errors import ConfigError
 from refgov.governor.constraints import (
-    JOINT_MARGIN_RAD,
     TORQUE_MARGIN,
     IncrementBound,
     joint_limits,
@@ -94,10 +93,18 @@ is (the affine model's error is second order in that distance), and the other ph
 steps are not evaluated. Measured on the paper's case: at rest the corrections are
 1e-4 to 6e-4 N m on joint 1, in the transient up to 3 N m."""
 
-VERIFIED_SLACK = 0.1
-"""A verified sample may pass its rows by this fraction of their margins (0.1 mrad of
-the 1 mrad joint margin, 0.01 % of a torque limit): it stays inside the real limits, and
-a re-solve would gain little (see :meth:`Governor._verify`)."""
+MAX_RELINEARIZED = 8
+"""Most physics steps of the applied sample relinearised per verification."""
+
+NEXT_SAMPLE_CHECKS = 2
+"""Re-solves per step that the verified next sample may ask for (see Governor._verify)."""
+
+STAGES = ("qp", "softened", "relaxed", "soft")
+"""The QP stages of a step, in order, each tried when the one before it fails: all rows
+hard; the rows after the applied sample soft (a plan whose applied sample keeps every
+row although a later one cannot: measured, a later sample 9 um past its 1 mrad back-off
+made the hard QP infeasible, and the all-soft QP then let the applied sample pass the
+limit by 0.5 mrad); no joint rows in the applied sample; every row soft."""
 
 NOMINAL = "shifted"
 
@@ -253,6 +260,7 @@ class Governor:
                 s.coulomb_deadband_rad_s,
             )
         self._friction: tuple[np.ndarray, np.ndarray] | None = None
+        self._friction_by = {}
         self._lin: Linearization | None = None
         self.v = np.zeros(2 * n)
         self._zero = np.zeros(n)
@@ -264,6 +272,8 @@ class Governor:
         self._step_start = 0.0
         self._solves = 0
         self._candidate: np.ndarray | None = None
+        self._q_des = np.zeros((s.horizon + 1, n))
+        self._cost_stale = False
 
     # ------------------------------------------------------------------ the step
     def update(
@@ -273,6 +283,7 @@ class Governor:
         t0 = time.perf_counter()
         self._step_start = t0
         self._solves = 0
+        self._next_checks = 0
         self._simulated = False
         n = self.arm.n
         x = np.concatenate((q, qd))
@@ -286,6 +297,7 @@ class Governor:
         lin = self.linearizer.linearize(x, self.r_prev)
         self._drift_log.append((lin.closed, lin.torque))  # fresh arrays, never written
         self._friction = None  # this step's, computed when first needed
+        self._friction_by: dict[int, tuple[np.ndarray, np.ndarray]] = {}
         self._lin = lin
         t1 = time.perf_counter()
         # a prediction that overflows (an unstable linearisation) is caught below
@@ -308,6 +320,8 @@ class Governor:
                 z_nominal = nominal_plan(previous, n, prediction.nz)
                 self.nsl_log.append(self.free_response.apply(prediction, lin, z_nominal))
             q_des = self.reference.positions(t_s + self._sample_t)
+            self._q_des = q_des
+            self._cost_stale = False
             P, qv = tracking_cost(prediction, q_des, self._weights)
         box = self.increment.box(prediction.nz)
         t2 = time.perf_counter()
@@ -386,10 +400,15 @@ class Governor:
         if SEED_JUMP_ROWS:
             self.refiner.seed_jump_rows(prediction)
         reason = "hard and soft QP failed"
-        for stage in ("qp", "relaxed", "soft"):
+        for stage in STAGES:
             try:
                 plan, b_ms, s_ms, result = self._refine(
-                    prediction, P, qv, box, soft=stage == "soft", skip_first=stage != "qp"
+                    prediction,
+                    P,
+                    qv,
+                    box,
+                    soft={"soft": True, "softened": "later"}.get(stage, False),
+                    skip_first=stage in ("relaxed", "soft"),
                 )
             except _DeadlineError as late:
                 build_ms += late.args[0]
@@ -407,6 +426,15 @@ class Governor:
             if stage == "qp":
                 self.qp_failures += 1
                 self.events.append((t_s, "qp_failed", status))
+            if stage == "softened" and self._shift_is_safe(prediction):
+                # the previous plan's next sample keeps every row on the nonlinear model,
+                # where the linearised QP found none: a safer move than relaxing a row
+                self.events.append((t_s, "shifted", "its next sample verified"))
+                return (
+                    Plan(self._shifted(prediction.nz), prediction, "shifted", 0, 0),
+                    (build_ms),
+                    solve_ms,
+                )
             if self._solves >= MAX_SOLVES:
                 reason = f"{MAX_SOLVES} QP solves in this step"
                 break
@@ -425,6 +453,19 @@ class Governor:
         n = self.arm.n
         prev = self.last_plan.z.reshape(-1, n)
         return np.vstack([prev[1:], np.zeros((1, n))]).reshape(nz)
+
+    def _shift_is_safe(self, prediction: Prediction) -> bool:
+        """Whether the previous plan, shifted, keeps every row over the sample it would
+        apply, simulated on the nonlinear closed loop (MPC-NSL only)."""
+        z = self._shifted(prediction.nz)
+        if z is None or self.sample_check is None or not self.refiner.bounds:
+            return False
+        n = self.arm.n
+        xa = prediction.augmented(z)
+        q_sim, _, tau_sim, _ = self.sample_check.simulate(
+            xa[: 2 * n, 0], xa[2 * n : 3 * n, 0][None, :], prediction.substeps
+        )
+        return self._sample_excess(np.concatenate((q_sim, tau_sim), axis=1)) <= 0.0
 
     def _deadline_plan(self, t_s: float, prediction: Prediction, stage: str) -> Plan:
         """The best fallback when the step's budget is spent: of this step's last QP
@@ -486,7 +527,11 @@ class Governor:
         xa = prediction.augmented(z)
         if self.refiner.screen(prediction, z, skip_first=False, xa=xa)[0]:  # the box included
             return None
-        if self._verify(prediction, xa):
+        version = prediction.version
+        resolve = self._verify(prediction, xa)
+        if prediction.version != version:
+            xa = prediction.augmented(z)
+        if resolve:
             self.refiner.screen(prediction, z, False, xa)  # the rows it now breaks
             return None
         active = self.refiner.keep_active(prediction, z)  # carry near-active rows onwards
@@ -494,7 +539,8 @@ class Governor:
 
     def _verify(self, prediction: Prediction, xa: np.ndarray, skip_first: bool = False) -> bool:
         """MPC-NSL's check of the sample about to be applied; True if the plan must be
-        solved again (its verified sample passes a row by more than ``VERIFIED_SLACK``).
+        solved again (a verified sample passes a row beyond the applied sample's room,
+        :data:`refgov.governor.refinement.VERIFIED_SLACK`).
 
         1. The linearisation: the nonlinear PD torque (Coulomb term aside) from MuJoCo's
            inverse dynamics at the states the plan ``xa`` predicts in sample 0, first at
@@ -514,6 +560,7 @@ class Governor:
             return False
         n = self.arm.n
         nx = 2 * n
+        m = prediction.substeps
         states, y = prediction.first_sample(xa)
         r0 = xa[nx : nx + n, 0]
         x0 = xa[:nx, 0]
@@ -530,62 +577,129 @@ class Governor:
                 exact = self.linearizer.torques(states, np.broadcast_to(r0, (states.shape[0], n)))
                 correction[:, n:] = exact - y[:, n:]
                 near = self._near_bounds(y + correction)
-        if near:  # the friction could carry it over: what the plant will do
-            q_sim, tau_sim = self.sample_check.simulate(x0, r0, prediction.substeps)
+        # the next sample too, where it comes near a bound: the step after this one must
+        # find its planned sample where the plan put it, or it may start where braking
+        # cannot keep a row (measured: a shoulder 0.5 mrad past its limit, 1 case in 300)
+        _, y1 = prediction.sample(xa, 1)
+        both = prediction.horizon > 1 and self._near_bounds(y1, samples=2)
+        correction1 = np.zeros_like(y1)
+        if near or both:  # the friction could carry it over: what the plant will do
+            refs = xa[nx : nx + n, :2].T if both else r0[None, :]
+            q_sim, qd_sim, tau_sim, x_end = self.sample_check.simulate(x0, refs, m)
             self._simulated = True
-            correction[:, :n] = q_sim - y[:, :n]
-            correction[:, n:] = tau_sim - y[:, n:]
+            v = prediction.v
+            if v.any():  # the disturbance estimate rides on top, as in the prediction
+                share = (np.arange(len(refs) * m) / m)[:, None]
+                q_sim = q_sim + share * v[None, :n]
+                qd_sim = qd_sim + share * v[None, n:]
+                tau_sim = tau_sim + share * np.dot(self._lin.T_x, v)[None, :]
+                x_end = x_end + len(refs) * v
+            # the rows that bind, relinearised where the plant will be (the moves' effect
+            # along the trajectory): with the current state's map the re-solves closed a
+            # 6 N m gap by only 20-50 % each (measured on a UR5e swing, 12 re-solves)
+            steps = self._binding_steps(tau_sim[:m])
+            if steps.size:
+                maps = [
+                    self.linearizer.torque_map_at(np.concatenate((q_sim[j], qd_sim[j], r0)))
+                    for j in steps.tolist()
+                ]
+                prediction.relinearize_first(steps, np.asarray(maps))
+                _, y = prediction.sample(xa, 0)
+                correction[:, n:] = 0.0  # the model of sample 0 is the new one
+            # the samples after the simulated ones start where the plant will be
+            prediction.shift_free(len(refs), x_end - xa[:nx, len(refs)])
+            self._cost_stale = True
+            correction[:, :n] = q_sim[:m] - y[:, :n]
+            correction[:, n:] = tau_sim[:m] - y[:, n:]
+            if both:
+                correction1[:, :n] = q_sim[m:] - y1[:, :n]
+                correction1[:, n:] = tau_sim[m:] - y1[:, n:]
         self.verify_log.append(float(np.abs(correction[:, n:]).max()))
-        if not np.any(np.abs(correction[:, n:]) > self._verify_tol_nm) and not np.any(
-            correction[:, :n]
+        if (
+            not np.any(np.abs(correction[:, n:]) > self._verify_tol_nm)
+            and not np.any(correction[:, :n])
+            and not (near or both)
         ):
             return False
         if prediction.offset is None:
-            prediction.offset = np.zeros((prediction.substeps, 2 * n, prediction.horizon))
+            prediction.offset = np.zeros((m, 2 * n, prediction.horizon))
         prediction.offset[:, :, 0] += correction
+        if both:
+            prediction.offset[:, :, 1] += correction1
         prediction.version += 1
-        # the verified sample may use a tenth of the rows' margins: a re-solve would not
+        # the verified samples may use a tenth of the rows' margins: a re-solve would not
         # get closer (near a limit at rest the friction makes the arm answer the reference
         # less than the model does, so each re-solve gains only a few per cent)
-        return self._sample_excess(y + correction, skip_first) > 0.0
+        excess = self._sample_excess(y + correction, skip_first)
+        if both and self._next_checks < NEXT_SAMPLE_CHECKS:
+            # held to the applied sample's bound (it is the applied one next step), for the
+            # first re-solves only: its corrections need not converge (the moves' effect
+            # is linearised there, measured on the UR5e: 12 re-solves, still 1e-4 over)
+            self._next_checks += 1
+            excess = max(
+                excess, self._sample_excess(y1 + correction1, False, current=False, share=0.5)
+            )
+        return excess > 0.0
 
-    def _sample_excess(self, y: np.ndarray, skip_first: bool = False) -> float:
-        """Largest excess of sample 0's outputs ``y`` (m, ny) over the rows beyond the
-        slack a verified sample may use (``VERIFIED_SLACK`` of each row's margin, never
-        past the real limit: a joint bound relaxed onto its limit has none), in the
-        rows' units; <= 0 passes. The current angle (j = 0) is left out (no reference can
-        change it), and with ``skip_first`` (the relaxed stage) every joint row."""
+    def _sample_excess(
+        self, y: np.ndarray, skip_first: bool = False, current: bool = True, share: float = 1.0
+    ) -> float:
+        """Largest excess of a verified sample's outputs ``y`` (m, ny) over the rows beyond
+        ``share`` of the applied sample's room (:meth:`Refiner.room`), in the rows'
+        units; <= 0 passes. For sample 0 (``current``) the current angle (j = 0) is left out (no
+        reference can change it), and with ``skip_first`` (the relaxed stage) every
+        joint row."""
         worst = -np.inf
-        limits = self.arm.joint_limits_rad
         for bound in self.refiner.bounds:
-            if bound.name == "joint":
-                if skip_first:
-                    continue
-                values = y[1:, bound.channels]
-                # fmin: an unlimited side (inf - inf = nan) keeps the slack
-                with np.errstate(invalid="ignore"):
-                    room_hi = np.fmin(VERIFIED_SLACK * JOINT_MARGIN_RAD, limits[:, 1] - bound.hi)
-                    room_lo = np.fmin(VERIFIED_SLACK * JOINT_MARGIN_RAD, bound.lo - limits[:, 0])
-            else:
-                values = y[:, bound.channels]
-                room_hi = room_lo = VERIFIED_SLACK * TORQUE_MARGIN * bound.scale
+            if bound.name == "joint" and skip_first:
+                continue
+            first = 1 if bound.name == "joint" and current else 0
+            values = y[first:, bound.channels]
+            up, down = (share * r for r in self.refiner.room(bound))
             over = np.maximum(
-                values.max(axis=0) - bound.hi - room_hi, bound.lo - room_lo - values.min(axis=0)
+                values.max(axis=0) - bound.hi - up, bound.lo - down - values.min(axis=0)
             )
             worst = max(worst, float(over.max()))
         return worst
 
-    def _near_bounds(self, y: np.ndarray) -> bool:
-        """Whether sample 0's outputs ``y`` (m, ny) come within the friction bounds of a
-        joint or torque bound (then the friction could carry them over)."""
-        if self._friction is None:  # once per step, when first needed
+    def _binding_steps(self, tau: np.ndarray) -> np.ndarray:
+        """Physics steps of sample 0 whose torque rows bind or may: each torque
+        channel's extreme steps within the friction bound of a limit, and the steps of
+        the working set's rows there."""
+        bound = next((b for b in self.refiner.bounds if b.name == "torque"), None)
+        if bound is None:
+            return np.zeros(0, dtype=int)
+        _, dtau = self._friction_by[1]
+        steps = set()
+        for c, channel in enumerate(bound.channels - bound.channels[0]):
+            col = tau[:, channel]
+            j_hi, j_lo = int(col.argmax()), int(col.argmin())
+            if col[j_hi] + dtau[c] > bound.hi[c]:
+                steps.add(j_hi)
+            if col[j_lo] - dtau[c] < bound.lo[c]:
+                steps.add(j_lo)
+        rows = self.refiner.working.get("torque")
+        steps.update(rows[rows[:, 0] == 0, 1].tolist())
+        return np.asarray(sorted(steps)[:MAX_RELINEARIZED], dtype=int)
+
+    def _near_bounds(self, y: np.ndarray, samples: int = 1) -> bool:
+        """Whether the outputs ``y`` (m, ny) of sample ``samples - 1`` come within the
+        friction bounds over ``samples`` samples of a joint or torque bound (then the
+        friction could carry them over)."""
+        if samples not in self._friction_by:  # once per step each, when first needed
             lin = self._lin
             mass = lin.T_r / self.kp[None, :]
             inv_mass = lin.inv_mass if lin.inv_mass is not None else np.linalg.inv(mass)
-            self._friction = friction_bounds(
-                mass, inv_mass, self.kp, self.kd, self.arm.coulomb_nm, self.settings.sample_time_s
+            self._friction_by[samples] = friction_bounds(
+                mass,
+                inv_mass,
+                self.kp,
+                self.kd,
+                self.arm.coulomb_nm,
+                samples * self.settings.sample_time_s,
             )
-        dq, dtau = self._friction
+        self._friction = self._friction_by.get(1)  # the one-sample bounds (inspection)
+        dq, dtau = self._friction_by[samples]
         for bound in self.refiner.bounds:
             slack = dq if bound.name == "joint" else dtau
             values = y[:, bound.channels]
@@ -614,7 +728,7 @@ class Governor:
         qv: np.ndarray,
         box: tuple[np.ndarray, np.ndarray],
         *,
-        soft: bool,
+        soft: bool | str,
         skip_first: bool = False,
     ) -> tuple[Plan | None, float, float, QPResult | None]:
         """Solve with the working set, add violated rows, verify, repeat. None if a solve
@@ -636,7 +750,9 @@ class Governor:
             self._check_deadline(build_ms, solve_ms)
             tb = time.perf_counter()
             rows = refiner.output_rows(prediction)
-            Pa, qa, G, h = assemble(P, qv, refiner.box_subset(box, bool(rows)), rows, soft=soft)
+            # "later": the rows after the applied sample soft, the applied sample's hard
+            mask = refiner.row_samples() > 0 if soft == "later" else bool(soft)
+            Pa, qa, G, h = assemble(P, qv, refiner.box_subset(box, bool(rows)), rows, soft=mask)
             build_ms += (time.perf_counter() - tb) * 1e3
             result = solve_qp(Pa, qa, G, h, self.settings.solver)
             self._solves += 1
@@ -649,9 +765,16 @@ class Governor:
             tb = time.perf_counter()
             xa = prediction.augmented(z)
             violated, added = refiner.screen(prediction, z, skip_first, xa)
+            version = prediction.version
             if not violated and self._verify(prediction, xa, skip_first):
+                xa = prediction.augmented(z)
                 violated, added = refiner.screen(prediction, z, skip_first, xa)
                 added = max(added, violated, 1)  # rows already present changed: solve again
+            elif prediction.version != version:
+                xa = prediction.augmented(z)  # the verified plan, on the moved free response
+            if self._cost_stale:  # the free response moved: so did the cost's linear term
+                qv = tracking_cost(prediction, self._q_des, self._weights)[1]
+                self._cost_stale = False
             build_ms += (time.perf_counter() - tb) * 1e3
             if added and refinement == MAX_REFINEMENTS:
                 # the plan is used, but it was not checked clean: say so

@@ -91,6 +91,8 @@ class Prediction:
         offset: (m, ny, Np) added to every output: the nonlinear correction, so that the
             outputs along the nominal plan are the nonlinear model's. None is zero.
         Zj: (m, nx, k) the state rows of Z^j, j < m, that carry xa_i through sample i.
+        H2_first: sample 0's output maps where some were relinearised at the states the
+            verification simulated (:meth:`relinearize_first`); None: its segment's.
 
     Methods that take a plan z also take ``xa``, the result of :meth:`augmented` for
     that z, so that one plan is propagated once.
@@ -109,6 +111,8 @@ class Prediction:
     seg: np.ndarray | None = None
     offset: np.ndarray | None = None
     Zj: np.ndarray | None = None  # (m, nx, k) state rows of Z^j, j < m: inside a sample
+    Zs: np.ndarray | None = None  # (k, k) one sample with r held (v in its affine column)
+    H2_first: np.ndarray | None = None  # (m ny, k) sample 0's maps, rows relinearised
     version: int = 0  # bumped whenever ``offset`` changes (row caches key on it)
 
     @property
@@ -149,26 +153,70 @@ class Prediction:
         Np = self.horizon
         shape = (self.substeps, 2 * self.n, Np)
         if self.H2s is None or self.seg is None:
-            return np.dot(self.H2, xa[:, :Np]).reshape(shape)
-        Y = np.empty((self.H2.shape[0], Np))
-        for s, (a, b) in enumerate(_runs(self.seg)):
-            Y[:, a:b] = np.dot(self.H2s[s], xa[:, a:b])
+            Y = np.dot(self.H2, xa[:, :Np])
+        else:
+            Y = np.empty((self.H2.shape[0], Np))
+            for s, (a, b) in enumerate(_runs(self.seg)):
+                Y[:, a:b] = np.dot(self.H2s[s], xa[:, a:b])
+        if self.H2_first is not None:
+            Y[:, 0] = np.dot(self.H2_first, xa[:, 0])
         return Y.reshape(shape)
 
+    def map_of(self, i: int) -> np.ndarray:
+        """The output maps (m ny, k) of sample i."""
+        if i == 0 and self.H2_first is not None:
+            return self.H2_first
+        return self.H2 if self.H2s is None or self.seg is None else self.H2s[self.seg[i]]
+
+    def relinearize_first(self, j: np.ndarray, torque_maps: np.ndarray) -> None:
+        """Sample 0's torque rows at physics steps ``j`` from the torque maps
+        [T_x, T_r, t_c] (len(j), n, k) taken at those steps' states: y = T Z^j xa_0."""
+        if self.Zj is None:
+            raise ValueError("relinearize_first needs the intra-sample powers Zj")
+        n, ny = self.n, 2 * self.n
+        nx = 2 * n
+        H = self.map_of(0).copy()
+        for jj, T in zip(j.tolist(), torque_maps, strict=True):
+            # T Z^j: the state rows from Zj, the reference and constant rows carried as is
+            rows = np.dot(T[:, :nx], self.Zj[jj])
+            rows[:, nx:] += T[:, nx:]
+            if self.v.any():  # the disturbance's share inside the sample, as in H2
+                rows[:, -1] += (jj / self.substeps) * np.dot(T[:, :nx], self.v)
+            H[jj * ny + n : (jj + 1) * ny] = rows
+        self.H2_first = H
+        self.version += 1
+
+    def shift_free(self, s: int, error: np.ndarray) -> None:
+        """Move the free states X_s .. X_Np by a state ``error`` (nx,) at the start of
+        sample s, carried by the model: X_i += A^(i-s) error (a verified sample ended
+        elsewhere than the model had it)."""
+        if self.Zs is None:
+            raise ValueError("shift_free needs the sample map Zs")
+        nx = 2 * self.n
+        A = self.Zs[:nx, :nx]
+        d = np.asarray(error, dtype=float).copy()
+        for i in range(s, self.horizon + 1):
+            self.XA0[:nx, i] += d
+            d = np.dot(A, d)
+        self.version += 1
+
     def first_sample(self, xa: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Sample 0 of the plan whose augmented states are ``xa``: its states at every
+        """:meth:`sample` 0."""
+        return self.sample(xa, 0)
+
+    def sample(self, xa: np.ndarray, i: int) -> tuple[np.ndarray, np.ndarray]:
+        """Sample i of the plan whose augmented states are ``xa``: its states at every
         physics step (m, nx) and its outputs there (m, ny), offset included."""
         n, m = self.n, self.substeps
         ny = 2 * n
         if self.Zj is None:
-            raise ValueError("first_sample needs the intra-sample powers Zj")
-        states = np.dot(self.Zj, xa[:, 0])  # (m, nx)
+            raise ValueError("sample needs the intra-sample powers Zj")
+        states = np.dot(self.Zj, xa[:, i])  # (m, nx)
         if self.v.any():
             states += (np.arange(m) / m)[:, None] * self.v[None, :]
-        H2 = self.H2 if self.H2s is None or self.seg is None else self.H2s[self.seg[0]]
-        y = np.dot(H2, xa[:, 0]).reshape(m, ny)
+        y = np.dot(self.map_of(i), xa[:, i]).reshape(m, ny)
         if self.offset is not None:
-            y += self.offset[:, :, 0]
+            y += self.offset[:, :, i]
         return states, y
 
     def outputs_by_step(self, z: np.ndarray, xa: np.ndarray | None = None) -> np.ndarray:
@@ -187,6 +235,10 @@ class Prediction:
             h = self.H2[j * ny + y]  # (rows, k)
         else:
             h = self.H2s[self.seg[i], j * ny + y]
+        if self.H2_first is not None and np.any(i == 0):
+            first = i == 0
+            h = h.copy()
+            h[first] = self.H2_first[j[first] * ny + y[first]]
         g = np.einsum("rk,kr->r", h, self.XA0[:, i])
         if self.offset is not None:
             g = g + self.offset[j, y, i]
@@ -249,6 +301,7 @@ def predict(
         XA0=XA0,
         SA=SA,
         H2=H2,
+        Zs=Zs,
     )
 
 

@@ -9,8 +9,8 @@ P = 2 (Sq' Psi Sq + Lambda) and q = -2 Sq' Psi (q_d - f).
 
 Constraints: the increment box |dr_p| <= dr_max, plus the working-set rows of the output
 bounds (joint angles and PD torque at chosen physics steps). A soft QP gives every
-output row its own slack s_k >= 0 (G_k z - s_k <= h_k) priced rho (s_k + s_k^2): it is
-always feasible and violates only the rows that cannot be met, by as little as it can.
+output row (or those a mask marks) its own slack s_k >= 0 (G_k z - s_k <= h_k) priced
+rho (s_k + s_k^2): it violates only the rows that cannot be met, by as little as it can.
 """
 
 from __future__ import annotations
@@ -126,10 +126,11 @@ def assemble(
     box: tuple[np.ndarray, np.ndarray],
     output_rows: list[tuple[np.ndarray, np.ndarray]],
     *,
-    soft: bool,
+    soft: bool | np.ndarray,
 ) -> tuple[Any, np.ndarray, Any, np.ndarray]:
-    """Stack the QP (P, q, G, h); with ``soft`` each output row gets a slack variable
-    (then P and G are scipy sparse CSC matrices; else dense arrays)."""
+    """Stack the QP (P, q, G, h). With ``soft`` every output row gets a slack variable;
+    with a boolean mask (one entry per output row) only the rows it marks. A soft QP's P
+    and G are scipy sparse CSC matrices; a hard one's dense arrays."""
     G_box, h_box = box
     nz = P.shape[0]
     if output_rows:
@@ -138,10 +139,13 @@ def assemble(
     else:
         G_out = np.zeros((0, nz))
         h_out = np.zeros(0)
-    if not soft:
+    mask = np.full(len(h_out), bool(soft)) if isinstance(soft, bool) else np.asarray(soft)
+    if mask.shape != h_out.shape:
+        raise ValueError(f"soft mask of shape {mask.shape}: expected {h_out.shape}")
+    if not mask.any():
         return P, q, np.concatenate((G_box, G_out)), np.concatenate((h_box, h_out))
-    k = len(h_out)
-    nb = len(h_box)
+    hard, slack = ~mask, mask
+    k = int(slack.sum())
     # sparse: the slack blocks are identities (a dense soft QP of 180 rows took clarabel
     # 245 ms per solve; sparse, about 2 ms)
     eye = sp.identity(k, format="csc")
@@ -149,12 +153,14 @@ def assemble(
     q2 = np.concatenate([q, np.full(k, SLACK_WEIGHT)])
     G = sp.bmat(
         [
-            [sp.csc_matrix(G_box), None],
-            [sp.csc_matrix(G_out), -eye],
-            [None, -eye],
+            [
+                sp.csc_matrix(np.concatenate((G_box, G_out[hard]))),
+                sp.csc_matrix((len(h_box) + int(hard.sum()), k)),
+            ],
+            [sp.csc_matrix(G_out[slack]), -eye],
+            [sp.csc_matrix((k, nz)), -eye],
         ],
         format="csc",
     )
-    if nb == 0:  # bmat needs a shape for the empty box block
-        G = sp.bmat([[sp.csc_matrix(G_out), -eye], [sp.csc_matrix((k, nz)), -eye]], format="csc")
-    return P2, q2, G, np.concatenate([h_box, h_out, np.zeros(k)])
+    h = np.concatenate([h_box, h_out[hard], h_out[slack], np.zeros(k)])
+    return P2, q2, G, h

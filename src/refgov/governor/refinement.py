@@ -18,7 +18,12 @@ from typing import Any
 
 import numpy as np
 
-from refgov.governor.constraints import IncrementBound, OutputBound
+from refgov.governor.constraints import (
+    JOINT_MARGIN_RAD,
+    TORQUE_MARGIN,
+    IncrementBound,
+    OutputBound,
+)
 from refgov.governor.prediction import Prediction
 from refgov.governor.qp import WorkingSet
 from refgov.governor.solver import FEASIBILITY_TOL
@@ -28,6 +33,15 @@ ACTIVE_TOL = 1e-5
 
 KEEP_TOL = 0.05
 """Rows within this (dimensionless) distance of their bound are kept for the next step."""
+
+VERIFIED_SLACK = 0.1
+"""The applied sample's room: this fraction of each row's margin (0.1 mrad of the 1 mrad
+joint back-off, never past the real limit; 0.01 % of a torque limit). Its nonlinear
+verification accepts a plan within it (a re-solve would gain little: near a limit at
+rest the friction makes the arm answer the reference less than the model does, so each
+re-solve gained only a few per cent); the QP's own rows for the applied sample, and the
+verification of the next sample (the applied one a step later), use half of it, so
+that a plan the QP puts on its rows passes the check with room to spare."""
 
 MAX_ROWS = 600
 """Most output rows in one QP (bounded work): a candidate that would need more keeps the
@@ -67,6 +81,7 @@ class Refiner:
         }
         self.base_limits = channel_limits(self.base_bounds, 2 * n)
         self.limits = self.base_limits
+        self._set_rooms()
         self._joint_box = (
             None if joint is None else list(zip(joint.lo.tolist(), joint.hi.tolist(), strict=True))
         )
@@ -91,6 +106,7 @@ class Refiner:
         ):
             self.bounds = self.base_bounds
             self.limits = self.base_limits
+            self._set_rooms()
             return
         out = []
         for bound in self.base_bounds:
@@ -110,6 +126,33 @@ class Refiner:
             out.append(bound)
         self.bounds = out
         self.limits = channel_limits(out, 2 * self.n)
+        self._set_rooms()
+
+    def room(self, bound: OutputBound) -> tuple[np.ndarray, np.ndarray]:
+        """(upper, lower) room of ``bound``'s channels in the applied sample, in the
+        channel's unit (see :data:`VERIFIED_SLACK`)."""
+        if bound.name == "joint":
+            lim = self.joint_limits_rad
+            with np.errstate(invalid="ignore"):  # an unlimited side: inf - inf
+                hi = np.fmin(VERIFIED_SLACK * JOINT_MARGIN_RAD, lim[:, 1] - bound.hi)
+                lo = np.fmin(VERIFIED_SLACK * JOINT_MARGIN_RAD, bound.lo - lim[:, 0])
+            return np.maximum(hi, 0.0), np.maximum(lo, 0.0)
+        room = VERIFIED_SLACK * TORQUE_MARGIN * bound.scale
+        return room, room.copy()
+
+    def _set_rooms(self) -> None:
+        """The applied sample's rooms: per bound in its rows' (scaled) columns, and as
+        limits for the screening of sample 0."""
+        self._rooms: dict[str, np.ndarray] = {}
+        hi0, lo0 = (a.copy() for a in self.limits)
+        for bound in self.bounds:
+            up, down = (0.5 * r for r in self.room(bound))  # the QP's half of the room
+            self._rooms[bound.name] = np.concatenate((up, down)) / np.concatenate(
+                (bound.scale, bound.scale)
+            )
+            hi0[bound.channels, 0] += up
+            lo0[bound.channels, 0] -= down
+        self.limits0 = (hi0, lo0)
 
     # ------------------------------------------------------------------ rows
     def seed_jump_rows(self, prediction: Prediction) -> None:
@@ -144,6 +187,15 @@ class Refiner:
             if self.working.get(bound.name).size
         ]
 
+    def row_samples(self) -> np.ndarray:
+        """The sample index i of every row :meth:`output_rows` returns, in its order."""
+        parts = [
+            self.working.get(bound.name)[:, 0]
+            for bound in self.bounds
+            if self.working.get(bound.name).size
+        ]
+        return np.concatenate(parts) if parts else np.zeros(0, dtype=int)
+
     def size(self) -> int:
         """Output rows in the working set."""
         return self.working.size()
@@ -161,11 +213,22 @@ class Refiner:
         if cached is not None and cached[0] == key and cached[1] <= len(rows):
             _, done, G, h = cached
             if done < len(rows):
-                G_new, h_new = bound.rows(prediction, *rows[done:].T)
+                G_new, h_new = self._bound_rows(prediction, bound, rows[done:])
                 G, h = np.concatenate((G, G_new)), np.concatenate((h, h_new))
         else:
-            G, h = bound.rows(prediction, *rows.T)
+            G, h = self._bound_rows(prediction, bound, rows)
         self._row_cache[bound.name] = (key, len(rows), G, h)
+        return G, h
+
+    def _bound_rows(
+        self, prediction: Prediction, bound: OutputBound, rows: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """``bound.rows`` of (i, j, col) ``rows``, the applied sample's (i = 0) with its
+        room (:data:`VERIFIED_SLACK`)."""
+        G, h = bound.rows(prediction, *rows.T)
+        first = rows[:, 0] == 0
+        if first.any():
+            h = h + np.where(first, self._rooms[bound.name][rows[:, 2]], 0.0)
         return G, h
 
     def box_subset(
@@ -211,8 +274,12 @@ class Refiner:
         # the current angle y(0, 0) cannot be changed by any reference: leave it out
         Y[0, :n, 0] = Y[1, :n, 0]
         hi, lo = self.limits
-        above = Y.max(axis=0) > hi  # (ny, Np): some physics step of sample i is over
-        below = Y.min(axis=0) < lo
+        y_max, y_min = Y.max(axis=0), Y.min(axis=0)
+        above = y_max > hi  # (ny, Np): some physics step of sample i is over
+        below = y_min < lo
+        hi0, lo0 = self.limits0  # the applied sample has its room
+        above[:, 0] = y_max[:, 0] > hi0[:, 0]
+        below[:, 0] = y_min[:, 0] < lo0[:, 0]
         if not (above.any() or below.any()):
             return violated, added  # the common case: nothing violated anywhere
         if skip_first and self.joint_channels is not None:

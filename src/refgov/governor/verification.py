@@ -74,23 +74,30 @@ class SampleCheck:
             and np.all(arm.gear == 1.0)
         )
 
-    def simulate(self, x: np.ndarray, r: np.ndarray, steps: int) -> tuple[np.ndarray, np.ndarray]:
-        """From state ``x`` = [q; qdot] with the reference ``r`` held: the joint angles
-        (steps, n) and the PD torque without its Coulomb term (steps, n) at each physics
-        step, row j at t = j h (the torque commanded for [t, t + h])."""
+    def simulate(
+        self, x: np.ndarray, refs: np.ndarray, steps: int
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """From state ``x`` = [q; qdot], each reference of ``refs`` (S, n) held for
+        ``steps`` physics steps in turn: the joint angles and velocities (S steps, n)
+        each, and the PD torque without its Coulomb term (S steps, n), at each physics
+        step, row j at t = j h (the torque commanded for [t, t + h]); and the state
+        [q; qdot] at the end."""
         arm, model, data, pd = self.arm, self.model, self.data, self.pd
         n = arm.n
+        refs = np.atleast_2d(refs)
         mujoco.mj_resetData(model, data)
         data.qpos[arm.qpos_ids] = x[:n]
         data.qvel[arm.dof_ids] = x[n:]
-        pd.set_reference(r, self._zero, self._zero)
-        q = np.empty((steps, n))
-        qd = np.empty((steps, n))
-        tau = np.empty((steps, n))
+        total = steps * refs.shape[0]
+        q = np.empty((total, n))
+        qd = np.empty((total, n))
+        tau = np.empty((total, n))
         step1, step2, torque = mujoco.mj_step1, mujoco.mj_step2, pd.torque
         if self._direct:  # every DoF an actuated joint in order, unit gear
             qpos, qvel, ctrl = data.qpos, data.qvel, data.ctrl
-            for j in range(steps):
+            for j in range(total):
+                if j % steps == 0:
+                    pd.set_reference(refs[j // steps], self._zero, self._zero)
                 step1(model, data)
                 q[j] = qpos
                 qd[j] = qvel
@@ -98,7 +105,9 @@ class SampleCheck:
                 step2(model, data)
         else:
             act, gear = arm.actuator_ids, arm.gear
-            for j in range(steps):
+            for j in range(total):
+                if j % steps == 0:
+                    pd.set_reference(refs[j // steps], self._zero, self._zero)
                 step1(model, data)
                 q[j] = data.qpos[arm.qpos_ids]
                 qd[j] = data.qvel[arm.dof_ids]
@@ -109,4 +118,5 @@ class SampleCheck:
         band = pd.coulomb_deadband
         tau -= arm.coulomb_nm * np.where(np.abs(qd) > band, np.sign(qd), 0.0)
         self.calls += 1
-        return q, tau
+        end = np.concatenate((data.qpos[arm.qpos_ids], data.qvel[arm.dof_ids]))
+        return q, qd, tau, end
