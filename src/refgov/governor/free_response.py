@@ -226,13 +226,14 @@ class FreeResponse:
         k = nx + n + 1
         info = FreeResponseInfo()
         xa_nom = prediction.augmented(z_nominal)  # (k, Np + 1)
+        if self._linear_enough(xa_nom, lin, info):
+            prediction.linear_enough = True
+            return info
         Z = np.concatenate((lin.closed, _eye(k)[nx:]))
         Zq = row_powers(lin.closed, Z, m + 1)[0].reshape(m + 1, nx, k)  # rows of Z^(j+1)
         # state rows of Z^j for j = 0..m: [I 0 0] then the rows above
         powers = np.concatenate((_eye(k)[None, :nx], Zq), axis=0)
         prediction.Zj = powers[:m]
-        if self._linear_enough(xa_nom, lin, info):
-            return info
         seg, maps, points, starts = self._segments(xa_nom, lin, n)
         info.segment_starts = starts
         T = np.asarray(maps)  # (S, n, k)

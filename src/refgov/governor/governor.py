@@ -60,7 +60,6 @@ from refgov.governor.free_response import (
     FreeResponse,
     FreeResponseInfo,
     nominal_plan,
-    probe_order,
 )
 from refgov.governor.linearization import Linearization, Linearizer
 from refgov.governor.prediction import Prediction, predict
@@ -87,11 +86,14 @@ MAX_SOLVES = 24
 VERIFY_FRACTION = 0.02
 """The verification's tolerance, as a fraction of the torque rows' margin (0.1 % of the
 limit: 4.5e-3 and 7.3e-4 N m on the paper's arm): corrections below it change nothing.
-It first evaluates the three states of sample 0 farthest from the current one (see
-:func:`refgov.governor.free_response.probe_order`); when those are within it, the sample
-is (the affine model's error is second order in that distance), and the other physics
-steps are not evaluated. Measured on the paper's case: at rest the corrections are
-1e-4 to 6e-4 N m on joint 1, in the transient up to 3 N m."""
+It first evaluates the state at the end of sample 0 (the farthest from the current one);
+when that is within it, the sample is (the affine model's error is second order in that
+distance), and the other physics steps are not evaluated. Measured on the paper's case:
+at rest the corrections are 1e-4 to 6e-4 N m on joint 1, in the transient up to 3 N m."""
+
+NOMINAL_MATCH_RAD = 1e-3
+"""A plan whose first reference is this close to the nominal plan's needs no probe of
+its linearisation when the free response found the nominal plan linear enough."""
 
 MAX_RELINEARIZED = 8
 """Most physics steps of the applied sample relinearised per verification."""
@@ -273,6 +275,7 @@ class Governor:
         self._solves = 0
         self._candidate: np.ndarray | None = None
         self._q_des = np.zeros((s.horizon + 1, n))
+        self._nominal_r0 = np.zeros(n)
         self._cost_stale = False
 
     # ------------------------------------------------------------------ the step
@@ -297,7 +300,7 @@ class Governor:
         lin = self.linearizer.linearize(x, self.r_prev)
         self._drift_log.append((lin.closed, lin.torque))  # fresh arrays, never written
         self._friction = None  # this step's, computed when first needed
-        self._friction_by: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+        self._friction_by: dict[int, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
         self._lin = lin
         t1 = time.perf_counter()
         # a prediction that overflows (an unstable linearisation) is caught below
@@ -318,6 +321,7 @@ class Governor:
                 if NOMINAL == "held":
                     previous = None
                 z_nominal = nominal_plan(previous, n, prediction.nz)
+                self._nominal_r0 = self.r_prev + z_nominal[:n]
                 self.nsl_log.append(self.free_response.apply(prediction, lin, z_nominal))
             q_des = self.reference.positions(t_s + self._sample_t)
             self._q_des = q_des
@@ -498,7 +502,8 @@ class Governor:
             return 0.0
         n = self.arm.n
         xa = prediction.augmented(z)
-        states, y = prediction.first_sample(xa) if prediction.Zj is not None else (None, None)
+        has_z = prediction.Z is not None or prediction.Zj is not None
+        states, y = prediction.first_sample(xa) if has_z else (None, None)
         if states is None or y is None:
             y = prediction.outputs_by_step(z, xa)[:, :, 0]
         elif self.free_response is not None:
@@ -544,8 +549,8 @@ class Governor:
 
         1. The linearisation: the nonlinear PD torque (Coulomb term aside) from MuJoCo's
            inverse dynamics at the states the plan ``xa`` predicts in sample 0, first at
-           three probes (:func:`refgov.governor.free_response.probe_order`), at every
-           physics step when a probe is off by more than the tolerance.
+           its end (its farthest point from the linearisation's), at every physics step
+           when that is off by more than the tolerance.
         2. The friction: where the predicted sample comes within
            :func:`refgov.governor.verification.friction_bounds` of a joint or torque
            bound, the sample is simulated on the nonlinear closed loop (the arm's model
@@ -561,26 +566,38 @@ class Governor:
         n = self.arm.n
         nx = 2 * n
         m = prediction.substeps
-        states, y = prediction.first_sample(xa)
+        y = prediction.sample_outputs(xa, 0)
         r0 = xa[nx : nx + n, 0]
         x0 = xa[:nx, 0]
         correction = np.zeros_like(y)
         near = self._near_bounds(y)
-        if not near:  # far from the bounds: the linearisation is what may be off
-            probes = probe_order(
-                np.abs(states[:, :n] - x0[:n]).max(axis=1),
-                np.abs(states[:, n:] - x0[n:]).max(axis=1),
+        # the free response found the linearisation exact enough along the nominal plan,
+        # and this plan moves the reference as that one (to 1 mrad): no probe needed (its
+        # error is second order in the difference)
+        nominal = prediction.linear_enough and bool(
+            np.abs(xa[nx : nx + n, 0] - self._nominal_r0).max() <= NOMINAL_MATCH_RAD
+        )
+        if not near and not nominal:  # far from the bounds: the linearisation may be off
+            # its farthest point first, the sample's end (X_1 with r_0): when that is exact
+            # to the tolerance, so is the sample (its error is second order in the
+            # distance from x0); else every physics step
+            end = np.concatenate((xa[:nx, 1], r0))
+            gap = np.abs(
+                self.linearizer.torques(end[None, :nx], end[None, nx:])[0]
+                - (
+                    np.dot(self._lin.torque, np.concatenate((end, [1.0])))
+                    + (0.0 if prediction.offset is None else prediction.offset[-1, n:, 0])
+                )
             )
-            refs = np.broadcast_to(r0, (len(probes), n))
-            worst = np.abs(self.linearizer.torques(states[probes], refs) - y[probes, n:])
-            if not np.all(worst <= self._verify_tol_nm):
-                exact = self.linearizer.torques(states, np.broadcast_to(r0, (states.shape[0], n)))
+            if not np.all(gap <= self._verify_tol_nm):
+                states = prediction.sample_states(xa, 0)
+                exact = self.linearizer.torques(states, np.broadcast_to(r0, (m, n)))
                 correction[:, n:] = exact - y[:, n:]
                 near = self._near_bounds(y + correction)
         # the next sample too, where it comes near a bound: the step after this one must
         # find its planned sample where the plan put it, or it may start where braking
         # cannot keep a row (measured: a shoulder 0.5 mrad past its limit, 1 case in 300)
-        _, y1 = prediction.sample(xa, 1)
+        y1 = prediction.sample_outputs(xa, 1)
         both = prediction.horizon > 1 and self._near_bounds(y1, samples=2)
         correction1 = np.zeros_like(y1)
         if near or both:  # the friction could carry it over: what the plant will do
@@ -604,7 +621,7 @@ class Governor:
                     for j in steps.tolist()
                 ]
                 prediction.relinearize_first(steps, np.asarray(maps))
-                _, y = prediction.sample(xa, 0)
+                y = prediction.sample_outputs(xa, 0)
                 correction[:, n:] = 0.0  # the model of sample 0 is the new one
             # the samples after the simulated ones start where the plant will be
             prediction.shift_free(len(refs), x_end - xa[:nx, len(refs)])
@@ -669,7 +686,7 @@ class Governor:
         bound = next((b for b in self.refiner.bounds if b.name == "torque"), None)
         if bound is None:
             return np.zeros(0, dtype=int)
-        _, dtau = self._friction_by[1]
+        dtau = self._friction_by[1][1]
         steps = set()
         for c, channel in enumerate(bound.channels - bound.channels[0]):
             col = tau[:, channel]
@@ -690,24 +707,23 @@ class Governor:
             lin = self._lin
             mass = lin.T_r / self.kp[None, :]
             inv_mass = lin.inv_mass if lin.inv_mass is not None else np.linalg.inv(mass)
-            self._friction_by[samples] = friction_bounds(
+            bounds = friction_bounds(
                 mass,
                 inv_mass,
                 self.kp,
                 self.kd,
                 self.arm.coulomb_nm,
-                samples * self.settings.sample_time_s,
+                self.settings.sample_time_s,
+                samples,
             )
-        self._friction = self._friction_by.get(1)  # the one-sample bounds (inspection)
-        dq, dtau = self._friction_by[samples]
-        for bound in self.refiner.bounds:
-            slack = dq if bound.name == "joint" else dtau
-            values = y[:, bound.channels]
-            if np.any(values.max(axis=0) + slack > bound.hi) or np.any(
-                values.min(axis=0) - slack < bound.lo
-            ):
-                return True
-        return False
+            # with the channels' slack laid out as the outputs: angles, then torques
+            self._friction_by[samples] = (*bounds, np.concatenate(bounds))
+        self._friction = self._friction_by.get(1, (None, None))[:2]  # (inspection)
+        slack = self._friction_by[samples][2]
+        hi, lo = self.refiner.limits
+        return bool(
+            np.any(y.max(axis=0) + slack > hi[:, 0]) or np.any(y.min(axis=0) - slack < lo[:, 0])
+        )
 
     def _check_deadline(self, build_ms: float, solve_ms: float) -> None:
         """Raise :class:`_DeadlineError` if the next QP solve would end past the budget:

@@ -113,6 +113,8 @@ class Prediction:
     Zj: np.ndarray | None = None  # (m, nx, k) state rows of Z^j, j < m: inside a sample
     Zs: np.ndarray | None = None  # (k, k) one sample with r held (v in its affine column)
     H2_first: np.ndarray | None = None  # (m ny, k) sample 0's maps, rows relinearised
+    Z: np.ndarray | None = None  # (k, k) one physics step with r held
+    linear_enough: bool = False  # the free response found the linearisation exact enough
     version: int = 0  # bumped whenever ``offset`` changes (row caches key on it)
 
     @property
@@ -171,14 +173,13 @@ class Prediction:
     def relinearize_first(self, j: np.ndarray, torque_maps: np.ndarray) -> None:
         """Sample 0's torque rows at physics steps ``j`` from the torque maps
         [T_x, T_r, t_c] (len(j), n, k) taken at those steps' states: y = T Z^j xa_0."""
-        if self.Zj is None:
-            raise ValueError("relinearize_first needs the intra-sample powers Zj")
+        Zj = self.intra()
         n, ny = self.n, 2 * self.n
         nx = 2 * n
         H = self.map_of(0).copy()
         for jj, T in zip(j.tolist(), torque_maps, strict=True):
             # T Z^j: the state rows from Zj, the reference and constant rows carried as is
-            rows = np.dot(T[:, :nx], self.Zj[jj])
+            rows = np.dot(T[:, :nx], Zj[jj])
             rows[:, nx:] += T[:, nx:]
             if self.v.any():  # the disturbance's share inside the sample, as in H2
                 rows[:, -1] += (jj / self.substeps) * np.dot(T[:, :nx], self.v)
@@ -204,20 +205,37 @@ class Prediction:
         """:meth:`sample` 0."""
         return self.sample(xa, 0)
 
+    def intra(self) -> np.ndarray:
+        """Zj, the state rows of Z^j for j < m (computed on first use)."""
+        if self.Zj is None:
+            if self.Z is None:
+                raise ValueError("the intra-sample powers need Z")
+            nx, m = 2 * self.n, self.substeps
+            k = self.Z.shape[0]
+            eye = np.eye(k)[:nx]
+            rows = row_powers(self.Z[:nx], self.Z, m - 1)[0].reshape(m - 1, nx, k)
+            self.Zj = np.concatenate((eye[None], rows), axis=0)
+        return self.Zj
+
+    def sample_states(self, xa: np.ndarray, i: int) -> np.ndarray:
+        """The states of sample i at every physics step (m, nx) of the plan ``xa``."""
+        m = self.substeps
+        states = np.dot(self.intra(), xa[:, i])
+        if self.v.any():
+            states += (np.arange(m) / m)[:, None] * self.v[None, :]
+        return states
+
+    def sample_outputs(self, xa: np.ndarray, i: int) -> np.ndarray:
+        """The outputs of sample i at every physics step (m, ny), offset included."""
+        y = np.dot(self.map_of(i), xa[:, i]).reshape(self.substeps, 2 * self.n)
+        if self.offset is not None:
+            y += self.offset[:, :, i]
+        return y
+
     def sample(self, xa: np.ndarray, i: int) -> tuple[np.ndarray, np.ndarray]:
         """Sample i of the plan whose augmented states are ``xa``: its states at every
         physics step (m, nx) and its outputs there (m, ny), offset included."""
-        n, m = self.n, self.substeps
-        ny = 2 * n
-        if self.Zj is None:
-            raise ValueError("sample needs the intra-sample powers Zj")
-        states = np.dot(self.Zj, xa[:, i])  # (m, nx)
-        if self.v.any():
-            states += (np.arange(m) / m)[:, None] * self.v[None, :]
-        y = np.dot(self.map_of(i), xa[:, i]).reshape(m, ny)
-        if self.offset is not None:
-            y += self.offset[:, :, i]
-        return states, y
+        return self.sample_states(xa, i), self.sample_outputs(xa, i)
 
     def outputs_by_step(self, z: np.ndarray, xa: np.ndarray | None = None) -> np.ndarray:
         """y(i, j) for every physics step, laid out (m, ny, Np): cheap to reduce over j."""
@@ -302,6 +320,7 @@ def predict(
         SA=SA,
         H2=H2,
         Zs=Zs,
+        Z=Z,
     )
 
 

@@ -104,9 +104,10 @@ class Refiner:
         if self._joint_box is None or all(
             lo <= qi <= hi for qi, (lo, hi) in zip(q.tolist(), self._joint_box, strict=True)
         ):
-            self.bounds = self.base_bounds
-            self.limits = self.base_limits
-            self._set_rooms()
+            if self.bounds is not self.base_bounds:
+                self.bounds = self.base_bounds
+                self.limits = self.base_limits
+                self._set_rooms()
             return
         out = []
         for bound in self.base_bounds:

@@ -37,15 +37,18 @@ def friction_bounds(
     kd: np.ndarray,
     coulomb_nm: np.ndarray,
     sample_s: float,
+    samples: int = 1,
 ) -> tuple[np.ndarray, np.ndarray]:
     """(dq (n,) rad, dtau (n,) N m): how far the unmodelled friction can move the joint
-    angles and the PD torque (Coulomb term aside) over one sample, times ``SAFETY``.
+    angles and the PD torque (Coulomb term aside) over ``samples`` samples of
+    ``sample_s``, times ``SAFETY``.
 
     ``mass``: M(q); ``inv_mass``: the joint accelerations per N m, (M + h D)^-1 from the
     linearisation (MuJoCo's implicit damping, h D being 3e-4 of M here)."""
     accel = np.dot(np.abs(inv_mass), coulomb_nm) * (2.0 * SAFETY)  # worst accel. error
-    dq = accel * (sample_s**2 / 2.0)
-    return dq, np.dot(np.abs(mass), kp * dq + kd * (accel * sample_s))
+    span = samples * sample_s
+    dq = accel * (span**2 / 2.0)
+    return dq, np.dot(np.abs(mass), kp * dq + kd * (accel * span))
 
 
 class SampleCheck:
