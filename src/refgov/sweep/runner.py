@@ -1,0 +1,324 @@
+"""Run a sweep: hand its cases to a backend, journal each result, write the table.
+
+The coordinating process (the one that calls :func:`sweep`) is the only one that writes
+into the sweep folder. It keeps a bounded number of cases in flight, appends each
+finished case to the journal as it arrives (results stream: no trajectory and no table
+is held), and, once every case is in the journal, writes ``results.parquet``, the
+summary and the figures. Running the same spec into the same folder again resumes: the
+cases in the journal are not run again.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from refgov.errors import ConfigError, OutputError
+from refgov.sweep.backends import DaskBackend, LocalBackend, SweepAbortedError, default_workers
+from refgov.sweep.journal import (
+    JOURNAL_FILE,
+    RESULTS_FILE,
+    RUNS_DIR,
+    SPEC_FILE,
+    Journal,
+    clear,
+    read_state,
+    write_atomic,
+    write_state,
+)
+from refgov.sweep.results import write_results
+from refgov.sweep.spec import Case, SweepSpec
+
+PROGRESS_INTERVAL_S = 2.0
+
+
+@dataclass
+class Outcome:
+    """What a call to :func:`sweep` did.
+
+    ``state``: ``finished`` (every case is in the table), ``already`` (it was finished
+    before this call: nothing done), ``interrupted`` (Ctrl-C) or ``aborted`` (workers
+    lost). ``ran``: cases run by this call. Times in s: ``startup_s`` (starting or
+    reaching the workers), ``cases_s`` (running the cases), ``finalize_s`` (table,
+    summary, figures).
+    """
+
+    state: str
+    out: Path
+    n_cases: int
+    done: int
+    errors: int
+    ran: int
+    message: str
+    startup_s: float = 0.0
+    cases_s: float = 0.0
+    finalize_s: float = 0.0
+
+
+def _duration(seconds: float) -> str:
+    seconds = max(0, round(seconds))
+    h, rest = divmod(seconds, 3600)
+    m, s = divmod(rest, 60)
+    return f"{h}h{m:02d}m{s:02d}s" if h else (f"{m}m{s:02d}s" if m else f"{s}s")
+
+
+class Progress:
+    """Lines on stderr: cases done, failed, rate and time left (at most one per interval)."""
+
+    def __init__(self, name: str, total: int, emit: Callable[[str], None]) -> None:
+        self.name, self.total, self.emit = name, total, emit
+        self.start = time.monotonic()
+        self.last = self.start
+        self.before: int | None = None
+        self.shown: int | None = None
+
+    def update(self, done: int, errors: int, *, force: bool = False) -> None:
+        now = time.monotonic()
+        if self.before is None:
+            self.before = done
+        if done == self.shown or (not force and now - self.last < PROGRESS_INTERVAL_S):
+            return
+        self.last, self.shown = now, done
+        ran = done - self.before
+        rate = ran / (now - self.start) if now > self.start else 0.0
+        left = f", about {_duration((self.total - done) / rate)} left" if rate > 0 else ""
+        self.emit(
+            f"sweep {self.name}: {done}/{self.total} cases, {errors} failed, "
+            f"{rate:.1f} cases/s{left}"
+        )
+
+
+def _task(spec: SweepSpec, case: Case, keep_runs: bool, recording: bool) -> dict[str, Any]:
+    return {
+        "case": case.index,
+        "seed": case.seed,
+        "config": case.config,
+        "varied": spec.varied,
+        "keep_run": keep_runs,
+        "recording": recording,
+    }
+
+
+def _error_row(spec: SweepSpec, index: int, message: str) -> dict[str, Any]:
+    case = spec.case(index)
+    row: dict[str, Any] = {"case": index, "seed": case.seed, "status": "error", "error": message}
+    row.update({f: json.loads(json.dumps(case.config[f])) for f in spec.varied})
+    return row
+
+
+def run_dir(out: Path, index: int, n_cases: int) -> Path:
+    """Where ``--keep-runs`` saves case ``index``'s run directory."""
+    return out / RUNS_DIR / f"case-{index:0{max(6, len(str(n_cases - 1)))}d}"
+
+
+def _save_run(dest: Path, files: dict[str, bytes]) -> None:
+    from refgov.rundir import commit, staged
+
+    with staged(dest) as staging:
+        for name, data in files.items():
+            (staging / name).write_bytes(data)
+        commit(staging, dest)
+
+
+def _prepare(out: Path, spec: SweepSpec, overwrite: bool) -> str:
+    """``new``, ``resume`` or ``finished``; refuses a folder that holds something else."""
+    if out.exists() and not out.is_dir():
+        raise OutputError(f"--out {str(out)!r} exists and is not a directory")
+    state = read_state(out) if out.is_dir() else None
+    if state is None:
+        if out.is_dir() and any(out.iterdir()):
+            raise ConfigError(
+                f"--out {str(out)!r} is not empty and holds no sweep: choose another folder"
+            )
+        return "new"
+    if overwrite:
+        return "new"
+    if state.get("spec_sha256") != spec.sha256:
+        raise ConfigError(
+            f"--out {str(out)!r} holds sweep {state.get('name')!r} of a different spec: "
+            "use --overwrite to replace it, or choose another --out"
+        )
+    if state.get("finished") and (out / RESULTS_FILE).is_file():
+        return "finished"
+    return "resume"
+
+
+def _start(out: Path, spec: SweepSpec, status: str) -> None:
+    from refgov import __version__
+
+    try:
+        if status == "new":
+            if out.is_dir():
+                clear(out)
+            out.mkdir(parents=True, exist_ok=True)
+        write_atomic(out / SPEC_FILE, spec.text.encode())
+        write_state(out, _state(spec, __version__, finished=False))
+    except OSError as exc:
+        raise OutputError(f"--out {str(out)!r} is not writable: {exc.strerror or exc}") from exc
+
+
+def _state(spec: SweepSpec, version: str, *, finished: bool) -> dict[str, Any]:
+    return {
+        "name": spec.name,
+        "spec_sha256": spec.sha256,
+        "cases": spec.n_cases,
+        "refgov": version,
+        "finished": finished,
+    }
+
+
+def _pending(spec: SweepSpec, journal: Journal) -> Iterator[Case]:
+    return (spec.case(i) for i in range(spec.n_cases) if not journal.done(i))
+
+
+def sweep(
+    spec: SweepSpec,
+    out: Path,
+    *,
+    workers: int | None = None,
+    scheduler: str | None = None,
+    security: Any = None,
+    keep_runs: bool = False,
+    recording: bool = False,
+    overwrite: bool = False,
+    report: bool = True,
+    progress: Callable[[str], None] | None = None,
+) -> Outcome:
+    """Run (or resume) ``spec`` into the folder ``out``.
+
+    Args:
+        workers: local worker processes (default: the cores this process may use);
+            ignored with ``scheduler``.
+        scheduler: a Dask scheduler address (``tcp://...`` or ``tls://...``).
+        security: a ``distributed.security.Security`` for ``tls://`` (None: Dask's
+            configuration).
+        keep_runs: also save each case's run directory under ``out/runs/``, with the
+            rerun recording only if ``recording``.
+        overwrite: replace a sweep of another spec (or restart this one) in ``out``.
+        report: write ``summary.md`` and the figures at the end.
+        progress: called with one line at a time (e.g. print to stderr).
+
+    Raises:
+        ConfigError: ``out`` holds another spec's sweep (without ``overwrite``) or
+            something that is not a sweep, or the scheduler cannot be reached.
+    """
+    emit = progress or (lambda _msg: None)
+    out = Path(out)
+    n = spec.n_cases
+    status = _prepare(out, spec, overwrite)
+    if status == "finished":
+        journal = Journal.open(out / JOURNAL_FILE, n)
+        journal.close()
+        return Outcome(
+            "already",
+            out,
+            n,
+            journal.count,
+            journal.errors,
+            0,
+            f"sweep {spec.name} in {out} is already finished ({n} cases, "
+            f"{journal.errors} failed): nothing to do",
+        )
+    t0 = time.perf_counter()
+    backend: Any = None
+    if status == "new" or not (out / JOURNAL_FILE).is_file():
+        todo = n
+    else:
+        peek = Journal.open(out / JOURNAL_FILE, n)
+        peek.close()
+        todo = n - peek.count
+    if todo > 0:
+        backend = (
+            DaskBackend(scheduler, security)
+            if scheduler
+            else LocalBackend(min(workers or default_workers(), todo))
+        )
+    _start(out, spec, status)
+    journal = Journal.open(out / JOURNAL_FILE, n)
+    if journal.count and status == "resume":
+        emit(f"sweep {spec.name}: resuming, {journal.count} of {n} cases already done")
+    t1 = time.perf_counter()
+    ran = 0
+    pending: dict[Any, int] = {}
+    meter = Progress(spec.name, n, emit)
+    try:
+        if backend is not None:
+            cases = _pending(spec, journal)
+            exhausted = False
+            meter.update(journal.count, journal.errors, force=True)
+            while True:
+                while not exhausted and len(pending) < backend.capacity():
+                    case = next(cases, None)
+                    if case is None:
+                        exhausted = True
+                        break
+                    pending[backend.submit(_task(spec, case, keep_runs, recording))] = case.index
+                if not pending:
+                    break
+                for future in backend.wait(list(pending)):
+                    index = pending.pop(future)
+                    payload = backend.payload(future)
+                    row = payload.get("row") or _error_row(spec, index, payload["error"])
+                    if payload.get("files") and not journal.done(index):
+                        _save_run(run_dir(out, index, n), payload["files"])
+                    ran += journal.append(row)
+                    meter.update(journal.count, journal.errors)
+            meter.update(journal.count, journal.errors, force=True)
+    except KeyboardInterrupt:
+        backend.close(cancel=True, **({"futures": list(pending)} if scheduler else {}))
+        journal.close()
+        return Outcome(
+            "interrupted",
+            out,
+            n,
+            journal.count,
+            journal.errors,
+            ran,
+            f"sweep {spec.name} interrupted: {journal.count} of {n} cases are kept in "
+            f"{out}; run the same command again to resume",
+            t1 - t0,
+            time.perf_counter() - t1,
+        )
+    except SweepAbortedError as exc:
+        backend.close(cancel=True, **({"futures": list(pending)} if scheduler else {}))
+        journal.close()
+        return Outcome(
+            "aborted",
+            out,
+            n,
+            journal.count,
+            journal.errors,
+            ran,
+            f"sweep {spec.name} stopped: {exc}; {journal.count} of {n} cases are kept in "
+            f"{out}; run the same command again to resume",
+            t1 - t0,
+            time.perf_counter() - t1,
+        )
+    if backend is not None:
+        backend.close()
+    journal.close()
+    t2 = time.perf_counter()
+    write_results(journal.rows, out / RESULTS_FILE, spec.varied)
+    if report:
+        from refgov.sweep.report import write_report
+
+        write_report(out, spec)
+    from refgov import __version__
+
+    write_state(out, _state(spec, __version__, finished=True))
+    return Outcome(
+        "finished",
+        out,
+        n,
+        journal.count,
+        journal.errors,
+        ran,
+        f"sweep {spec.name}: {n} cases ({journal.errors} failed) in {out / RESULTS_FILE}",
+        t1 - t0,
+        t2 - t1,
+        time.perf_counter() - t2,
+    )
