@@ -108,6 +108,7 @@ def _build_parser() -> _Parser:
         action="store_true",
         help="also run the CasADi/IPOPT and scipy-SLSQP nonlinear MPC peers (extra 'peers')",
     )
+    _add_sweep_parser(sub)
     return parser
 
 
@@ -231,6 +232,82 @@ def _cmd_bench(args: argparse.Namespace) -> int:
     return 0
 
 
+def _add_sweep_parser(sub: argparse._SubParsersAction) -> None:
+    sweep = sub.add_parser(
+        "sweep",
+        help="Monte Carlo study of a TOML spec, on local cores or a Dask cluster",
+        description="Run every case of SPEC.toml; write DIR/results.parquet, DIR/summary.md "
+        "and DIR/figures. Rerun the same command to resume an interrupted sweep.",
+    )
+    sweep.add_argument("spec", help="the study's TOML spec")
+    sweep.add_argument("--out", default=None, help="sweep folder (default runs/sweep/<name>)")
+    sweep.add_argument(
+        "--workers", default=None, help="local worker processes (default: number of cores)"
+    )
+    sweep.add_argument(
+        "--scheduler", default=None, help="run on a Dask cluster: tcp://HOST:PORT or tls://..."
+    )
+    sweep.add_argument("--tls-ca-file", default=None, help="CA certificate (PEM) for tls://")
+    sweep.add_argument("--tls-cert", default=None, help="this client's certificate (PEM)")
+    sweep.add_argument("--tls-key", default=None, help="this client's private key (PEM)")
+    sweep.add_argument(
+        "--keep-runs", action="store_true", help="also save each case's run directory"
+    )
+    sweep.add_argument(
+        "--recording", action="store_true", help="with --keep-runs: write recording.rrd too"
+    )
+    sweep.add_argument(
+        "--overwrite", action="store_true", help="replace a sweep of another spec in --out"
+    )
+
+
+def _cmd_sweep(args: argparse.Namespace) -> int:
+    # one BLAS thread per worker process (they inherit this environment)
+    for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+        os.environ.setdefault(var, "1")
+    from refgov.sweep.backends import dask_security
+    from refgov.sweep.runner import sweep
+    from refgov.sweep.spec import load_spec
+
+    workers = None
+    if args.workers is not None:
+        workers = int(_float("--workers", args.workers))
+        if workers < 1 or workers != _float("--workers", args.workers):
+            raise ConfigError(f"--workers {args.workers!r}: expected a positive integer")
+    if args.recording and not args.keep_runs:
+        raise ConfigError("--recording: only with --keep-runs (the runs are not kept otherwise)")
+    security = dask_security(args.tls_ca_file, args.tls_cert, args.tls_key)
+    if security is not None and not args.scheduler:
+        raise ConfigError("--tls-ca-file/--tls-cert/--tls-key: only with --scheduler tls://...")
+    spec = load_spec(args.spec)
+    out = Path(args.out) if args.out else Path("runs") / "sweep" / spec.name
+    try:
+        outcome = sweep(
+            spec,
+            out,
+            workers=workers,
+            scheduler=args.scheduler,
+            security=security,
+            keep_runs=args.keep_runs,
+            recording=args.recording,
+            overwrite=args.overwrite,
+            progress=lambda msg: print(msg, file=sys.stderr, flush=True),
+        )
+    except KeyboardInterrupt:
+        sys.stderr.write("refgov: sweep interrupted; run the same command to resume\n")
+        return 130
+    if outcome.state == "interrupted":
+        sys.stderr.write(f"refgov: {outcome.message}\n")
+        return 130
+    if outcome.state == "aborted":
+        sys.stderr.write(f"refgov: error: {outcome.message}\n")
+        return 1
+    print(outcome.message)
+    if outcome.state == "finished":
+        print(f"  summary {out / 'summary.md'}, figures {out / 'figures'}")
+    return 0
+
+
 def _fmt(values: Sequence[float]) -> str:
     return "[" + ", ".join(f"{v:.4g}" for v in values) + "]"
 
@@ -252,6 +329,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             return _cmd_compare(args)
         if args.command == "bench":
             return _cmd_bench(args)
+        if args.command == "sweep":
+            return _cmd_sweep(args)
     except RefgovError as exc:
         sys.stderr.write(f"refgov: error: {exc}\n")
         return EXIT_BAD_INPUT
