@@ -192,7 +192,8 @@ def _timing_figure(times: dict[str, np.ndarray], path: Path) -> None:
     plt.close(fig)
 
 
-def _command(spec: SweepSpec, case: int) -> str:
+def case_command(spec: SweepSpec, case: int) -> str:
+    """The command in the summary that reproduces case ``case`` (saved under runs/)."""
     return reproduce_command(spec.case(case).config, out=f"runs/{spec.name}-case-{case}")
 
 
@@ -303,7 +304,7 @@ def _worst_cases(spec: SweepSpec, facts: Facts) -> list[str]:
         for i in picked:
             lines.append(
                 f"| {i} | {_g(facts.joint[i])} | {_g(facts.torque[i])} "
-                f"| {'yes' if facts.diverged[i] else 'no'} | `{_command(spec, i)}` |"
+                f"| {'yes' if facts.diverged[i] else 'no'} | `{case_command(spec, i)}` |"
             )
     failed = np.flatnonzero(~ok)
     if failed.size:
@@ -312,5 +313,5 @@ def _worst_cases(spec: SweepSpec, facts: Facts) -> list[str]:
         lines += ["| case | error | reproduce |", "|---|---|---|"]
         for i in failed[:N_ERRORS]:
             message = str(facts.errors[i]).replace("|", "\\|")
-            lines.append(f"| {int(i)} | {message} | `{_command(spec, int(i))}` |")
+            lines.append(f"| {int(i)} | {message} | `{case_command(spec, int(i))}` |")
     return lines

@@ -269,7 +269,7 @@ def sweep(
                     meter.update(journal.count, journal.errors)
             meter.update(journal.count, journal.errors, force=True)
     except KeyboardInterrupt:
-        backend.close(cancel=True, **({"futures": list(pending)} if scheduler else {}))
+        backend.close(cancel=True)
         journal.close()
         return Outcome(
             "interrupted",
@@ -284,7 +284,7 @@ def sweep(
             time.perf_counter() - t1,
         )
     except SweepAbortedError as exc:
-        backend.close(cancel=True, **({"futures": list(pending)} if scheduler else {}))
+        backend.close(cancel=True)
         journal.close()
         return Outcome(
             "aborted",
