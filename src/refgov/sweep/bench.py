@@ -5,11 +5,15 @@ Prints measured figures (no pass/fail):
 1. speed-up of 2 local workers over 1 on the same 200 cases (the spec of the sweep
    section of the README: model mismatch on ``governor-constrained``, 4 s runs);
 2. the sweep machinery's cost per case: the sweep with 1 worker against the same cases
-   run one after the other by bare ``run(config, arm)`` calls in this process;
+   run one after the other by bare ``run(config, arm)`` calls in this process, in CPU
+   time (every process of the sweep) and in wall time;
 3. the coordinator's memory over a sweep of many short cases (it must stay flat).
 
 Repeats are interleaved (bare, 1 worker, 2 workers, then again), so that load from other
-processes on the machine falls on every variant alike; every repeat is printed.
+processes on the machine falls on every variant alike; every repeat is printed, with a
+check of what the machine gave two processes just before it (two busy loops side by
+side against one: 2.0x on two idle cores). ``--wait-idle S`` waits up to S seconds
+before each repeat for that check to reach 1.85x.
 """
 
 from __future__ import annotations
@@ -20,6 +24,7 @@ for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
     os.environ.setdefault(_var, "1")  # one BLAS thread per process, workers included
 
 import argparse  # noqa: E402
+import resource  # noqa: E402
 import statistics  # noqa: E402
 import sys  # noqa: E402
 import tempfile  # noqa: E402
@@ -57,39 +62,81 @@ target_rad = {{ uniform = [[-0.4, -2.0], [1.0, 2.0]] }}
 """
 
 
-def _bare(spec) -> tuple[float, float]:
-    """Every case by ``run(RunConfig(**config), arm)`` in this process, one after another;
-    returns (wall time, sum of the runs' own ``wall_s``: their time-stepping loops)."""
+def _cpu_s() -> float:
+    """CPU time of this process and of its finished (joined) children, s."""
+    me = resource.getrusage(resource.RUSAGE_SELF)
+    kids = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return me.ru_utime + me.ru_stime + kids.ru_utime + kids.ru_stime
+
+
+def _bare(spec, half: int) -> dict[str, float]:
+    """Every case by ``run(RunConfig(**config), arm)`` in this process, one after another
+    (``wall2``, ``cpu2``: the cases from ``half`` on)."""
     from refgov.arm import load_arm
     from refgov.simulation import RunConfig, run
 
     arms: dict[str, object] = {}
     loops = 0.0
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), _cpu_s()
+    t_half, c_half = t0, c0
     for case in spec.cases():
+        if case.index == half:
+            t_half, c_half = time.perf_counter(), _cpu_s()
         config = RunConfig(**case.config)
         if config.model not in arms:
             arms[config.model] = load_arm(config.model)
         loops += run(config, arms[config.model]).metrics["wall_s"]  # type: ignore[arg-type]
-    return time.perf_counter() - t0, loops
+    t1, c1 = time.perf_counter(), _cpu_s()
+    return {
+        "wall": t1 - t0,
+        "cpu": c1 - c0,
+        "loops": loops,
+        "wall2": t1 - t_half,
+        "cpu2": c1 - c_half,
+    }
 
 
-def _loops(folder: Path) -> float:
-    """Sum of the cases' ``wall_s`` in a sweep's table."""
+def _sweep(spec, folder: Path, workers: int) -> dict[str, float]:
+    """One sweep with ``workers`` local processes: wall and CPU time (all processes)."""
     from refgov.sweep.results import read_results
-
-    return float(sum(read_results(folder / "results.parquet", ["wall_s"])["wall_s"].to_pylist()))
-
-
-def _sweep(spec, folder: Path, workers: int):
     from refgov.sweep.runner import sweep
 
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), _cpu_s()
     outcome = sweep(spec, folder, workers=workers, overwrite=True)
-    wall = time.perf_counter() - t0
+    wall, cpu = time.perf_counter() - t0, _cpu_s() - c0
     if outcome.state != "finished":
         raise SystemExit(f"sweep did not finish: {outcome.message}")
-    return wall, outcome
+    loops = sum(read_results(folder / "results.parquet", ["wall_s"])["wall_s"].to_pylist())
+    return {
+        "wall": wall,
+        "cpu": cpu,
+        "loops": float(loops),
+        "cases": outcome.cases_s,
+        "start": outcome.startup_s,
+        "final": outcome.finalize_s,
+    }
+
+
+def _burn(n: int) -> float:
+    t0 = time.perf_counter()
+    s = 0
+    for i in range(n):
+        s += i * i
+    return time.perf_counter() - t0
+
+
+def _parallelism(n: int = 3_000_000) -> float:
+    """What the machine gives two processes right now: (1 busy loop) / (2 at once) x 2.
+
+    2.0 on two idle cores; about 1.0 when other work holds one of them.
+    """
+    import multiprocessing as mp
+
+    with mp.get_context("spawn").Pool(2) as pool:
+        pool.map(_burn, [1000, 1000])  # started
+        one = pool.apply(_burn, (n,))
+        two = max(pool.map(_burn, [n, n]))
+    return 2 * one / two
 
 
 def _rss_mb() -> float:
@@ -121,80 +168,109 @@ def _memory(folder: Path, cases: int) -> list[tuple[int, float]]:
     return samples
 
 
+ROWS = {
+    "par": "machine: 2 busy loops / 1, before the repeat [x]",
+    "bare.wall": "bare run() one after another: wall [s]",
+    "bare.cpu": "bare run(): CPU [s]",
+    "w1.wall": "sweep, 1 worker: wall, end to end [s]",
+    "w1.cases": "sweep, 1 worker: cases phase [s]",
+    "w1.cpu": "sweep, 1 worker: CPU, all processes [s]",
+    "w2.wall": "sweep, 2 workers: wall, end to end [s]",
+    "w2.cases": "sweep, 2 workers: cases phase [s]",
+    "w2.cpu": "sweep, 2 workers: CPU, all processes [s]",
+    "h1.cases": "sweep of the first half, 1 worker: cases phase [s]",
+    "h1.cpu": "sweep of the first half, 1 worker: CPU [s]",
+    "bare.wall2": "bare run(), second half: wall [s]",
+    "bare.cpu2": "bare run(), second half: CPU [s]",
+    "w1.start": "sweep, 1 worker: start the worker [s]",
+    "w2.start": "sweep, 2 workers: start the workers [s]",
+    "w2.final": "sweep: table + summary + figures [s]",
+    "bare.loops": "sum of the runs' own wall_s: bare [s]",
+    "w1.loops": "sum of the runs' own wall_s: 1 worker [s]",
+    "w2.loops": "sum of the runs' own wall_s: 2 workers [s]",
+}
+
+
+def _wait_idle(limit_s: float) -> float:
+    """Wait (up to ``limit_s``) until two busy loops run side by side (>= 1.85x)."""
+    deadline = time.monotonic() + limit_s
+    par = _parallelism()
+    while par < 1.85 and time.monotonic() < deadline:
+        time.sleep(5.0)
+        par = _parallelism()
+    return par
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m refgov.sweep.bench")
     parser.add_argument("--repeats", type=int, default=3, help="interleaved repeats (3)")
     parser.add_argument("--quick", action="store_true", help="40 cases of 1 s, one repeat")
+    parser.add_argument(
+        "--wait-idle",
+        type=float,
+        default=0.0,
+        metavar="S",
+        help="before each repeat, wait up to S seconds for two idle cores",
+    )
     args = parser.parse_args(argv)
     from refgov.sweep.spec import parse_spec
 
     draws, duration, repeats = (20, 1.0, 1) if args.quick else (100, 4.0, args.repeats)
     spec = parse_spec(SPEC.format(draws=draws, duration=duration))
+    half_spec = parse_spec(SPEC.format(draws=draws // 2, duration=duration))  # its first cases
     n = spec.n_cases
     print(f"sweep benchmark: {n} cases of {duration:g} s ({spec.name} spec), {repeats} repeat(s)")
     print(f"machine: {os.cpu_count()} cores; load average {os.getloadavg()[0]:.2f} at start")
-    keys = ("bare", "w1", "w1_cases", "w2", "w2_cases", "bare_loops", "w1_loops", "w2_loops")
-    keys += ("w1_start", "w2_start", "w1_final", "w2_final")
-    rows: dict[str, list[float]] = {k: [] for k in keys}
+    rows: dict[str, list[float]] = {k: [] for k in ROWS}
     with tempfile.TemporaryDirectory(prefix="refgov-sweep-bench-") as tmp:
         folder = Path(tmp) / "sweep"
         for r in range(repeats):
-            bare, loops = _bare(spec)
-            rows["bare"].append(bare)
-            rows["bare_loops"].append(loops)
-            for w in (1, 2):
-                wall, outcome = _sweep(spec, folder, w)
-                rows[f"w{w}"].append(wall)
-                rows[f"w{w}_cases"].append(outcome.cases_s)
-                rows[f"w{w}_loops"].append(_loops(folder))
-                rows[f"w{w}_start"].append(outcome.startup_s)
-                rows[f"w{w}_final"].append(outcome.finalize_s)
+            rows["par"].append(_wait_idle(args.wait_idle) if args.wait_idle else _parallelism())
+            results = {"bare": _bare(spec, half_spec.n_cases)}
+            results["h1"] = _sweep(half_spec, folder, 1)
+            results["w1"] = _sweep(spec, folder, 1)
+            results["w2"] = _sweep(spec, folder, 2)
+            for key in ROWS:
+                if key != "par":
+                    name, field = key.split(".")
+                    rows[key].append(results[name][field])
             print(
-                f"  repeat {r + 1}: bare {rows['bare'][-1]:.2f} s; 1 worker {rows['w1'][-1]:.2f} s "
-                f"(cases {rows['w1_cases'][-1]:.2f} s); 2 workers {rows['w2'][-1]:.2f} s "
-                f"(cases {rows['w2_cases'][-1]:.2f} s)",
+                f"  repeat {r + 1}: bare {rows['bare.wall'][-1]:.2f} s, 1 worker "
+                f"{rows['w1.wall'][-1]:.2f} s, 2 workers {rows['w2.wall'][-1]:.2f} s",
                 file=sys.stderr,
                 flush=True,
             )
-        med = {k: statistics.median(v) for k, v in rows.items()}
-        print("\n| | " + " | ".join(f"repeat {r + 1}" for r in range(repeats)) + " | median |")
-        print("|---" * (repeats + 2) + "|")
-        labels = {
-            "bare": f"bare run() x {n}, one process [s]",
-            "w1": "sweep, 1 worker, end to end [s]",
-            "w1_cases": "sweep, 1 worker, cases phase [s]",
-            "w2": "sweep, 2 workers, end to end [s]",
-            "w2_cases": "sweep, 2 workers, cases phase [s]",
-            "bare_loops": "sum of the runs' wall_s, bare [s]",
-            "w1_loops": "sum of the runs' wall_s, 1 worker [s]",
-            "w2_loops": "sum of the runs' wall_s, 2 workers [s]",
-            "w1_start": "sweep, 1 worker, starting the worker [s]",
-            "w2_start": "sweep, 2 workers, starting the workers [s]",
-            "w1_final": "sweep, 1 worker, table + summary + figures [s]",
-            "w2_final": "sweep, 2 workers, table + summary + figures [s]",
-        }
-        for key, label in labels.items():
-            cells = " | ".join(f"{v:.2f}" for v in rows[key])
-            print(f"| {label} | {cells} | {med[key]:.2f} |")
-        speed = [a / b for a, b in zip(rows["w1"], rows["w2"], strict=True)]
-        speed_c = [a / b for a, b in zip(rows["w1_cases"], rows["w2_cases"], strict=True)]
-        over = [c / b - 1 for c, b in zip(rows["w1_cases"], rows["bare"], strict=True)]
-        over_e = [c / b - 1 for c, b in zip(rows["w1"], rows["bare"], strict=True)]
-        print(
-            "\nspeed-up, 2 workers over 1: end to end "
-            + ", ".join(f"{s:.2f}x" for s in speed)
-            + " ; cases phase "
-            + ", ".join(f"{s:.2f}x" for s in speed_c)
-        )
-        print(
-            "sweep overhead per case (1 worker vs bare run()): cases phase "
-            + ", ".join(f"{100 * o:+.1f} %" for o in over)
-            + f" ({1000 * (med['w1_cases'] - med['bare']) / n:+.2f} ms per case of "
-            f"{1000 * med['bare'] / n:.1f} ms); end to end "
-            + ", ".join(f"{100 * o:+.1f} %" for o in over_e)
-        )
         cases = 2000 if args.quick else 10000
         samples = _memory(Path(tmp) / "memory", cases)
+    print("\n| | " + " | ".join(f"repeat {r + 1}" for r in range(repeats)) + " | median |")
+    print("|---" * (repeats + 2) + "|")
+    for key, label in ROWS.items():
+        cells = " | ".join(f"{v:.2f}" for v in rows[key])
+        print(f"| {label} | {cells} | {statistics.median(rows[key]):.2f} |")
+
+    def ratios(a: str, b: str) -> str:
+        values = [x / y for x, y in zip(rows[a], rows[b], strict=True)]
+        return (
+            ", ".join(f"{v:.2f}x" for v in values) + f" (median {statistics.median(values):.2f}x)"
+        )
+
+    def overhead(a: str, b: str, less: str | None = None) -> str:
+        minus = rows[less] if less else [0.0] * repeats
+        pairs = zip(rows[a], minus, rows[b], strict=True)
+        values = [100 * ((x - m) / y - 1) for x, m, y in pairs]
+        return (
+            ", ".join(f"{v:+.1f} %" for v in values)
+            + f" (median {statistics.median(values):+.1f} %)"
+        )
+
+    print(f"\nspeed-up, 2 workers over 1, end to end: {ratios('w1.wall', 'w2.wall')}")
+    print(f"speed-up, 2 workers over 1, cases phase: {ratios('w1.cases', 'w2.cases')}")
+    # per case: the second half of the cases, as (whole sweep) - (sweep of the first half)
+    per_case = "sweep cost per case over bare run() (second half of the cases, 1 worker)"
+    print(f"{per_case}, CPU: {overhead('w1.cpu', 'bare.cpu2', 'h1.cpu')}")
+    print(f"{per_case}, wall: {overhead('w1.cases', 'bare.wall2', 'h1.cases')}")
+    print(f"sweep, 1 worker, over bare run(), all {n} cases, CPU: {overhead('w1.cpu', 'bare.cpu')}")
+    print(f"sweep, 1 worker, over bare run(), end to end wall: {overhead('w1.wall', 'bare.wall')}")
     if samples:
         shown = [samples[0], samples[len(samples) // 2], samples[-1]]
         print(

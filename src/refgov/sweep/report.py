@@ -165,7 +165,9 @@ def _figure(panel: Panel, stats: list[dict[str, Any]], path: Path) -> None:
         if panel.centers is None:
             ax.set_xticks(x, panel.labels, rotation=30, ha="right", fontsize=8)
     fig.suptitle(f"violations by {panel.title} ({sum(s['cases'] for s in stats)} cases)")
-    fig.tight_layout()
+    # a fixed layout: tight_layout measured at 40 % of the report's time
+    bottom = 0.2 if panel.centers is None else 0.1  # room for slanted category labels
+    fig.subplots_adjust(left=0.08, right=0.98, top=0.9, bottom=bottom, hspace=0.3, wspace=0.2)
     fig.savefig(path, dpi=90)
     plt.close(fig)
 
@@ -187,7 +189,7 @@ def _timing_figure(times: dict[str, np.ndarray], path: Path) -> None:
     ax.set_ylabel("cases")
     ax.legend()
     ax.grid(True, alpha=0.3)
-    fig.tight_layout()
+    fig.subplots_adjust(left=0.1, right=0.97, top=0.95, bottom=0.13)
     fig.savefig(path, dpi=90)
     plt.close(fig)
 
