@@ -26,6 +26,7 @@ from refgov.cli import main
 from refgov.simulation import RunConfig, run
 from refgov.sweep.case import metric_columns
 from refgov.sweep.command import reproduce_command
+from refgov.sweep.journal import lock
 from refgov.sweep.report import case_command
 from refgov.sweep.results import read_results, timing_columns
 from refgov.sweep.spec import load_spec
@@ -338,6 +339,7 @@ scenario = "pd-saturated"
 
 [vary]
 target_rad = { uniform = [[-0.4, -2.0], [1.2, 2.0]] }
+initial_rad = { choice = [[0, 0], [0.1, -0.1]] }
 duration_s = { normal = [0.4, 0.3] }
 """
 
@@ -348,6 +350,11 @@ def test_failing_cases_kept_runs_rerun_and_other_spec(tmp_path: Path, capsys) ->
     spec = load_spec(spec_path)
     out = tmp_path / "out"
     args = ["sweep", spec_path, "--out", out, "--workers", "1"]
+    out.mkdir()
+    held = lock(out)  # another coordinator is running there
+    code, _, err = call(args, capsys)
+    assert code == 2 and "another refgov sweep is running" in err, err
+    os.close(held)
     code, stdout, err = call([*args, "--keep-runs"], capsys)
     assert code == 0, err
     rows = read_results(out / "results.parquet").to_pylist()
@@ -367,6 +374,10 @@ def test_failing_cases_kept_runs_rerun_and_other_spec(tmp_path: Path, capsys) ->
         assert metrics["torque_violation_nm"] == row["torque_violation_nm"]
     summary = (out / "summary.md").read_text()
     assert f"## Failed cases ({len(failed)};" in summary
+    # a choice's bins hold every case, whether the spec wrote 0 or 0.0
+    part = summary.split("### initial_rad")[1].split("###")[0]
+    counts = [int(line.split("|")[2]) for line in part.splitlines() if line.startswith("| `")]
+    assert len(counts) == 2 and sum(counts) == len(rows)
     # the worst case's command (a refgov run line here) reproduces its row
     worst = max(ran, key=lambda r: max(r["torque_violation_nm"]))
     command = case_command(spec, worst["case"])

@@ -142,6 +142,24 @@ def test_a_bad_spec_exits_2_naming_the_key_and_leaves_nothing(tail, key, capsys)
 
 
 @pytest.mark.parametrize(
+    ("flags", "key"),
+    [
+        (["--workers", "0"], "--workers"),
+        (["--workers", "1.5"], "--workers"),
+        (["--workers", "2", "--scheduler", "tcp://127.0.0.1:1"], "--workers"),
+        (["--recording"], "--recording"),
+        (["--tls-cert", "c.pem", "--scheduler", "tls://127.0.0.1:1"], "--tls-ca-file"),
+        (["--scheduler", "http://127.0.0.1:1"], "tcp://HOST:PORT"),
+    ],
+)
+def test_bad_sweep_flags_exit_2_and_leave_nothing(flags, key, capsys) -> None:
+    Path("s.toml").write_text(BASE + "[vary]\npayload_kg = { choice = [0.0, 1.0] }\n")
+    code, _, err = call(["sweep", "s.toml", *flags], capsys)
+    assert code == 2 and err.count("\n") == 1 and key in err, err
+    assert sorted(p.name for p in Path(".").iterdir()) == ["s.toml"]
+
+
+@pytest.mark.parametrize(
     ("text", "key"),
     [
         ("cases = 3\n[base]\nscenario = 'pd-saturated'\n", "name"),

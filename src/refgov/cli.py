@@ -274,6 +274,8 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
         workers = int(_float("--workers", args.workers))
         if workers < 1 or workers != _float("--workers", args.workers):
             raise ConfigError(f"--workers {args.workers!r}: expected a positive integer")
+    if workers is not None and args.scheduler:
+        raise ConfigError("--workers: not with --scheduler (the cluster's workers run the cases)")
     if args.recording and not args.keep_runs:
         raise ConfigError("--recording: only with --keep-runs (the runs are not kept otherwise)")
     security = dask_security(args.tls_ca_file, args.tls_cert, args.tls_key)

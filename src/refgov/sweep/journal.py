@@ -13,6 +13,7 @@ every other file here are replaced atomically (written beside, fsynced, renamed)
 
 from __future__ import annotations
 
+import fcntl
 import json
 import os
 import shutil
@@ -32,8 +33,10 @@ RESULTS_FILE = "results.parquet"
 SUMMARY_FILE = "summary.md"
 FIGURES_DIR = "figures"
 RUNS_DIR = "runs"
+LOCK_FILE = "sweep.lock"
 OWNED = (STATE_FILE, SPEC_FILE, JOURNAL_FILE, RESULTS_FILE, SUMMARY_FILE, FIGURES_DIR, RUNS_DIR)
-"""Everything a sweep writes into its folder (and all that ``--overwrite`` removes)."""
+"""Everything a sweep writes into its folder (and all that ``--overwrite`` removes), but
+the lock file."""
 
 FSYNC_INTERVAL_S = 1.0
 
@@ -78,6 +81,24 @@ def read_state(out: Path) -> dict[str, Any] | None:
 
 def write_state(out: Path, state: dict[str, Any]) -> None:
     write_atomic(out / STATE_FILE, (json.dumps(state, indent=2) + "\n").encode())
+
+
+def lock(out: Path) -> int:
+    """Hold ``DIR/sweep.lock`` (released when the process ends, however it ends).
+
+    Raises:
+        ConfigError: another process is running a sweep in ``out``.
+    """
+    fd = os.open(out / LOCK_FILE, os.O_RDWR | os.O_CREAT, 0o644)
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except OSError:
+        os.close(fd)
+        raise ConfigError(
+            f"--out {str(out)!r}: another refgov sweep is running there; wait for it or "
+            "choose another --out"
+        ) from None
+    return fd
 
 
 def clear(out: Path) -> None:

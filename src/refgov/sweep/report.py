@@ -92,13 +92,22 @@ class Panel:
     width: float = 1.0
 
 
+def _floats(value: Any) -> Any:
+    if isinstance(value, list | tuple):
+        return [_floats(v) for v in value]
+    if isinstance(value, int | float) and not isinstance(value, bool):
+        return float(value)
+    return value
+
+
 def _label(value: Any) -> str:
-    return value if isinstance(value, str) else json.dumps(value)
+    """One label for a value, whether it reads 1 or 1.0, (1, 1) or [1.0, 1.0]."""
+    return value if isinstance(value, str) else json.dumps(_floats(value))
 
 
 def _panels(dist: Distribution, values: list[Any]) -> list[Panel]:
     if dist.kind in ("choice", "grid"):
-        labels = [_label(v) for v in dist.values]
+        labels = list(dict.fromkeys(_label(v) for v in dist.values))
         keys = [_label(v) for v in values]
         members = [np.flatnonzero([k == lab for k in keys]) for lab in labels]
         return [Panel(dist.field, dist.field, labels, members, None)]

@@ -11,6 +11,7 @@ cases in the journal are not run again.
 from __future__ import annotations
 
 import json
+import os
 import time
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
@@ -21,11 +22,13 @@ from refgov.errors import ConfigError, OutputError
 from refgov.sweep.backends import DaskBackend, LocalBackend, SweepAbortedError, default_workers
 from refgov.sweep.journal import (
     JOURNAL_FILE,
+    LOCK_FILE,
     RESULTS_FILE,
     RUNS_DIR,
     SPEC_FILE,
     Journal,
     clear,
+    lock,
     read_state,
     write_atomic,
     write_state,
@@ -130,7 +133,7 @@ def _prepare(out: Path, spec: SweepSpec, overwrite: bool) -> str:
         raise OutputError(f"--out {str(out)!r} exists and is not a directory")
     state = read_state(out) if out.is_dir() else None
     if state is None:
-        if out.is_dir() and any(out.iterdir()):
+        if out.is_dir() and any(p.name != LOCK_FILE for p in out.iterdir()):
             raise ConfigError(
                 f"--out {str(out)!r} is not empty and holds no sweep: choose another folder"
             )
@@ -147,18 +150,24 @@ def _prepare(out: Path, spec: SweepSpec, overwrite: bool) -> str:
     return "resume"
 
 
-def _start(out: Path, spec: SweepSpec, status: str) -> None:
+def _start(out: Path, spec: SweepSpec, status: str) -> int:
+    """Create or reopen the folder, hold its lock (returned), write the spec and state."""
     from refgov import __version__
 
     try:
+        out.mkdir(parents=True, exist_ok=True)
+        held = lock(out)
+    except OSError as exc:
+        raise OutputError(f"--out {str(out)!r} is not writable: {exc.strerror or exc}") from exc
+    try:
         if status == "new":
-            if out.is_dir():
-                clear(out)
-            out.mkdir(parents=True, exist_ok=True)
+            clear(out)
         write_atomic(out / SPEC_FILE, spec.text.encode())
         write_state(out, _state(spec, __version__, finished=False))
     except OSError as exc:
+        os.close(held)
         raise OutputError(f"--out {str(out)!r} is not writable: {exc.strerror or exc}") from exc
+    return held
 
 
 def _state(spec: SweepSpec, version: str, *, finished: bool) -> dict[str, Any]:
@@ -237,7 +246,33 @@ def sweep(
             if scheduler
             else LocalBackend(min(workers or default_workers(), todo))
         )
-    _start(out, spec, status)
+    try:
+        held = _start(out, spec, status)
+    except BaseException:
+        if backend is not None:
+            backend.close(cancel=True)
+        raise
+    try:
+        return _run(spec, out, backend, (keep_runs, recording, report), status, emit, t0)
+    finally:
+        os.close(held)
+
+
+def _run(
+    spec: SweepSpec,
+    out: Path,
+    backend: Any,
+    options: tuple[bool, bool, bool],
+    status: str,
+    emit: Callable[[str], None],
+    t0: float,
+) -> Outcome:
+    """The cases phase and the final table, in a locked folder.
+
+    ``options``: (keep_runs, recording, report), as :func:`sweep` takes them.
+    """
+    keep_runs, recording, report = options
+    n = spec.n_cases
     journal = Journal.open(out / JOURNAL_FILE, n)
     if journal.count and status == "resume":
         emit(f"sweep {spec.name}: resuming, {journal.count} of {n} cases already done")
@@ -298,6 +333,11 @@ def sweep(
             t1 - t0,
             time.perf_counter() - t1,
         )
+    except BaseException:  # e.g. a kept run that cannot be written: stop the workers
+        if backend is not None:
+            backend.close(cancel=True)
+        journal.close()
+        raise
     if backend is not None:
         backend.close()
     journal.close()
