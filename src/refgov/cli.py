@@ -247,6 +247,9 @@ def _add_sweep_parser(sub: argparse._SubParsersAction) -> None:
     sweep.add_argument(
         "--scheduler", default=None, help="run on a Dask cluster: tcp://HOST:PORT or tls://..."
     )
+    sweep.add_argument(
+        "--batch", default="1", help="with --scheduler: cases per Dask task (default 1)"
+    )
     sweep.add_argument("--tls-ca-file", default=None, help="CA certificate (PEM) for tls://")
     sweep.add_argument("--tls-cert", default=None, help="this client's certificate (PEM)")
     sweep.add_argument("--tls-key", default=None, help="this client's private key (PEM)")
@@ -265,7 +268,7 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
     # one BLAS thread per worker process (they inherit this environment)
     for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
         os.environ.setdefault(var, "1")
-    from refgov.sweep.backends import dask_security
+    from refgov.sweep.cluster import dask_security
     from refgov.sweep.runner import sweep
     from refgov.sweep.spec import load_spec
 
@@ -274,6 +277,11 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
         workers = int(_float("--workers", args.workers))
         if workers < 1 or workers != _float("--workers", args.workers):
             raise ConfigError(f"--workers {args.workers!r}: expected a positive integer")
+    batch = int(_float("--batch", args.batch))
+    if batch < 1 or batch != _float("--batch", args.batch):
+        raise ConfigError(f"--batch {args.batch!r}: expected a positive integer")
+    if batch != 1 and not args.scheduler:
+        raise ConfigError("--batch: only with --scheduler (local workers take one case at a time)")
     if workers is not None and args.scheduler:
         raise ConfigError("--workers: not with --scheduler (the cluster's workers run the cases)")
     if args.recording and not args.keep_runs:
@@ -290,6 +298,7 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
             workers=workers,
             scheduler=args.scheduler,
             security=security,
+            batch=batch,
             keep_runs=args.keep_runs,
             recording=args.recording,
             overwrite=args.overwrite,

@@ -1,17 +1,14 @@
-"""Where a sweep's cases run: worker processes on this machine, or a Dask cluster.
+"""Where a sweep's cases run: worker processes on this machine (here), or a Dask cluster
+(:mod:`refgov.sweep.cluster`).
 
-Both offer the same four calls to the runner (``submit``, ``wait``, ``payload``,
-``close``) and run the same function, :func:`refgov.sweep.case.run_case`, so a sweep's
-results do not depend on where it ran (apart from the measured times).
+Both offer the same calls to the runner (``capacity``, ``submit``, ``wait``,
+``payload``, ``close``) and run the same function, :func:`refgov.sweep.case.run_case`,
+so a sweep's results do not depend on where it ran (apart from the measured times).
 
 * :class:`LocalBackend`: ``workers`` processes (``spawn``) fed through pipes: no server
   and no open port. Each worker ignores Ctrl-C (the coordinator handles it) and exits by
   itself when the coordinator dies, even by SIGKILL. A worker that dies is replaced; the
   case it was running is sent again, and recorded as failed after ``MAX_CRASHES``.
-* :class:`DaskBackend`: a ``distributed.Client`` connected to an existing scheduler
-  (``tcp://`` or ``tls://``). Dask reruns a task whose worker died; a task that killed
-  its workers ``distributed.scheduler.allowed-failures`` times comes back as
-  ``KilledWorker`` and is recorded as that case's error.
 """
 
 from __future__ import annotations
@@ -22,8 +19,6 @@ import multiprocessing.connection
 import os
 import signal
 import threading
-import time
-import uuid
 from collections import deque
 from dataclasses import dataclass
 from typing import Any
@@ -82,7 +77,7 @@ def _worker_main(conn: Any) -> None:
 
 
 @dataclass(eq=False)
-class _Handle:
+class CaseHandle:
     """A submitted case: its task, and its payload once it is back."""
 
     task: dict[str, Any]
@@ -106,17 +101,21 @@ class _Worker:
             if main:
                 signal.signal(signal.SIGINT, old)
         child.close()
-        self.sent: deque[_Handle] = deque()
+        self.sent: deque[CaseHandle] = deque()
         self.dead = False
 
     def wait_ready(self, timeout_s: float) -> None:
         ready = multiprocessing.connection.wait([self.conn, self.proc.sentinel], timeout_s)
-        if self.conn not in ready:
-            self.stop(kill=True)
-            raise SweepAbortedError(
-                f"a local worker process did not start (exit code {self.proc.exitcode})"
-            )
-        self.conn.recv()
+        try:
+            if self.conn in ready:
+                self.conn.recv()
+                return
+        except (EOFError, OSError):
+            pass
+        self.stop(kill=True)
+        raise SweepAbortedError(
+            f"a local worker process did not start (exit code {self.proc.exitcode})"
+        )
 
     def stop(self, *, kill: bool) -> None:
         if kill:
@@ -146,14 +145,14 @@ class LocalBackend:
         except BaseException:
             self.close(cancel=True)
             raise
-        self._queued: deque[_Handle] = deque()
-        self._done: list[_Handle] = []
+        self._queued: deque[CaseHandle] = deque()
+        self._done: list[CaseHandle] = []
 
     def capacity(self) -> int:
         return IN_FLIGHT_PER_WORKER * len(self._workers)
 
-    def submit(self, task: dict[str, Any]) -> _Handle:
-        handle = _Handle(task)
+    def submit(self, task: dict[str, Any]) -> CaseHandle:
+        handle = CaseHandle(task)
         self._queued.append(handle)
         self._dispatch()
         return handle
@@ -173,7 +172,7 @@ class LocalBackend:
                 continue
             worker.sent.append(handle)
 
-    def wait(self, handles: list[_Handle]) -> set[_Handle]:
+    def wait(self, handles: list[CaseHandle]) -> set[CaseHandle]:
         """At least one finished case (every submitted one is in ``handles``)."""
         while not self._done:
             watched = [w.conn for w in self._workers] + [w.proc.sentinel for w in self._workers]
@@ -212,115 +211,10 @@ class LocalBackend:
         fresh.wait_ready(START_TIMEOUT_S)
         return fresh
 
-    def payload(self, handle: _Handle) -> dict[str, Any]:
+    def payload(self, handle: CaseHandle) -> dict[str, Any]:
         assert handle.payload is not None  # wait() returns finished handles only
         return handle.payload
 
     def close(self, cancel: bool = False) -> None:
         for worker in self._workers:
             worker.stop(kill=cancel)
-
-
-class DaskBackend:
-    """A client of an existing Dask distributed scheduler."""
-
-    def __init__(
-        self,
-        address: str,
-        security: Any = None,
-        *,
-        connect_timeout_s: float = 20.0,
-        worker_timeout_s: float = 60.0,
-    ) -> None:
-        from distributed import Client
-
-        if not address.startswith(("tcp://", "tls://")):
-            raise ConfigError(
-                f"--scheduler {address!r}: expected tcp://HOST:PORT or tls://HOST:PORT"
-            )
-        self.address = address
-        self._token = uuid.uuid4().hex[:8]
-        try:
-            self.client = Client(
-                address,
-                security=security,
-                timeout=connect_timeout_s,
-                set_as_default=False,
-            )
-        except (OSError, TimeoutError, ValueError, TypeError) as exc:
-            raise ConfigError(f"--scheduler {address!r}: cannot connect: {exc}") from None
-        try:
-            self.client.wait_for_workers(1, timeout=worker_timeout_s)
-        except (OSError, TimeoutError) as exc:
-            self.client.close()
-            raise ConfigError(
-                f"--scheduler {address!r}: no worker joined within {worker_timeout_s:g} s ({exc})"
-            ) from None
-        from distributed import as_completed
-
-        self._finished = as_completed(loop=self.client.loop)
-        self._outstanding: set[Any] = set()
-        self._threads = 1
-        self._threads_checked = 0.0
-
-    def capacity(self) -> int:
-        now = time.monotonic()
-        if now - self._threads_checked > 5.0:  # workers may join or leave
-            self._threads = max(1, sum(self.client.nthreads().values()))
-            self._threads_checked = now
-        return IN_FLIGHT_PER_WORKER * self._threads
-
-    def submit(self, task: dict[str, Any]) -> Any:
-        key = f"refgov-case-{task['case']}-{self._token}"
-        future = self.client.submit(run_case, task, key=key, pure=False)
-        self._finished.add(future)
-        self._outstanding.add(future)
-        return future
-
-    def wait(self, futures: list[Any]) -> set[Any]:
-        """At least one finished future (every submitted one is in ``futures``)."""
-        done = {next(self._finished)}
-        done.update(self._finished.next_batch(block=False))
-        self._outstanding -= done
-        return done
-
-    def payload(self, future: Any) -> dict[str, Any]:
-        from distributed import KilledWorker
-
-        try:
-            return future.result()
-        except KilledWorker as exc:
-            return {"error": f"KilledWorker: the case's workers died ({exc})"}
-        except Exception as exc:  # cancelled, scheduler lost: not the case's fault
-            raise SweepAbortedError(
-                f"the Dask cluster lost the case: {type(exc).__name__}: {exc}"
-            ) from None
-
-    def close(self, cancel: bool = False) -> None:
-        if cancel and self._outstanding:
-            with contextlib.suppress(Exception):  # closing anyway
-                self.client.cancel(list(self._outstanding))
-        self.client.close()
-
-
-def dask_security(ca_file: str | None, cert: str | None, key: str | None) -> Any:
-    """``distributed.security.Security`` for the TLS options, or None (Dask's config)."""
-    given = {"--tls-ca-file": ca_file, "--tls-cert": cert, "--tls-key": key}
-    if not any(given.values()):
-        return None
-    missing = [flag for flag, value in given.items() if not value]
-    if missing:
-        raise ConfigError(
-            f"{missing[0]} is missing: TLS needs --tls-ca-file, --tls-cert and --tls-key"
-        )
-    for flag, value in given.items():
-        if not os.path.isfile(str(value)):
-            raise ConfigError(f"{flag} {value!r}: no such file")
-    from distributed.security import Security
-
-    return Security(
-        tls_ca_file=ca_file,
-        tls_client_cert=cert,
-        tls_client_key=key,
-        require_encryption=True,
-    )

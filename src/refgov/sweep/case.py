@@ -113,6 +113,11 @@ def _run_files(result: Any, recording: bool) -> dict[str, bytes]:
         return {p.name: p.read_bytes() for p in sorted(folder.iterdir()) if p.is_file()}
 
 
+def run_cases(tasks: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """:func:`run_case` for each task, in order (one Dask task carries a batch)."""
+    return [run_case(task) for task in tasks]
+
+
 def run_case(task: dict[str, Any]) -> dict[str, Any]:
     """Run one case; never raises for a failing case.
 

@@ -19,7 +19,7 @@ from pathlib import Path
 from typing import Any
 
 from refgov.errors import ConfigError, OutputError
-from refgov.sweep.backends import DaskBackend, LocalBackend, SweepAbortedError, default_workers
+from refgov.sweep.backends import LocalBackend, SweepAbortedError, default_workers
 from refgov.sweep.journal import (
     JOURNAL_FILE,
     LOCK_FILE,
@@ -191,6 +191,7 @@ def sweep(
     workers: int | None = None,
     scheduler: str | None = None,
     security: Any = None,
+    batch: int = 1,
     keep_runs: bool = False,
     recording: bool = False,
     overwrite: bool = False,
@@ -205,6 +206,8 @@ def sweep(
         scheduler: a Dask scheduler address (``tcp://...`` or ``tls://...``).
         security: a ``distributed.security.Security`` for ``tls://`` (None: Dask's
             configuration).
+        batch: cases per Dask task (fewer tasks for the scheduler and the client when
+            cases are short).
         keep_runs: also save each case's run directory under ``out/runs/``, with the
             rerun recording only if ``recording``.
         overwrite: replace a sweep of another spec (or restart this one) in ``out``.
@@ -241,8 +244,10 @@ def sweep(
         peek.close()
         todo = n - peek.count
     if todo > 0:
+        from refgov.sweep.cluster import DaskBackend
+
         backend = (
-            DaskBackend(scheduler, security)
+            DaskBackend(scheduler, security, batch=batch)
             if scheduler
             else LocalBackend(min(workers or default_workers(), todo))
         )
