@@ -132,9 +132,13 @@ def test_resume_after_ctrl_c_and_sigkill_gives_the_same_table(local, tmp_path: P
     second = start()
     at_kill = stop_after(second, at_int + 3, signal.SIGKILL)
     assert second.returncode == -signal.SIGKILL and at_kill > at_int
-    third = start()
-    _, err = third.communicate(timeout=120)
+    third = subprocess.Popen(
+        argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=tmp_path
+    )
+    stdout, err = third.communicate(timeout=120)
     assert third.returncode == 0, err
+    n = reference.num_rows  # the finished cases were not run again
+    assert f"; {n - at_kill} run now, {at_kill} from the journal)" in stdout
     assert f"resuming, {at_kill} of {reference.num_rows} cases already done" in err
     lines = [json.loads(x) for x in (out / "journal.jsonl").read_text().splitlines()]
     assert sorted(r["case"] for r in lines) == list(range(reference.num_rows))  # each once

@@ -362,7 +362,8 @@ def _run(
         journal.count,
         journal.errors,
         ran,
-        f"sweep {spec.name}: {n} cases ({journal.errors} failed) in {out / RESULTS_FILE}",
+        f"sweep {spec.name}: {n} cases ({journal.errors} failed; {ran} run now, "
+        f"{n - ran} from the journal) in {out / RESULTS_FILE}",
         t1 - t0,
         t2 - t1,
         time.perf_counter() - t2,
