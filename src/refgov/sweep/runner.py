@@ -305,7 +305,8 @@ def _run(
                     row = payload.get("row") or _error_row(spec, index, payload["error"])
                     if payload.get("files") and not journal.done(index):
                         _save_run(run_dir(out, index, n), payload["files"])
-                    ran += journal.append(row)
+                    journal.append(row)  # False for a case already there (a Dask rerun)
+                    ran += 1
                     meter.update(journal.count, journal.errors)
             meter.update(journal.count, journal.errors, force=True)
     except KeyboardInterrupt:
