@@ -130,19 +130,19 @@ def test_resume_after_ctrl_c_and_sigkill_gives_the_same_table(local, tmp_path: P
     assert first.returncode == 130, err
     assert "run the same command again to resume" in err and "cases, 0 failed" in err
     second = start()
-    while _journal_lines(out) <= at_int and second.poll() is None:
-        time.sleep(0.005)
-    # a local worker dies: it is replaced and its case sent again
-    workers = [
-        p for p in psutil.Process(second.pid).children() if "spawn_main" in " ".join(p.cmdline())
-    ]
-    assert len(workers) == 2, workers
-    workers[0].kill()
-    at_kill = stop_after(second, at_int + 4, signal.SIGKILL)
+    at_kill = stop_after(second, at_int + 3, signal.SIGKILL)
     assert second.returncode == -signal.SIGKILL and at_kill > at_int
     third = subprocess.Popen(
         argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=tmp_path
     )
+    while _journal_lines(out) < at_kill + 2 and third.poll() is None:
+        time.sleep(0.005)
+    # a local worker dies: it is replaced and its cases are sent again
+    workers = [
+        p for p in psutil.Process(third.pid).children() if "spawn_main" in " ".join(p.cmdline())
+    ]
+    assert len(workers) == 2 and third.poll() is None, workers
+    workers[0].kill()
     stdout, err = third.communicate(timeout=120)
     assert third.returncode == 0, err
     n = reference.num_rows  # the finished cases were not run again

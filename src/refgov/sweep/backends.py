@@ -180,8 +180,9 @@ class LocalBackend:
             for k, worker in enumerate(list(self._workers)):
                 try:
                     while worker.sent and worker.conn.poll():
+                        payload = worker.conn.recv()  # EOFError if it died: keep its case
                         handle = worker.sent.popleft()
-                        handle.payload = worker.conn.recv()
+                        handle.payload = payload
                         self._done.append(handle)
                 except (EOFError, OSError):
                     worker.dead = True
