@@ -7,7 +7,11 @@ Prints measured figures (no pass/fail):
 2. the sweep machinery's cost per case: the sweep with 1 worker against the same cases
    run one after the other by bare ``run(config, arm)`` calls in this process, in CPU
    time (every process of the sweep) and in wall time;
-3. the coordinator's memory over a sweep of many short cases (it must stay flat).
+3. the coordinator's memory over a sweep of many short cases (it must stay flat), and
+   the journal's and the table's bytes per case;
+4. with ``--dask``: the coordinator's CPU per case and the rate on 2000 short cases,
+   local workers against a Dask scheduler and 2 workers it starts on 127.0.0.1, with one
+   case per task and with ``--batch 10``.
 
 Repeats are interleaved (bare, 1 worker, 2 workers, then again), so that load from other
 processes on the machine falls on every variant alike; every repeat is printed, with a
@@ -24,8 +28,11 @@ for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
     os.environ.setdefault(_var, "1")  # one BLAS thread per process, workers included
 
 import argparse  # noqa: E402
+import json  # noqa: E402
 import resource  # noqa: E402
+import signal  # noqa: E402
 import statistics  # noqa: E402
+import subprocess  # noqa: E402
 import sys  # noqa: E402
 import tempfile  # noqa: E402
 import time  # noqa: E402
@@ -168,6 +175,79 @@ def _memory(folder: Path, cases: int) -> list[tuple[int, float]]:
     return samples
 
 
+def _self_cpu_s() -> float:
+    me = resource.getrusage(resource.RUSAGE_SELF)
+    return me.ru_utime + me.ru_stime
+
+
+def _start_cluster(folder: Path) -> tuple[str, list[subprocess.Popen[bytes]]]:
+    """A Dask scheduler and 2 single-thread workers on 127.0.0.1 (stopped by the caller)."""
+    dask = str(Path(sys.executable).with_name("dask"))
+    sched = folder / "scheduler.json"
+    log = open(folder / "dask.log", "wb")  # noqa: SIM115  (closed with the processes)
+    common = {"stdout": log, "stderr": log, "start_new_session": True}
+    procs = [
+        subprocess.Popen(
+            [dask, "scheduler", "--host", "127.0.0.1", "--port", "0", "--no-dashboard",
+             "--scheduler-file", str(sched)],
+            **common,
+        )
+    ]  # fmt: skip
+    deadline = time.monotonic() + 60
+    while not sched.exists() and time.monotonic() < deadline:
+        time.sleep(0.05)
+    time.sleep(0.2)
+    address = json.loads(sched.read_text())["address"]
+    procs.append(
+        subprocess.Popen(
+            [dask, "worker", address, "--nthreads", "1", "--nworkers", "2", "--host",
+             "127.0.0.1", "--no-dashboard", "--local-directory", str(folder / "worker")],
+            **common,
+        )
+    )  # fmt: skip
+    return address, procs
+
+
+def _stop_cluster(procs: list[subprocess.Popen[bytes]]) -> None:
+    for proc in reversed(procs):
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGTERM)
+    for proc in reversed(procs):
+        try:
+            proc.wait(timeout=20)
+        except subprocess.TimeoutExpired:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait(timeout=20)
+
+
+def _dask(folder: Path, cases: int) -> None:
+    """Coordinator CPU per case and rate: local workers, Dask with 1 and 10 cases a task."""
+    from refgov.sweep.runner import sweep
+    from refgov.sweep.spec import parse_spec
+
+    spec = parse_spec(MEMORY_SPEC.format(cases=cases))
+    address, procs = _start_cluster(folder)
+    try:
+        print(f"\n{cases} cases of 0.05 s (pd-saturated); Dask: scheduler + 2 workers, 127.0.0.1")
+        print("| where | coordinator CPU per case [ms] | cases/s | table [s] |")
+        print("|---|---|---|---|")
+        variants = (
+            ("local, 2 workers", {"workers": 2}),
+            ("Dask, 1 case per task", {"scheduler": address}),
+            ("Dask, --batch 10", {"scheduler": address, "batch": 10}),
+        )
+        for name, kwargs in variants:
+            c0 = _self_cpu_s()
+            out = sweep(spec, folder / "sweep", overwrite=True, report=False, **kwargs)
+            cpu = _self_cpu_s() - c0
+            if out.state != "finished":
+                raise SystemExit(f"sweep did not finish: {out.message}")
+            rate = spec.n_cases / out.cases_s
+            print(f"| {name} | {1000 * cpu / cases:.2f} | {rate:.0f} | {out.finalize_s:.2f} |")
+    finally:
+        _stop_cluster(procs)
+
+
 ROWS = {
     "par": "machine: 2 busy loops / 1, before the repeat [x]",
     "bare.wall": "bare run() one after another: wall [s]",
@@ -212,6 +292,11 @@ def main(argv: list[str] | None = None) -> int:
         metavar="S",
         help="before each repeat, wait up to S seconds for two idle cores",
     )
+    parser.add_argument(
+        "--dask",
+        action="store_true",
+        help="also time the coordinator on a Dask scheduler + 2 workers on 127.0.0.1",
+    )
     args = parser.parse_args(argv)
     from refgov.sweep.spec import parse_spec
 
@@ -240,8 +325,14 @@ def main(argv: list[str] | None = None) -> int:
                 file=sys.stderr,
                 flush=True,
             )
+        sizes = [
+            (folder / name).stat().st_size / n for name in ("journal.jsonl", "results.parquet")
+        ]
         cases = 2000 if args.quick else 10000
         samples = _memory(Path(tmp) / "memory", cases)
+        if args.dask:
+            (Path(tmp) / "dask").mkdir()
+            _dask(Path(tmp) / "dask", 2000)
     print("\n| | " + " | ".join(f"repeat {r + 1}" for r in range(repeats)) + " | median |")
     print("|---" * (repeats + 2) + "|")
     for key, label in ROWS.items():
@@ -277,6 +368,7 @@ def main(argv: list[str] | None = None) -> int:
             f"coordinator memory over {cases} cases of 0.05 s (RSS): "
             + ", ".join(f"{mb:.0f} MB after {done} cases" for done, mb in shown)
         )
+    print(f"per case: journal {sizes[0]:.0f} B, results.parquet {sizes[1]:.0f} B ({n} cases)")
     print(f"load average {os.getloadavg()[0]:.2f} at the end")
     return 0
 
