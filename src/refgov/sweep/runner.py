@@ -170,13 +170,16 @@ def _start(out: Path, spec: SweepSpec, status: str) -> int:
     return held
 
 
-def _state(spec: SweepSpec, version: str, *, finished: bool) -> dict[str, Any]:
+def _state(
+    spec: SweepSpec, version: str, *, finished: bool, errors: int | None = None
+) -> dict[str, Any]:
     return {
         "name": spec.name,
         "spec_sha256": spec.sha256,
         "cases": spec.n_cases,
         "refgov": version,
         "finished": finished,
+        "failed": errors,
     }
 
 
@@ -223,17 +226,16 @@ def sweep(
     n = spec.n_cases
     status = _prepare(out, spec, overwrite)
     if status == "finished":
-        journal = Journal.open(out / JOURNAL_FILE, n)
-        journal.close()
+        failed = int((read_state(out) or {}).get("failed") or 0)
         return Outcome(
             "already",
             out,
             n,
-            journal.count,
-            journal.errors,
+            n,
+            failed,
             0,
-            f"sweep {spec.name} in {out} is already finished ({n} cases, "
-            f"{journal.errors} failed): nothing to do",
+            f"sweep {spec.name} in {out} is already finished ({n} cases, {failed} failed): "
+            "nothing to do",
         )
     t0 = time.perf_counter()
     backend: Any = None
@@ -355,7 +357,7 @@ def _run(
         write_report(out, spec)
     from refgov import __version__
 
-    write_state(out, _state(spec, __version__, finished=True))
+    write_state(out, _state(spec, __version__, finished=True, errors=journal.errors))
     return Outcome(
         "finished",
         out,
