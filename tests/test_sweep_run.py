@@ -7,6 +7,7 @@ Every table is checked against the reference: the same cases run one by one with
 
 from __future__ import annotations
 
+import contextlib
 import datetime
 import json
 import os
@@ -63,6 +64,32 @@ def _comparable(table: pa.Table) -> pa.Table:
     return table.select([n for n in names if n not in timing_columns(names)])
 
 
+def _finish(proc: subprocess.Popen[str], timeout_s: float) -> tuple[str, str]:
+    """``proc.communicate()``; a process still running after ``timeout_s`` is killed."""
+    try:
+        return proc.communicate(timeout=timeout_s)
+    except subprocess.TimeoutExpired:
+        for child in psutil.Process(proc.pid).children(recursive=True):
+            child.kill()
+        proc.kill()
+        proc.communicate()
+        pytest.fail(f"{proc.args} did not finish within {timeout_s} s")
+
+
+@pytest.fixture
+def spawned():
+    """Processes a test starts; any still running at its end is killed, children first."""
+    procs: list[subprocess.Popen[str]] = []
+    yield procs
+    for proc in procs:
+        if proc.poll() is None:
+            with contextlib.suppress(psutil.NoSuchProcess):
+                for child in psutil.Process(proc.pid).children(recursive=True):
+                    child.kill()
+            proc.kill()
+            proc.wait(timeout=30)
+
+
 def _journal_lines(out: Path) -> int:
     try:
         return (out / "journal.jsonl").read_bytes().count(b"\n")
@@ -99,14 +126,17 @@ def test_local_sweep_equals_single_runs(local) -> None:
     assert {"step_ms_median", "step_ms_p99", "step_ms_max", "qp_failures"} <= set(rows[0])
 
 
-def test_resume_after_ctrl_c_and_sigkill_gives_the_same_table(local, tmp_path: Path) -> None:
+def test_resume_after_ctrl_c_and_sigkill_gives_the_same_table(
+    local, tmp_path: Path, spawned
+) -> None:
     spec_path, reference = local
     out = tmp_path / "out"
     argv = [sys.executable, "-m", "refgov.cli", "sweep", str(spec_path), "--out", str(out)]
     argv += ["--workers", "2"]
 
     def start() -> subprocess.Popen[str]:
-        return subprocess.Popen(argv, stderr=subprocess.PIPE, text=True, cwd=tmp_path)
+        spawned.append(subprocess.Popen(argv, stderr=subprocess.PIPE, text=True, cwd=tmp_path))
+        return spawned[-1]
 
     def stop_after(proc: subprocess.Popen[str], lines: int, sig: int) -> int:
         deadline = time.monotonic() + 120
@@ -135,6 +165,7 @@ def test_resume_after_ctrl_c_and_sigkill_gives_the_same_table(local, tmp_path: P
     third = subprocess.Popen(
         argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=tmp_path
     )
+    spawned.append(third)
     while _journal_lines(out) < at_kill + 2 and third.poll() is None:
         time.sleep(0.005)
     # a local worker dies: it is replaced and its cases are sent again
@@ -143,7 +174,7 @@ def test_resume_after_ctrl_c_and_sigkill_gives_the_same_table(local, tmp_path: P
     ]
     assert len(workers) == 2 and third.poll() is None, workers
     workers[0].kill()
-    stdout, err = third.communicate(timeout=120)
+    stdout, err = _finish(third, 120)
     assert third.returncode == 0, err
     n = reference.num_rows  # the finished cases were not run again
     assert f"; {n - at_kill} run now, {at_kill} from the journal)" in stdout
@@ -222,7 +253,7 @@ def dask_cluster(tmp_path_factory):
 
 
 def test_dask_cluster_gives_the_local_table_even_when_a_worker_dies(
-    local, dask_cluster, tmp_path: Path
+    local, dask_cluster, tmp_path: Path, spawned
 ) -> None:
     spec_path, reference = local
     address, worker_cli = dask_cluster
@@ -233,6 +264,7 @@ def test_dask_cluster_gives_the_local_table_even_when_a_worker_dies(
          "--scheduler", address],
         cwd=tmp_path, stderr=subprocess.PIPE, text=True,
     )  # fmt: skip
+    spawned.append(sweep)
     deadline = time.monotonic() + 120
     while _journal_lines(out) < 3 and sweep.poll() is None and time.monotonic() < deadline:
         time.sleep(0.005)
@@ -245,7 +277,7 @@ def test_dask_cluster_gives_the_local_table_even_when_a_worker_dies(
     assert workers and sweep.poll() is None, "the sweep ended before a worker could be killed"
     workers[0].kill()
     killed_at = _journal_lines(out)
-    _, err = sweep.communicate(timeout=180)
+    _, err = _finish(sweep, 180)
     assert sweep.returncode == 0, err
     assert killed_at < reference.num_rows
     lines = (out / "journal.jsonl").read_text().splitlines()
