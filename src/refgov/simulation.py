@@ -77,6 +77,10 @@ class RunConfig:
             or ``"point"`` (one linearisation at the current state for the whole horizon).
         deadline_ms: the governor's real-time budget per step, ms; None (default) for
             none. A step that would exceed it applies its best fallback and is counted.
+        robust: the uncertainty set the governor keeps its limits for: an
+            :class:`refgov.governor.uncertainty.UncertaintySet`, its ``--robust`` text
+            (``"inertia=0.7:1.3,payload=0:1,noise_q=5e-4"``) or a dict of its fields; None
+            (default): the nominal governor.
         extra: advanced settings (e.g. ``disturbance_gain`` of the governor).
     """
 
@@ -104,6 +108,7 @@ class RunConfig:
     seed: int = 0
     prediction: str = "nsl"
     deadline_ms: float | None = None
+    robust: Any = None
     extra: dict[str, Any] = field(default_factory=dict)
     keyframe: str | None = None
 
@@ -155,6 +160,9 @@ class RunConfig:
             raise ConfigError(
                 f"plant_inertia_scale={self.plant_inertia_scale!r}: expected a positive factor"
             )
+        from refgov.governor.uncertainty import UncertaintySet
+
+        object.__setattr__(self, "robust", UncertaintySet.coerce(self.robust))
         if self.prediction not in ("nsl", "point"):
             raise ConfigError(f"prediction {self.prediction!r}: expected 'nsl' or 'point'")
         if self.deadline_ms is not None and not (

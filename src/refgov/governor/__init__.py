@@ -60,6 +60,7 @@ def build_governor(config: RunConfig, arm: Arm, reference: Reference) -> Governo
         coulomb_deadband_rad_s=float(
             config.extra.get("coulomb_deadband_rad_s", COULOMB_DEADBAND_RAD_S)
         ),
+        robust=config.robust,
     )
     substeps = round(config.sample_time_s / arm.timestep_s)
     return Governor(

@@ -52,6 +52,16 @@ class OutputBound:
         object.__setattr__(self, "_col_factor", sign / scale)
         object.__setattr__(self, "_col_h", np.concatenate((self.hi, -self.lo)) / scale)
 
+    @property
+    def kind(self) -> str:
+        """``"joint"`` or ``"torque"`` (a vertex model's bound is named ``kind@s``)."""
+        return self.name.partition("@")[0]
+
+    @property
+    def nominal(self) -> bool:
+        """Whether the bound is on the nominal model's outputs (not a vertex's)."""
+        return "@" not in self.name
+
     def excess(self, y_max: np.ndarray, y_min: np.ndarray) -> np.ndarray:
         """Scaled excess over the bounds per sample, (2k, Np); <= 0 is satisfied.
 
@@ -84,12 +94,13 @@ creep past an unguarded limit was up to 3.5e-4 rad. The margin keeps the real li
 
 
 def joint_limits(
-    n: int, limits_rad: np.ndarray, margin_rad: float = JOINT_MARGIN_RAD
+    n: int, limits_rad: np.ndarray, margin_rad: float = JOINT_MARGIN_RAD, model: int = 0
 ) -> OutputBound:
-    """Predicted joint angles within [lo + margin, hi - margin] (the model's ``jnt_range``)."""
+    """Predicted joint angles within [lo + margin, hi - margin] (the model's ``jnt_range``);
+    ``model`` > 0: the angles of that vertex model (channels 2n model + [0, n))."""
     return OutputBound(
-        name="joint",
-        channels=np.arange(n),
+        name="joint" if model == 0 else f"joint@{model}",
+        channels=np.arange(n) + 2 * n * model,
         lo=limits_rad[:, 0] + margin_rad,
         hi=limits_rad[:, 1] - margin_rad,
         scale=np.ones(n),
@@ -101,7 +112,11 @@ TORQUE_MARGIN = 1e-3
 
 
 def torque_limits(
-    n: int, limit_nm: np.ndarray, coulomb_nm: np.ndarray, margin: float = TORQUE_MARGIN
+    n: int,
+    limit_nm: np.ndarray,
+    coulomb_nm: np.ndarray,
+    margin: float = TORQUE_MARGIN,
+    model: int = 0,
 ) -> OutputBound:
     """|PD torque| <= limit (1 - margin) - fs at every physics step.
 
@@ -117,8 +132,8 @@ def torque_limits(
             f"{coulomb_nm.tolist()} N m"
         )
     return OutputBound(
-        name="torque",
-        channels=np.arange(n, 2 * n),
+        name="torque" if model == 0 else f"torque@{model}",
+        channels=np.arange(n, 2 * n) + 2 * n * model,
         lo=-bound,
         hi=bound.copy(),
         scale=limit_nm.copy(),

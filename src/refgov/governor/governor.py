@@ -47,7 +47,7 @@ from typing import Any
 import numpy as np
 from scipy.linalg.lapack import dposv
 
-from refgov.arm import Arm
+from refgov.arm import Arm, varied_arm
 from refgov.errors import ConfigError
 from refgov.governor.constraints import (
     TORQUE_MARGIN,
@@ -67,6 +67,7 @@ from refgov.governor.qp import CostWeights, assemble, check_weights, tracking_co
 from refgov.governor.refinement import Refiner
 from refgov.governor.report import governor_summary, governor_trace, linearization_drift
 from refgov.governor.solver import QPResult, check_solver, solve_qp
+from refgov.governor.uncertainty import SIGMAS, MultiPrediction, UncertaintySet
 from refgov.governor.verification import SampleCheck, friction_bounds
 from refgov.pd import COULOMB_DEADBAND_RAD_S, PDGains, PDMode
 from refgov.reference import Reference
@@ -137,6 +138,8 @@ class GovernorSettings:
             applies its best fallback (``deadline_steps``).
         pd_mode, coulomb_deadband_rad_s: the PD layer's, for the verification's
             simulation of the closed loop (:mod:`refgov.governor.verification`).
+        robust: the plants to keep the limits for (:mod:`refgov.governor.uncertainty`);
+            None (default): the nominal governor.
     """
 
     sample_time_s: float = 0.05
@@ -153,6 +156,7 @@ class GovernorSettings:
     deadline_ms: float | None = None
     pd_mode: str = "physics"
     coulomb_deadband_rad_s: float = COULOMB_DEADBAND_RAD_S
+    robust: UncertaintySet | None = None
 
     def __post_init__(self) -> None:
         if not 0.0 <= self.disturbance_gain <= 1.0:
@@ -182,6 +186,17 @@ class Plan:
     active: int
     refinements: int
     xa: np.ndarray | None = None  # prediction.augmented(z), when already computed
+
+
+@dataclass
+class Vertex:
+    """A corner of the uncertainty set: that plant under the governor's PD law."""
+
+    inertia: float
+    payload_kg: float
+    linearizer: Linearizer
+    check: SampleCheck
+    simulations: int = 0
 
 
 class _DeadlineError(Exception):
@@ -250,7 +265,17 @@ class Governor:
             else []
         )
         self.increment = IncrementBound(s.max_increment_rad)
+        self.vertices = self._build_vertices()
+        if s.constrained:
+            for model, _ in enumerate(self.vertices, start=1):
+                bounds.append(joint_limits(n, self.arm.joint_limits_rad, model=model))
+                bounds.append(
+                    torque_limits(n, self.arm.torque_limits_nm, self.arm.coulomb_nm, model=model)
+                )
         self.refiner = Refiner(n, bounds, self.increment, self.arm.joint_limits_rad)
+        self._multi: MultiPrediction | None = None
+        noise = (0.0, 0.0) if s.robust is None else (s.robust.noise_q_rad, s.robust.noise_qd_rad_s)
+        self._noise = SIGMAS * np.repeat(np.asarray(noise), n)  # (nx,) on [q; qdot]
         margin_nm = TORQUE_MARGIN * self.arm.torque_limits_nm
         self._verify_tol_nm = VERIFY_FRACTION * margin_nm
         if s.prediction == "nsl":
@@ -278,6 +303,72 @@ class Governor:
         self._nominal_r0 = np.zeros(n)
         self._cost_stale = False
 
+    def _shrink(self, lin: Linearization) -> np.ndarray | None:
+        """Per output channel (every model's), how far the measurement noise can move
+        the predicted outputs: SIGMAS standard deviations on the measured angles, and
+        through the torque map's state Jacobian on the torques; None without noise."""
+        if not self._noise.any():
+            return None
+        n = self.arm.n
+        one = np.concatenate((self._noise[:n], np.dot(np.abs(lin.T_x), self._noise)))
+        return np.tile(one, 1 + len(self.vertices))
+
+    def _vertex_predictions(
+        self, prediction: Prediction, x: np.ndarray, z_nominal: np.ndarray
+    ) -> MultiPrediction | None:
+        """Every vertex's prediction from the measured state, with the nominal's
+        nonlinear torque corrections along the nominal plan (their PD law is the same:
+        what differs is the plant that answers it)."""
+        if not self.vertices:
+            return None
+        s = self.settings
+        n = self.arm.n
+        offset = None
+        if prediction.offset is not None or prediction.H2s is not None:
+            # the nominal's torque along z° with its corrections, less its single map's
+            xa = prediction.augmented(z_nominal)
+            single = np.dot(prediction.H2, xa[:, : prediction.horizon]).reshape(
+                prediction.substeps, 2 * n, prediction.horizon
+            )
+            offset = prediction.outputs_by_step(z_nominal, xa) - single
+            offset[:, :n, :] = 0.0
+        models = [prediction]
+        for vertex in self.vertices:
+            lin_v = vertex.linearizer.linearize(x, self.r_prev)
+            p_v = predict(
+                lin_v,
+                x0=x,
+                r_prev=self.r_prev,
+                v=self.v,
+                substeps=self.substeps,
+                horizon=s.horizon,
+                control_horizon=s.control_horizon,
+            )
+            p_v.offset = None if offset is None else offset.copy()
+            models.append(p_v)
+        return MultiPrediction(models)
+
+    def _build_vertices(self) -> list[Vertex]:
+        """The uncertainty set's corners as plants under this governor's PD law."""
+        s = self.settings
+        if s.robust is None:
+            return []
+        out = []
+        gains = PDGains(self.kp, self.kd)
+        for inertia, payload in s.robust.vertices():
+            plant = varied_arm(self.arm, inertia_scale=inertia, payload_kg=payload)
+            out.append(
+                Vertex(
+                    inertia=inertia,
+                    payload_kg=payload,
+                    linearizer=Linearizer(self.arm, self.kp, self.kd, plant=plant),
+                    check=SampleCheck(
+                        self.arm, gains, PDMode(s.pd_mode), s.coulomb_deadband_rad_s, plant=plant
+                    ),
+                )
+            )
+        return out
+
     # ------------------------------------------------------------------ the step
     def update(
         self, t_s: float, q: np.ndarray, qd: np.ndarray
@@ -296,8 +387,8 @@ class Governor:
             self.v = self.v + self.settings.disturbance_gain * (x - self.x_pred)
 
         s = self.settings
-        self.refiner.start_step(q)
         lin = self.linearizer.linearize(x, self.r_prev)
+        self.refiner.start_step(q, self._shrink(lin))
         self._drift_log.append((lin.closed, lin.torque))  # fresh arrays, never written
         self._friction = None  # this step's, computed when first needed
         self._friction_by: dict[int, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
@@ -323,6 +414,9 @@ class Governor:
                 z_nominal = nominal_plan(previous, n, prediction.nz)
                 self._nominal_r0 = self.r_prev + z_nominal[:n]
                 self.nsl_log.append(self.free_response.apply(prediction, lin, z_nominal))
+            else:
+                z_nominal = np.zeros(prediction.nz)
+            self._multi = self._vertex_predictions(prediction, x, z_nominal) if finite else None
             q_des = self.reference.positions(t_s + self._sample_t)
             self._q_des = q_des
             self._cost_stale = False
@@ -365,6 +459,22 @@ class Governor:
         self.timings["solve_ms"].append(solve_ms)
         self.timings["step_ms"].append((t3 - t0) * 1e3)
         return r, self._zero, self._zero
+
+    def _view(self, prediction: Prediction) -> Prediction | MultiPrediction:
+        """What the working set and the screening see: with an uncertainty set the
+        nominal and vertex models as one (:class:`MultiPrediction`), else the nominal."""
+        multi = self._multi
+        return multi if multi is not None and multi.models[0] is prediction else prediction
+
+    def _screen(
+        self, prediction: Prediction, z: np.ndarray, skip_first: bool, xa: np.ndarray
+    ) -> tuple[int, int]:
+        """:meth:`Refiner.screen` of plan ``z`` (nominal ``xa``) on every model."""
+        view = self._view(prediction)
+        if view is not prediction:
+            vertices = [p.augmented(z) for p in view.models[1:]]
+            xa = np.concatenate([xa, *vertices])
+        return self.refiner.screen(view, z, skip_first, xa)
 
     @property
     def bounds(self) -> list[Any]:
@@ -512,6 +622,8 @@ class Governor:
             y[:, n:] = self.linearizer.torques(states, refs)
         worst = -np.inf
         for bound in self.refiner.bounds:
+            if not bound.nominal:
+                continue
             excess = bound.excess(y.max(axis=0)[:, None], y.min(axis=0)[:, None])
             worst = max(worst, float(excess.max()))
         return worst
@@ -530,19 +642,25 @@ class Governor:
             return None
         z = -z
         xa = prediction.augmented(z)
-        if self.refiner.screen(prediction, z, skip_first=False, xa=xa)[0]:  # the box included
+        if self._screen(prediction, z, False, xa)[0]:  # the box included
             return None
-        version = prediction.version
-        resolve = self._verify(prediction, xa)
-        if prediction.version != version:
+        version = self._view(prediction).version
+        resolve = self._verify(prediction, xa, z=z)
+        if self._view(prediction).version != version:
             xa = prediction.augmented(z)
         if resolve:
-            self.refiner.screen(prediction, z, False, xa)  # the rows it now breaks
+            self._screen(prediction, z, False, xa)  # the rows it now breaks
             return None
-        active = self.refiner.keep_active(prediction, z)  # carry near-active rows onwards
+        active = self.refiner.keep_active(self._view(prediction), z)  # carry near-active rows
         return Plan(z, prediction, "closed-form", active, 0, xa)
 
-    def _verify(self, prediction: Prediction, xa: np.ndarray, skip_first: bool = False) -> bool:
+    def _verify(
+        self,
+        prediction: Prediction,
+        xa: np.ndarray,
+        skip_first: bool = False,
+        z: np.ndarray | None = None,
+    ) -> bool:
         """MPC-NSL's check of the sample about to be applied; True if the plan must be
         solved again (a verified sample passes a row beyond the applied sample's room,
         :data:`refgov.governor.refinement.VERIFIED_SLACK`).
@@ -632,31 +750,61 @@ class Governor:
                 correction1[:, :n] = q_sim[m:] - y1[:, :n]
                 correction1[:, n:] = tau_sim[m:] - y1[:, n:]
         self.verify_log.append(float(np.abs(correction[:, n:]).max()))
+        excess = -np.inf
         if (
-            not np.any(np.abs(correction[:, n:]) > self._verify_tol_nm)
-            and not np.any(correction[:, :n])
-            and not (near or both)
+            np.any(np.abs(correction[:, n:]) > self._verify_tol_nm)
+            or np.any(correction[:, :n])
+            or near
+            or both
         ):
-            return False
-        if prediction.offset is None:
-            prediction.offset = np.zeros((m, 2 * n, prediction.horizon))
-        prediction.offset[:, :, 0] += correction
-        if both:
-            prediction.offset[:, :, 1] += correction1
-        prediction.version += 1
-        # the verified samples may use a tenth of the rows' margins: a re-solve would not
-        # get closer (near a limit at rest the friction makes the arm answer the reference
-        # less than the model does, so each re-solve gains only a few per cent)
-        excess = self._sample_excess(y + correction, skip_first)
-        if both and self._next_checks < NEXT_SAMPLE_CHECKS:
-            # held to the applied sample's bound (it is the applied one next step), for the
-            # first re-solves only: its corrections need not converge (the moves' effect
-            # is linearised there, measured on the UR5e: 12 re-solves, still 1e-4 over)
-            self._next_checks += 1
-            excess = max(
-                excess, self._sample_excess(y1 + correction1, False, current=False, share=0.5)
-            )
+            if prediction.offset is None:
+                prediction.offset = np.zeros((m, 2 * n, prediction.horizon))
+            prediction.offset[:, :, 0] += correction
+            if both:
+                prediction.offset[:, :, 1] += correction1
+            prediction.version += 1
+            # the verified samples may use a tenth of the rows' margins: a re-solve would
+            # not get closer (near a limit at rest the friction makes the arm answer the
+            # reference less than the model does, so each re-solve gains a few per cent)
+            excess = self._sample_excess(y + correction, skip_first)
+            if both and self._next_checks < NEXT_SAMPLE_CHECKS:
+                # held to the applied sample's bound (it is the applied one next step),
+                # for the first re-solves only: its corrections need not converge (the
+                # moves' effect is linearised there; on the UR5e: 12 re-solves, 1e-4 over)
+                self._next_checks += 1
+                excess = max(
+                    excess, self._sample_excess(y1 + correction1, False, current=False, share=0.5)
+                )
+        if z is not None and self._view(prediction) is not prediction:
+            excess = max(excess, self._verify_vertices(z, skip_first))
         return excess > 0.0
+
+    def _verify_vertices(self, z: np.ndarray, skip_first: bool) -> float:
+        """The applied sample of every vertex model, simulated where it nears a bound
+        (that plant under the PD law); its outputs corrected to the simulation's, and
+        the largest excess over the rows (beyond the applied sample's room) returned."""
+        multi = self._multi
+        if multi is None:
+            return -np.inf
+        n, m = self.arm.n, multi.substeps
+        nx = 2 * n
+        worst = -np.inf
+        for vertex, p_v in zip(self.vertices, multi.models[1:], strict=True):
+            xa = p_v.augmented(z)
+            y = p_v.sample_outputs(xa, 0)
+            if not self._near_bounds(y):
+                continue
+            q_sim, _, tau_sim, x_end = vertex.check.simulate(
+                xa[:nx, 0], xa[nx : nx + n, 0][None, :], m
+            )
+            vertex.simulations += 1
+            correction = np.concatenate((q_sim - y[:, :n], tau_sim - y[:, n:]), axis=1)
+            if p_v.offset is None:
+                p_v.offset = np.zeros((m, 2 * n, p_v.horizon))
+            p_v.offset[:, :, 0] += correction
+            p_v.shift_free(1, x_end - xa[:nx, 1])
+            worst = max(worst, self._sample_excess(y + correction, skip_first))
+        return worst
 
     def _sample_excess(
         self, y: np.ndarray, skip_first: bool = False, current: bool = True, share: float = 1.0
@@ -668,9 +816,11 @@ class Governor:
         joint row."""
         worst = -np.inf
         for bound in self.refiner.bounds:
-            if bound.name == "joint" and skip_first:
+            if not bound.nominal:
                 continue
-            first = 1 if bound.name == "joint" and current else 0
+            if bound.kind == "joint" and skip_first:
+                continue
+            first = 1 if bound.kind == "joint" and current else 0
             values = y[first:, bound.channels]
             up, down = (share * r for r in self.refiner.room(bound))
             over = np.maximum(
@@ -720,10 +870,9 @@ class Governor:
             self._friction_by[samples] = (*bounds, np.concatenate(bounds))
         self._friction = self._friction_by.get(1, (None, None))[:2]  # (inspection)
         slack = self._friction_by[samples][2]
-        hi, lo = self.refiner.limits
-        return bool(
-            np.any(y.max(axis=0) + slack > hi[:, 0]) or np.any(y.min(axis=0) - slack < lo[:, 0])
-        )
+        ny = y.shape[1]  # one model's outputs (the limits' first model is the nominal)
+        hi, lo = (a[:ny, 0] for a in self.refiner.limits)
+        return bool(np.any(y.max(axis=0) + slack > hi) or np.any(y.min(axis=0) - slack < lo))
 
     def _check_deadline(self, build_ms: float, solve_ms: float) -> None:
         """Raise :class:`_DeadlineError` if the next QP solve would end past the budget:
@@ -765,7 +914,7 @@ class Governor:
                 return None, build_ms, solve_ms, result
             self._check_deadline(build_ms, solve_ms)
             tb = time.perf_counter()
-            rows = refiner.output_rows(prediction)
+            rows = refiner.output_rows(self._view(prediction))
             # "later": the rows after the applied sample soft, the applied sample's hard
             mask = refiner.row_samples() > 0 if soft == "later" else bool(soft)
             Pa, qa, G, h = assemble(P, qv, refiner.box_subset(box, bool(rows)), rows, soft=mask)
@@ -780,13 +929,13 @@ class Governor:
             self._candidate = z
             tb = time.perf_counter()
             xa = prediction.augmented(z)
-            violated, added = refiner.screen(prediction, z, skip_first, xa)
-            version = prediction.version
-            if not violated and self._verify(prediction, xa, skip_first):
+            violated, added = self._screen(prediction, z, skip_first, xa)
+            version = self._view(prediction).version
+            if not violated and self._verify(prediction, xa, skip_first, z):
                 xa = prediction.augmented(z)
-                violated, added = refiner.screen(prediction, z, skip_first, xa)
+                violated, added = self._screen(prediction, z, skip_first, xa)
                 added = max(added, violated, 1)  # rows already present changed: solve again
-            elif prediction.version != version:
+            elif self._view(prediction).version != version:
                 xa = prediction.augmented(z)  # the verified plan, on the moved free response
             if self._cost_stale:  # the free response moved: so did the cost's linear term
                 qv = tracking_cost(prediction, self._q_des, self._weights)[1]
@@ -796,7 +945,7 @@ class Governor:
                 # the plan is used, but it was not checked clean: say so
                 self.refinement_cap_steps += 1
             if added == 0 or refinement == MAX_REFINEMENTS:
-                active = refiner.keep_active(prediction, z)
+                active = refiner.keep_active(self._view(prediction), z)
                 return (
                     Plan(z, prediction, "soft" if soft else "qp", active, refinement, xa),
                     build_ms,

@@ -105,22 +105,16 @@ class Linearizer:
         kp, kd: the PD gains the governor assumes, (n,) each.
     """
 
-    def __init__(self, arm: Arm, kp: np.ndarray, kd: np.ndarray) -> None:
+    def __init__(self, arm: Arm, kp: np.ndarray, kd: np.ndarray, plant: Arm | None = None) -> None:
         self.arm = arm
         self.kp = np.asarray(kp, dtype=float)
         self.kd = np.asarray(kd, dtype=float)
-        self.model = arm.new_model()
-        self.model.dof_frictionloss[:] = 0.0
-        self.model.actuator_ctrllimited[:] = 0  # the prediction model never saturates
-        self.model.actuator_forcelimited[:] = 0
-        # no joint-limit constraint: the governor's rows keep the arm inside its range,
-        # where MuJoCo's limit force is zero; an arm resting on a limit made it active,
-        # and its stiffness (about 1e4 times the PD's) overflowed the 3000-step
-        # prediction (measured on the Panda started on its joint-4 limit: every step
-        # fell back to holding the reference)
-        self.model.jnt_limited[:] = 0
-        _skip_empty_constraint_stages(self.model)
+        self.model = prediction_model(arm)
         self.data = mujoco.MjData(self.model)
+        # the model the closed loop's step runs on: the arm itself, or another plant under
+        # this arm's PD law (a vertex of an uncertainty set)
+        self._plant_model = self.model if plant is None else prediction_model(plant)
+        self._plant_data = self.data if plant is None else mujoco.MjData(self._plant_model)
         nv, nu = self.model.nv, self.model.nu
         self._A = np.zeros((2 * nv + self.model.na, 2 * nv + self.model.na))
         self._B = np.zeros((2 * nv + self.model.na, nu))
@@ -268,8 +262,13 @@ class Linearizer:
         n = self._n
         nx = 2 * n
         xr0 = np.concatenate((x0, r0)).astype(float, copy=False)  # a fresh array
-        model, data = self.model, self.data
         torque = self._torque_map(xr0)  # leaves data at the point with ctrl = tau0
+        model, data = self._plant_model, self._plant_data
+        if data is not self.data:  # another plant: the same state and PD torque on it
+            arm = self.arm
+            data.qpos[arm.qpos_ids] = xr0[:n]
+            data.qvel[arm.dof_ids] = xr0[n:nx]
+            data.ctrl[arm.actuator_ids] = torque[:, -1] / arm.gear
         data.time = 0.0
         mujoco.mjd_transitionFD(model, data, FD_EPS, False, self._A, self._B, None, None)
         if self._contiguous:
@@ -295,6 +294,25 @@ class Linearizer:
         return Linearization(
             x0=xr0[:nx], r0=xr0[nx:], closed=closed, torque=torque, inv_mass=inv_mass
         )
+
+
+def prediction_model(arm: Arm) -> mujoco.MjModel:
+    """A private copy of ``arm``'s model as the prediction needs it: no dry friction, no
+    actuator limits, no joint-limit constraint, and the constraint stages off when nothing
+    is left for them.
+
+    No joint-limit constraint: the governor's rows keep the arm inside its range, where
+    MuJoCo's limit force is zero; an arm resting on a limit made it active, and its
+    stiffness (about 1e4 times the PD's) overflowed the 3000-step prediction (measured on
+    the Panda started on its joint-4 limit: every step fell back to holding the reference).
+    """
+    model = arm.new_model()
+    model.dof_frictionloss[:] = 0.0
+    model.actuator_ctrllimited[:] = 0  # the prediction model never saturates
+    model.actuator_forcelimited[:] = 0
+    model.jnt_limited[:] = 0
+    _skip_empty_constraint_stages(model)
+    return model
 
 
 def _skip_empty_constraint_stages(model: mujoco.MjModel) -> None:

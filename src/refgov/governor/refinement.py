@@ -71,17 +71,20 @@ class Refiner:
         self.joint_limits_rad = joint_limits_rad
         self.base_bounds = list(bounds)
         self.bounds = self.base_bounds
-        joint = next((b for b in self.base_bounds if b.name == "joint"), None)
-        self.joint_channels = None if joint is None else joint.channels
+        joints = [b.channels for b in self.base_bounds if b.kind == "joint"]
+        self.joint_channels = np.concatenate(joints) if joints else None
         # output channel -> (bound, its column for the upper side, its channel count)
         self.channel_col = {
             int(c): (b.name, int(c - b.channels[0]), int(b.channels.size))
             for b in self.base_bounds
             for c in b.channels
         }
-        self.base_limits = channel_limits(self.base_bounds, 2 * n)
+        # every model's outputs: 2n channels each (the nominal, then the vertices)
+        self.ny = max([2 * n, *(int(b.channels.max()) + 1 for b in self.base_bounds)])
+        self.base_limits = channel_limits(self.base_bounds, self.ny)
         self.limits = self.base_limits
         self._set_rooms()
+        joint = next((b for b in self.base_bounds if b.name == "joint"), None)
         self._joint_box = (
             None if joint is None else list(zip(joint.lo.tolist(), joint.hi.tolist(), strict=True))
         )
@@ -90,8 +93,10 @@ class Refiner:
         self._row_cache: dict[str, Any] = {}
 
     # ------------------------------------------------------------------ the bounds
-    def start_step(self, q: np.ndarray) -> None:
-        """This step's bounds: the base bounds, or the joint bounds relaxed to the arm.
+    def start_step(self, q: np.ndarray, shrink: np.ndarray | None = None) -> None:
+        """This step's bounds: the base bounds, or the joint bounds relaxed to the arm,
+        and every bound tightened by ``shrink`` (per output channel, in its unit: the
+        measurement noise's effect, :mod:`refgov.governor.uncertainty`).
 
         An arm at rest a few micro-radians into the 1 mrad margin makes every row of the
         first physics steps infeasible, whatever the reference (each step would then fail
@@ -101,9 +106,10 @@ class Refiner:
         bound at the limit itself held it there, stuck in its stiction band (measured:
         14 um past it for good, after a start on the limit).
         """
-        if self._joint_box is None or all(
+        inside = self._joint_box is None or all(
             lo <= qi <= hi for qi, (lo, hi) in zip(q.tolist(), self._joint_box, strict=True)
-        ):
+        )
+        if inside and shrink is None:
             if self.bounds is not self.base_bounds:
                 self.bounds = self.base_bounds
                 self.limits = self.base_limits
@@ -111,28 +117,30 @@ class Refiner:
             return
         out = []
         for bound in self.base_bounds:
-            if bound.name == "joint":
+            hi, lo = bound.hi, bound.lo
+            if shrink is not None:
+                cut = shrink[bound.channels]
+                # tightened, but never past the middle of the range
+                half = 0.5 * (hi - lo)
+                hi, lo = hi - np.minimum(cut, half), lo + np.minimum(cut, half)
+            if bound.kind == "joint":
                 lim = self.joint_limits_rad
                 # inside the margin: the arm's own angle; past the limit: the margined
                 # bound again, so that the plan brings it back (the first sample, which
                 # no reference can change, goes to the relaxed fallback stage)
-                hi = np.where(
-                    q > lim[:, 1], bound.hi, np.minimum(np.maximum(bound.hi, q), lim[:, 1])
-                )
-                lo = np.where(
-                    q < lim[:, 0], bound.lo, np.maximum(np.minimum(bound.lo, q), lim[:, 0])
-                )
-                if not (np.array_equal(hi, bound.hi) and np.array_equal(lo, bound.lo)):
-                    bound = replace(bound, hi=hi, lo=lo)
+                hi = np.where(q > lim[:, 1], hi, np.minimum(np.maximum(hi, q), lim[:, 1]))
+                lo = np.where(q < lim[:, 0], lo, np.maximum(np.minimum(lo, q), lim[:, 0]))
+            if not (np.array_equal(hi, bound.hi) and np.array_equal(lo, bound.lo)):
+                bound = replace(bound, hi=hi, lo=lo)
             out.append(bound)
         self.bounds = out
-        self.limits = channel_limits(out, 2 * self.n)
+        self.limits = channel_limits(out, self.ny)
         self._set_rooms()
 
     def room(self, bound: OutputBound) -> tuple[np.ndarray, np.ndarray]:
         """(upper, lower) room of ``bound``'s channels in the applied sample, in the
         channel's unit (see :data:`VERIFIED_SLACK`)."""
-        if bound.name == "joint":
+        if bound.kind == "joint":
             lim = self.joint_limits_rad
             with np.errstate(invalid="ignore"):  # an unlimited side: inf - inf
                 hi = np.fmin(VERIFIED_SLACK * JOINT_MARGIN_RAD, lim[:, 1] - bound.hi)
@@ -164,7 +172,7 @@ class Refiner:
         saves refinements.
         """
         for bound in self.bounds:
-            if bound.name != "torque":
+            if bound.kind != "torque":
                 continue
             cols = range(2 * bound.channels.size)
             self.working.add(
@@ -174,10 +182,12 @@ class Refiner:
     def drop_first_sample_joint_rows(self) -> None:
         """The relaxed stage: no joint rows at the first sample (the next Ts), which the
         reference can barely influence."""
-        if "joint" in self.working.rows:
-            joint = self.working.rows["joint"]
+        names = [b.name for b in self.bounds if b.kind == "joint" and b.name in self.working.rows]
+        if names:
             working = WorkingSet(dict(self.working.rows))
-            working.rows["joint"] = joint[joint[:, 0] > 0]
+            for name in names:
+                rows = working.rows[name]
+                working.rows[name] = rows[rows[:, 0] > 0]
             self.working = working
 
     def output_rows(self, prediction: Prediction) -> list[tuple[np.ndarray, np.ndarray]]:
@@ -360,10 +370,11 @@ class Refiner:
             chosen = sorted(pos for _, pos in tightest.values())
             keep[bound.name] = rows[near[chosen]] if chosen else rows[:0]
         self.working = self.working.shifted(keep)
-        joint = self.working.rows.get("joint")
-        if joint is not None and joint.size:
-            # (0, 0) is the next step's current angle: no reference can change it
-            self.working.rows["joint"] = joint[~((joint[:, 0] == 0) & (joint[:, 1] == 0))]
+        for bound in self.bounds:
+            joint = self.working.rows.get(bound.name) if bound.kind == "joint" else None
+            if joint is not None and joint.size:
+                # (0, 0) is the next step's current angle: no reference can change it
+                self.working.rows[bound.name] = joint[~((joint[:, 0] == 0) & (joint[:, 1] == 0))]
         return active
 
 

@@ -52,20 +52,32 @@ def friction_bounds(
 
 
 class SampleCheck:
-    """Simulates one sample of the nominal closed loop (arm + PD law) exactly.
+    """Simulates samples of the closed loop (arm, or another plant, + PD law) exactly.
 
     Args:
         arm: the governor's nominal arm (the plant, on the nominal case).
         gains: the PD gains the governor assumes.
         mode: the PD layer's mode.
         coulomb_deadband: the PD layer's Coulomb dead band, rad/s.
+        plant: another plant to simulate under the nominal arm's PD law (a vertex of an
+            uncertainty set); the PD then computes on ``arm``'s model at the plant's
+            state, as the run's PD layer does against a varied plant.
     """
 
-    def __init__(self, arm: Arm, gains: PDGains, mode: PDMode, coulomb_deadband: float) -> None:
+    def __init__(
+        self,
+        arm: Arm,
+        gains: PDGains,
+        mode: PDMode,
+        coulomb_deadband: float,
+        plant: Arm | None = None,
+    ) -> None:
         self.arm = arm
-        self.model = arm.new_model()
+        self.model = (plant or arm).new_model()
         self.data = mujoco.MjData(self.model)
         self.pd = PDLayer(arm, gains, mode, coulomb_deadband=coulomb_deadband)
+        self._ctrl_model = None if plant is None else arm.new_model()
+        self._ctrl_data = None if self._ctrl_model is None else mujoco.MjData(self._ctrl_model)
         self._zero = np.zeros(arm.n)
         self.calls = 0
         m = self.model
@@ -96,6 +108,17 @@ class SampleCheck:
         qd = np.empty((total, n))
         tau = np.empty((total, n))
         step1, step2, torque = mujoco.mj_step1, mujoco.mj_step2, pd.torque
+        cmodel, cdata = self._ctrl_model, self._ctrl_data
+        if cmodel is not None and cdata is not None:  # the PD computes on its own model
+            fwd_pos, fwd_vel = mujoco.mj_fwdPosition, mujoco.mj_fwdVelocity
+
+            def torque(model: mujoco.MjModel, d: mujoco.MjData) -> np.ndarray:
+                cdata.qpos[:] = d.qpos
+                cdata.qvel[:] = d.qvel
+                fwd_pos(cmodel, cdata)
+                fwd_vel(cmodel, cdata)
+                return pd.torque(cmodel, cdata)
+
         if self._direct:  # every DoF an actuated joint in order, unit gear
             qpos, qvel, ctrl = data.qpos, data.qvel, data.ctrl
             for j in range(total):
