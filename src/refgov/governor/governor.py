@@ -67,7 +67,12 @@ from refgov.governor.qp import CostWeights, assemble, check_weights, tracking_co
 from refgov.governor.refinement import Refiner
 from refgov.governor.report import governor_summary, governor_trace, linearization_drift
 from refgov.governor.solver import QPResult, check_solver, solve_qp
-from refgov.governor.uncertainty import SIGMAS, MultiPrediction, UncertaintySet
+from refgov.governor.uncertainty import (
+    SIGMAS,
+    MultiPrediction,
+    PlantEstimate,
+    UncertaintySet,
+)
 from refgov.governor.verification import SampleCheck, friction_bounds
 from refgov.pd import COULOMB_DEADBAND_RAD_S, PDGains, PDMode
 from refgov.reference import Reference
@@ -274,6 +279,9 @@ class Governor:
                 )
         self.refiner = Refiner(n, bounds, self.increment, self.arm.joint_limits_rad)
         self._multi: MultiPrediction | None = None
+        self.estimate = PlantEstimate.nominal(1 + len(self.vertices)) if self.vertices else None
+        self._x_pred_models: np.ndarray | None = None
+        self.estimate_log: list[np.ndarray] = []
         noise = (0.0, 0.0) if s.robust is None else (s.robust.noise_q_rad, s.robust.noise_qd_rad_s)
         self._noise = SIGMAS * np.repeat(np.asarray(noise), n)  # (nx,) on [q; qdot]
         margin_nm = TORQUE_MARGIN * self.arm.torque_limits_nm
@@ -302,6 +310,22 @@ class Governor:
         self._q_des = np.zeros((s.horizon + 1, n))
         self._nominal_r0 = np.zeros(n)
         self._cost_stale = False
+
+    def _cost(self, prediction: Prediction) -> tuple[np.ndarray, np.ndarray]:
+        """(P, q) of the tracking cost: on the nominal prediction, or with an uncertainty
+        set on the blend of the models that :class:`PlantEstimate` weighs."""
+        multi, estimate = self._multi, self.estimate
+        if multi is None or estimate is None or multi.models[0] is not prediction:
+            return tracking_cost(prediction, self._q_des, self._weights)
+        w = estimate.weights
+        if w[0] >= 1.0 - 1e-12:
+            return tracking_cost(prediction, self._q_des, self._weights)
+        f, S = (w[0] * a for a in prediction.angle_rows())
+        for weight, model in zip(w[1:], multi.models[1:], strict=True):
+            if weight > 1e-9:
+                f_v, S_v = model.angle_rows()
+                f, S = f + weight * f_v, S + weight * S_v
+        return tracking_cost(prediction, self._q_des, self._weights, rows=(f, S))
 
     def _shrink(self, lin: Linearization) -> np.ndarray | None:
         """Per output channel (every model's), how far the measurement noise can move
@@ -385,6 +409,10 @@ class Governor:
             self.r_prev = q.copy()  # the reference starts where the arm rests
         if self.x_pred is not None and self.settings.disturbance_gain > 0:
             self.v = self.v + self.settings.disturbance_gain * (x - self.x_pred)
+        if self.estimate is not None and self._x_pred_models is not None:
+            self.estimate.update(
+                x, self._x_pred_models, self._noise / SIGMAS, self.settings.sample_time_s
+            )
 
         s = self.settings
         lin = self.linearizer.linearize(x, self.r_prev)
@@ -420,7 +448,7 @@ class Governor:
             q_des = self.reference.positions(t_s + self._sample_t)
             self._q_des = q_des
             self._cost_stale = False
-            P, qv = tracking_cost(prediction, q_des, self._weights)
+            P, qv = self._cost(prediction)
         box = self.increment.box(prediction.nz)
         t2 = time.perf_counter()
 
@@ -444,6 +472,11 @@ class Governor:
         r = self.r_prev + dr0
         xa = plan.xa if plan.xa is not None else plan.prediction.augmented(z)
         self.x_pred = xa[: 2 * n, 1]  # xa is this step's own array, never written
+        if self._multi is not None and self.estimate is not None:
+            self._x_pred_models = np.asarray(
+                [xa[: 2 * n, 1], *(p.augmented(z)[: 2 * n, 1] for p in self._multi.models[1:])]
+            )
+            self.estimate_log.append(self.estimate.weights.copy())
         self.r_prev = r
         self.last_plan = plan
 
@@ -938,7 +971,7 @@ class Governor:
             elif self._view(prediction).version != version:
                 xa = prediction.augmented(z)  # the verified plan, on the moved free response
             if self._cost_stale:  # the free response moved: so did the cost's linear term
-                qv = tracking_cost(prediction, self._q_des, self._weights)[1]
+                qv = self._cost(prediction)[1]
                 self._cost_stale = False
             build_ms += (time.perf_counter() - tb) * 1e3
             if added and refinement == MAX_REFINEMENTS:

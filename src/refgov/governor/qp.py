@@ -62,11 +62,15 @@ class CostWeights:
 
 
 def tracking_cost(
-    prediction: Prediction, q_desired: np.ndarray, weights: CostWeights
+    prediction: Prediction,
+    q_desired: np.ndarray,
+    weights: CostWeights,
+    rows: tuple[np.ndarray, np.ndarray] | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """(P, q) of J(z); ``q_desired`` is (Np+1, n), the target at samples 0..Np (sample 0
-    is the current state and weighs nothing)."""
-    f, S = prediction.angle_rows()
+    is the current state and weighs nothing). ``rows``: the angle rows (f, S) to use
+    instead of the prediction's own (a blend of models, say)."""
+    f, S = prediction.angle_rows() if rows is None else rows
     nz = S.shape[1]
     n = prediction.n
     err = f.reshape(n, -1) - q_desired.T  # (n, Np+1): q_free - q_d

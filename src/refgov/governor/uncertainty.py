@@ -201,3 +201,71 @@ class MultiPrediction:
             mask = owner == s
             g[mask], G[mask] = self.models[s].rows(i[mask], j[mask], y[mask] - s * ny)
         return g, G
+
+
+ESTIMATE_GAIN = 0.5
+# The fit's pull toward the nominal, in units of its noise floor: the nominal is about the
+# mean of the vertices, so without it the fit wanders to a corner on a nominal plant
+# (weight 0.67 on the heavy corner, paper step) and with 10x it no longer finds a light
+# plant (inertia x0.7 settles in 1.17 s instead of 0.34 s).
+ESTIMATE_PRIOR = 1.0
+"""Weight of each new fit in the running estimate of where the plant is in the set."""
+
+
+@dataclass
+class PlantEstimate:
+    """Where in the set the plant is, from the measured motion (the robust governor's
+    cost model; its rows still cover the whole set).
+
+    Each step every model (nominal and vertices) predicted the state one sample on; the
+    measured state is fitted as a convex combination of those predictions (non-negative
+    least squares, weights summing to one, pulled toward the nominal by a ridge of the
+    noise floor's size), where they differ by more than the noise, and the running
+    weights move halfway to the fit. The cost then uses the same blend of
+    the models' predicted angles: a plant lighter than the nominal, answering the PD
+    faster than the nominal predicts, made the nominal cost over-correct every sample (a
+    period-2 limit cycle at the torque limit, inertia x0.7).
+
+    Attributes:
+        weights: (S,) current weights of the models (nominal first), summing to one.
+        fits: how many steps moved the estimate.
+    """
+
+    weights: np.ndarray
+    fits: int = 0
+
+    @classmethod
+    def nominal(cls, models: int) -> PlantEstimate:
+        w = np.zeros(models)
+        w[0] = 1.0
+        return cls(w)
+
+    def update(
+        self, measured: np.ndarray, predicted: np.ndarray, noise: np.ndarray, h: float
+    ) -> None:
+        """``measured`` (nx,) state, ``predicted`` (S, nx) each model's one-sample
+        prediction of it, ``noise`` (nx,) the measurement's standard deviations, ``h``
+        the scale of a velocity against an angle (s)."""
+        from scipy.optimize import nnls
+
+        n = measured.size // 2
+        scale = np.concatenate((np.ones(n), np.full(n, h)))
+        X = (predicted * scale).T  # (nx, S)
+        y = measured * scale
+        spread = np.abs(X - X[:, :1]).max()
+        floor = max(float(np.max(noise * scale)) * 5.0, 1e-5)
+        if spread <= floor:
+            return  # the models agree: the motion says nothing about the plant
+        big = 1e3 * max(float(np.abs(X).max()), 1.0)
+        S = X.shape[1]
+        prior = np.zeros(S)
+        prior[0] = 1.0
+        rho = ESTIMATE_PRIOR * floor
+        A = np.vstack((X, rho * np.eye(S), np.full((1, S), big)))
+        b = np.concatenate((y, rho * prior, [big]))
+        w, _ = nnls(A, b)
+        total = w.sum()
+        if not np.isfinite(total) or total <= 0:
+            return
+        self.weights = (1 - ESTIMATE_GAIN) * self.weights + ESTIMATE_GAIN * (w / total)
+        self.fits += 1
