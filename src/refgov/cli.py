@@ -6,6 +6,7 @@ Exit codes: 0 on success, 2 on bad input (one line on stderr), 1 on an internal 
 from __future__ import annotations
 
 import argparse
+import math
 import os
 import re
 import sys
@@ -150,6 +151,33 @@ def _build_parser() -> _Parser:
         default=None,
         help="real-time budget of one governor step in ms (default none: deterministic)",
     )
+    run.add_argument(
+        "--robust",
+        default=None,
+        metavar="SET",
+        help="keep the limits for every plant in this set: inertia=LO:HI,payload=LO:HI,"
+        "noise_q=RAD,noise_qd=RAD_S (any subset; default: the nominal governor)",
+    )
+    plant = run.add_argument_group("the simulated plant (the governor and PD keep the model)")
+    plant.add_argument(
+        "--plant-inertia-scale",
+        default="1",
+        metavar="S",
+        help="links' masses, inertias and armature times S (default 1)",
+    )
+    plant.add_argument(
+        "--payload-kg", default="0", metavar="M", help="point mass at the tool tip, kg (default 0)"
+    )
+    plant.add_argument(
+        "--noise-q", default="0", metavar="RAD", help="encoder noise std on q, rad (default 0)"
+    )
+    plant.add_argument(
+        "--noise-qd",
+        default="0",
+        metavar="RAD_S",
+        help="measurement noise std on qdot, rad/s (default 0)",
+    )
+    plant.add_argument("--seed", default="0", metavar="N", help="seed of the noise (default 0)")
 
     compare = sub.add_parser(
         "compare",
@@ -197,6 +225,36 @@ def _float(flag: str, text: str) -> float:
     except ValueError:
         raise ConfigError(f"{flag} {text!r}: expected a number") from None
     return value
+
+
+def _amount(flag: str, text: str, expected: str) -> float:
+    """A finite number, > 0 if ``expected`` says "> 0", else >= 0."""
+    value = _float(flag, text)
+    low_ok = value > 0 if "> 0" in expected else value >= 0
+    if not (math.isfinite(value) and low_ok):
+        raise ConfigError(f"{flag} {text!r}: expected a {expected}")
+    return value
+
+
+def _seed(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise ConfigError(f"--seed {text!r}: expected a non-negative integer") from None
+    if value < 0:
+        raise ConfigError(f"--seed {text!r}: expected a non-negative integer")
+    return value
+
+
+def _robust(text: str | None) -> object:
+    from refgov.governor.uncertainty import UncertaintySet
+
+    if text is None:
+        return None
+    try:
+        return UncertaintySet.parse(text)
+    except ConfigError as exc:  # name the flag: "--robust inertia=1.3:0.7: ..."
+        raise ConfigError(f"--{exc}") from None
 
 
 def _cmd_scenarios() -> int:
@@ -254,6 +312,14 @@ def _cmd_run(args: argparse.Namespace) -> int:
         solver=args.solver,
         prediction=args.prediction,
         deadline_ms=None if args.deadline_ms is None else _float("--deadline-ms", args.deadline_ms),
+        robust=_robust(args.robust),
+        plant_inertia_scale=_amount(
+            "--plant-inertia-scale", args.plant_inertia_scale, "factor > 0"
+        ),
+        payload_kg=_amount("--payload-kg", args.payload_kg, "mass >= 0 kg"),
+        noise_q_rad=_amount("--noise-q", args.noise_q, "standard deviation >= 0 rad"),
+        noise_qd_rad_s=_amount("--noise-qd", args.noise_qd, "standard deviation >= 0 rad/s"),
+        seed=_seed(args.seed),
     )
     arm = load_arm(config.model)
     validate(config, arm)  # every bad-input error before anything touches the disk

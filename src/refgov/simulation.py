@@ -160,6 +160,12 @@ class RunConfig:
             raise ConfigError(
                 f"plant_inertia_scale={self.plant_inertia_scale!r}: expected a positive factor"
             )
+        if (
+            isinstance(self.seed, bool)
+            or not isinstance(self.seed, int | np.integer)
+            or self.seed < 0
+        ):
+            raise ConfigError(f"seed={self.seed!r}: expected a non-negative integer")
         from refgov.governor.uncertainty import UncertaintySet
 
         object.__setattr__(self, "robust", UncertaintySet.coerce(self.robust))

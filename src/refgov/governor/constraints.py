@@ -58,6 +58,11 @@ class OutputBound:
         return self.name.partition("@")[0]
 
     @property
+    def model(self) -> int:
+        """0 for the nominal model's bound, s for the set's vertex s (``kind@s``)."""
+        return int(self.name.partition("@")[2] or 0)
+
+    @property
     def nominal(self) -> bool:
         """Whether the bound is on the nominal model's outputs (not a vertex's)."""
         return "@" not in self.name

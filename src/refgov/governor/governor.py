@@ -114,6 +114,18 @@ row although a later one cannot: measured, a later sample 9 um past its 1 mrad b
 made the hard QP infeasible, and the all-soft QP then let the applied sample pass the
 limit by 0.5 mrad); no joint rows in the applied sample; every row soft."""
 
+ROBUST_STAGES = ("qp", "likely", "softened", "relaxed", "soft")
+"""The stages with an uncertainty set: after the hard QP over every model, "likely" keeps
+hard only the rows of the models the estimate of the plant weighs (at least
+LIKELY_SHARE of the heaviest weight), the others' rows soft. From a state the measured
+motion reached, a model the motion contradicts may have no safe plan at all: a light
+plant (inertia x0.7) swinging at speed, the heavy vertex from its state could not keep
+the torque limit in the very next sample under any reference (335 N m), and the
+"softened" stage that keeps every model's next sample hard found nothing better than
+22.8 N m over on the real plant."""
+
+LIKELY_SHARE = 0.2
+
 NOMINAL = "shifted"
 
 PREDICTIONS = ("nsl", "point")
@@ -279,6 +291,7 @@ class Governor:
                 )
         self.refiner = Refiner(n, bounds, self.increment, self.arm.joint_limits_rad)
         self._multi: MultiPrediction | None = None
+        self._hard_models: np.ndarray | None = None  # the "likely" stage's hard models
         self.estimate = PlantEstimate.nominal(1 + len(self.vertices)) if self.vertices else None
         self._x_pred_models: np.ndarray | None = None
         self.estimate_log: list[np.ndarray] = []
@@ -547,14 +560,14 @@ class Governor:
         if SEED_JUMP_ROWS:
             self.refiner.seed_jump_rows(prediction)
         reason = "hard and soft QP failed"
-        for stage in STAGES:
+        for stage in ROBUST_STAGES if self.vertices else STAGES:
             try:
                 plan, b_ms, s_ms, result = self._refine(
                     prediction,
                     P,
                     qv,
                     box,
-                    soft={"soft": True, "softened": "later"}.get(stage, False),
+                    soft={"soft": True, "softened": "later", "likely": "models"}.get(stage, False),
                     skip_first=stage in ("relaxed", "soft"),
                 )
             except _DeadlineError as late:
@@ -812,6 +825,17 @@ class Governor:
             excess = max(excess, self._verify_vertices(z, skip_first))
         return excess > 0.0
 
+    def _likely(self) -> np.ndarray:
+        """(1 + vertices,) bool: the models the estimate of the plant weighs at least
+        :data:`LIKELY_SHARE` of the heaviest weight (the nominal alone without one)."""
+        models = 1 + len(self.vertices)
+        if self.estimate is None:
+            out = np.zeros(models, dtype=bool)
+            out[0] = True
+            return out
+        w = self.estimate.weights
+        return w >= LIKELY_SHARE * w.max()
+
     def _verify_vertices(self, z: np.ndarray, skip_first: bool) -> float:
         """The applied sample of every vertex model, simulated where it nears a bound
         (that plant under the PD law); its outputs corrected to the simulation's, and
@@ -822,7 +846,9 @@ class Governor:
         n, m = self.arm.n, multi.substeps
         nx = 2 * n
         worst = -np.inf
-        for vertex, p_v in zip(self.vertices, multi.models[1:], strict=True):
+        for model, (vertex, p_v) in enumerate(
+            zip(self.vertices, multi.models[1:], strict=True), start=1
+        ):
             xa = p_v.augmented(z)
             y = p_v.sample_outputs(xa, 0)
             if not self._near_bounds(y):
@@ -836,7 +862,9 @@ class Governor:
                 p_v.offset = np.zeros((m, 2 * n, p_v.horizon))
             p_v.offset[:, :, 0] += correction
             p_v.shift_free(1, x_end - xa[:nx, 1])
-            worst = max(worst, self._sample_excess(y + correction, skip_first))
+            hard = self._hard_models
+            if hard is None or hard[model]:  # a soft model's rows may be passed
+                worst = max(worst, self._sample_excess(y + correction, skip_first))
         return worst
 
     def _sample_excess(
@@ -936,6 +964,7 @@ class Governor:
         the reference can barely influence: the relaxed stage of the fallback chain.
         """
         refiner = self.refiner
+        self._hard_models = self._likely() if soft == "models" else None
         if skip_first:
             refiner.drop_first_sample_joint_rows()
         nz = prediction.nz
@@ -948,8 +977,14 @@ class Governor:
             self._check_deadline(build_ms, solve_ms)
             tb = time.perf_counter()
             rows = refiner.output_rows(self._view(prediction))
-            # "later": the rows after the applied sample soft, the applied sample's hard
-            mask = refiner.row_samples() > 0 if soft == "later" else bool(soft)
+            # "later": the rows after the applied sample soft, the applied sample's hard;
+            # "models": the rows of the models the estimate finds unlikely soft
+            if soft == "later":
+                mask = refiner.row_samples() > 0
+            elif soft == "models":
+                mask = ~self._likely()[refiner.row_models()]
+            else:
+                mask = bool(soft)
             Pa, qa, G, h = assemble(P, qv, refiner.box_subset(box, bool(rows)), rows, soft=mask)
             build_ms += (time.perf_counter() - tb) * 1e3
             result = solve_qp(Pa, qa, G, h, self.settings.solver)
@@ -964,7 +999,10 @@ class Governor:
             xa = prediction.augmented(z)
             violated, added = self._screen(prediction, z, skip_first, xa)
             version = self._view(prediction).version
-            if not violated and self._verify(prediction, xa, skip_first, z):
+            # a soft stage's plan may leave rows violated (their slack): its applied
+            # sample is verified all the same once no row is missing
+            checked = not violated or (bool(soft) and not added)
+            if checked and self._verify(prediction, xa, skip_first, z):
                 xa = prediction.augmented(z)
                 violated, added = self._screen(prediction, z, skip_first, xa)
                 added = max(added, violated, 1)  # rows already present changed: solve again

@@ -207,6 +207,16 @@ class Refiner:
         ]
         return np.concatenate(parts) if parts else np.zeros(0, dtype=int)
 
+    def row_models(self) -> np.ndarray:
+        """The model (0 nominal, s > 0 the set's vertex s) of every row :meth:`output_rows`
+        returns, in its order."""
+        parts = [
+            np.full(len(self.working.get(bound.name)), bound.model)
+            for bound in self.bounds
+            if self.working.get(bound.name).size
+        ]
+        return np.concatenate(parts) if parts else np.zeros(0, dtype=int)
+
     def size(self) -> int:
         """Output rows in the working set."""
         return self.working.size()
@@ -316,11 +326,15 @@ class Refiner:
         room = MAX_ROWS - self.working.size()
         for name, rows in new.items():
             violated += len(rows)
-            if room <= 0:
+            # the applied sample's rows always join (at most one per channel and side:
+            # the soft stages keep them hard, and a full working set must not hide them)
+            later = [k for k, r in enumerate(rows) if r[0] > 0]
+            if len(later) > max(room, 0):  # keep the worst violations only (bounded size)
+                worst = sorted(later, key=lambda k: -excess[name][k])[: max(room, 0)]
+                keep = set(worst) | {k for k, r in enumerate(rows) if r[0] == 0}
+                rows = [r for k, r in enumerate(rows) if k in keep]
+            if not rows:
                 continue
-            if len(rows) > room:  # keep the worst violations only (bounded QP size)
-                order = np.argsort(excess[name])[::-1][:room]
-                rows = [rows[o] for o in sorted(order.tolist())]
             fresh = self.working.add(name, rows)
             added += fresh
             room -= fresh

@@ -111,11 +111,38 @@ def governor_summary(gov: Governor) -> dict[str, Any]:
         "deadline_ms": settings.deadline_ms,
         "deadline_steps": gov.deadline_steps,
         "nsl": _nsl_summary(gov),
+        "robust": robust_summary(gov),
         "events": [
             {"t_s": float(t), "kind": kind, "detail": detail}
             for t, kind, detail in gov.events[:MAX_EVENTS]
         ],
     }
+
+
+def robust_summary(gov: Governor) -> dict[str, Any] | None:
+    """The ``robust`` entry: the set, its vertices and their simulated samples, and the
+    estimate of where in the set the plant is (None for the nominal governor)."""
+    robust = gov.settings.robust
+    if robust is None:
+        return None
+    models = [(1.0, 0.0)] + [(v.inertia, v.payload_kg) for v in gov.vertices]
+    out: dict[str, Any] = {
+        "set": robust.to_dict(),
+        "vertices": [
+            {"inertia": v.inertia, "payload_kg": v.payload_kg, "simulations": v.simulations}
+            for v in gov.vertices
+        ],
+        "estimate": None,
+    }
+    if gov.estimate is not None:
+        w = gov.estimate.weights
+        out["estimate"] = {
+            "weights": [float(x) for x in w],
+            "inertia": float(sum(wi * m[0] for wi, m in zip(w, models, strict=True))),
+            "payload_kg": float(sum(wi * m[1] for wi, m in zip(w, models, strict=True))),
+            "fits": gov.estimate.fits,
+        }
+    return out
 
 
 def _nsl_trace(gov: Governor) -> Any:

@@ -100,6 +100,8 @@ class UncertaintySet:
                 raise ConfigError(
                     f"robust {item!r}: expected KEY=VALUE with KEY one of {', '.join(KEYS)}"
                 )
+            if KEYS[key] in fields:
+                raise ConfigError(f"robust {item!r}: {key} given twice in {text!r}")
             if key in ("inertia", "payload"):
                 fields[KEYS[key]] = _pair(key, value.strip())
             else:
@@ -209,6 +211,19 @@ ESTIMATE_GAIN = 0.5
 # (weight 0.67 on the heavy corner, paper step) and with 10x it no longer finds a light
 # plant (inertia x0.7 settles in 1.17 s instead of 0.34 s).
 ESTIMATE_PRIOR = 1.0
+# A fit counts only if it explains the measured state to this fraction of how far apart
+# the models' predictions are: near rest every model misses by ~1 mrad (stiction) and
+# the best "fit" was the heavy corner for a plant at inertia x0.7.
+ESTIMATE_FIT = 0.25
+# ... and only where the models' predictions lie this far apart (rad, with velocities
+# times Ts): during a move they differ by 20-150 mrad, at rest by ~1 mrad, which is the
+# size of the stiction every model misses.
+ESTIMATE_APART = 0.01
+# Joints slower than this at the sample are left out of the fit: Coulomb friction holds
+# them still, which no model predicts (their friction is the smoothed law); on the
+# nominal plant the elbow stuck 4.6 mrad off its target while every model had it moving
+# at 0.06 rad/s, and the fit blamed the inertia.
+ESTIMATE_MOVING_RAD_S = 0.05
 """Weight of each new fit in the running estimate of where the plant is in the set."""
 
 
@@ -250,11 +265,14 @@ class PlantEstimate:
 
         n = measured.size // 2
         scale = np.concatenate((np.ones(n), np.full(n, h)))
-        X = (predicted * scale).T  # (nx, S)
-        y = measured * scale
-        spread = np.abs(X - X[:, :1]).max()
+        moving = np.tile(np.abs(measured[n:]) > ESTIMATE_MOVING_RAD_S, 2)
+        if not moving.any():
+            return
+        X = (predicted * scale).T[moving]  # (rows, S)
+        y = (measured * scale)[moving]
         floor = max(float(np.max(noise * scale)) * 5.0, 1e-5)
-        if spread <= floor:
+        apart = float(np.linalg.norm(X - X[:, :1], axis=0).max())
+        if apart <= max(floor, ESTIMATE_APART):
             return  # the models agree: the motion says nothing about the plant
         big = 1e3 * max(float(np.abs(X).max()), 1.0)
         S = X.shape[1]
@@ -267,5 +285,8 @@ class PlantEstimate:
         total = w.sum()
         if not np.isfinite(total) or total <= 0:
             return
-        self.weights = (1 - ESTIMATE_GAIN) * self.weights + ESTIMATE_GAIN * (w / total)
+        w = w / total
+        if np.linalg.norm(np.dot(X, w) - y) > ESTIMATE_FIT * apart:
+            return  # no blend explains the motion: an error the set does not model
+        self.weights = (1 - ESTIMATE_GAIN) * self.weights + ESTIMATE_GAIN * w
         self.fits += 1
