@@ -50,6 +50,7 @@ from scipy.linalg.lapack import dposv
 from refgov.arm import Arm, varied_arm
 from refgov.errors import ConfigError
 from refgov.governor.constraints import (
+    JOINT_MARGIN_RAD,
     TORQUE_MARGIN,
     IncrementBound,
     joint_limits,
@@ -125,6 +126,12 @@ the torque limit in the very next sample under any reference (335 N m), and the
 22.8 N m over on the real plant."""
 
 LIKELY_SHARE = 0.2
+
+MEMBER_FITS = 3
+MEMBER_SHARE = 0.05
+"""A vertex keeps its rows while the estimate weighs it at least this share of its
+heaviest weight, once it has fitted MEMBER_FITS informative samples
+(:meth:`Governor._update_members`)."""
 
 NOMINAL = "shifted"
 
@@ -273,25 +280,14 @@ class Governor:
                 )
         check_solver(s.solver)
         self.linearizer = Linearizer(self.arm, self.kp, self.kd)
-        bounds = (
-            [
-                joint_limits(n, self.arm.joint_limits_rad),
-                torque_limits(n, self.arm.torque_limits_nm, self.arm.coulomb_nm),
-            ]
-            if s.constrained
-            else []
-        )
         self.increment = IncrementBound(s.max_increment_rad)
         self.vertices = self._build_vertices()
-        if s.constrained:
-            for model, _ in enumerate(self.vertices, start=1):
-                bounds.append(joint_limits(n, self.arm.joint_limits_rad, model=model))
-                bounds.append(
-                    torque_limits(n, self.arm.torque_limits_nm, self.arm.coulomb_nm, model=model)
-                )
-        self.refiner = Refiner(n, bounds, self.increment, self.arm.joint_limits_rad)
+        self.members: tuple[int, ...] = tuple(range(len(self.vertices)))
+        self.member_log: list[tuple[float, tuple[int, ...]]] = []
+        self.refiner = self._new_refiner()
         self._multi: MultiPrediction | None = None
         self._hard_models: np.ndarray | None = None  # the "likely" stage's hard models
+        self._vertex_linear: list[Prediction] = []  # every vertex's prediction
         self.estimate = PlantEstimate.nominal(1 + len(self.vertices)) if self.vertices else None
         self._x_pred_models: np.ndarray | None = None
         self.estimate_log: list[np.ndarray] = []
@@ -324,6 +320,37 @@ class Governor:
         self._nominal_r0 = np.zeros(n)
         self._cost_stale = False
 
+    def _new_refiner(self) -> Refiner:
+        """The working set over the nominal's rows and those of the member vertices
+        (model s of the view: the s-th member)."""
+        n, s = self.arm.n, self.settings
+        bounds = []
+        if s.constrained:
+            for model in range(1 + len(self.members)):
+                bounds.append(joint_limits(n, self.arm.joint_limits_rad, model=model))
+                bounds.append(
+                    torque_limits(n, self.arm.torque_limits_nm, self.arm.coulomb_nm, model=model)
+                )
+        return Refiner(n, bounds, self.increment, self.arm.joint_limits_rad)
+
+    def _update_members(self, t_s: float) -> None:
+        """Which vertices the rows keep: all of them until the estimate has fitted
+        MEMBER_FITS informative samples, then those it weighs at least MEMBER_SHARE of its
+        heaviest weight. A vertex the measured motion rules out keeps no rows: from a
+        state the real plant reached its prediction may make every plan look unsafe
+        (measured: the heavy corner's elbow, predicted 0.3 mrad under its limit, held a
+        plant at inertia x0.83 in a period-2 cycle 55 mrad short of its target)."""
+        estimate = self.estimate
+        if estimate is None or estimate.fits < MEMBER_FITS:
+            return
+        w = estimate.weights
+        keep = tuple(k for k in range(len(self.vertices)) if w[k + 1] >= MEMBER_SHARE * w.max())
+        if keep != self.members:
+            self.members = keep
+            self.member_log.append((t_s, keep))
+            self.refiner = self._new_refiner()
+            self._friction_by = {}
+
     def _cost(self, prediction: Prediction) -> tuple[np.ndarray, np.ndarray]:
         """(P, q) of the tracking cost: on the nominal prediction, or with an uncertainty
         set on the blend of the models that :class:`PlantEstimate` weighs."""
@@ -334,7 +361,7 @@ class Governor:
         if w[0] >= 1.0 - 1e-12:
             return tracking_cost(prediction, self._q_des, self._weights)
         f, S = (w[0] * a for a in prediction.angle_rows())
-        for weight, model in zip(w[1:], multi.models[1:], strict=True):
+        for weight, model in zip(w[1:], self._vertex_linear, strict=True):
             if weight > 1e-9:
                 f_v, S_v = model.angle_rows()
                 f, S = f + weight * f_v, S + weight * S_v
@@ -348,7 +375,7 @@ class Governor:
             return None
         n = self.arm.n
         one = np.concatenate((self._noise[:n], np.dot(np.abs(lin.T_x), self._noise)))
-        return np.tile(one, 1 + len(self.vertices))
+        return np.tile(one, 1 + len(self.members))
 
     def _vertex_predictions(
         self, prediction: Prediction, x: np.ndarray, z_nominal: np.ndarray
@@ -383,7 +410,8 @@ class Governor:
             )
             p_v.offset = None if offset is None else offset.copy()
             models.append(p_v)
-        return MultiPrediction(models)
+        self._vertex_linear = models[1:]
+        return MultiPrediction([prediction, *(models[1 + k] for k in self.members)])
 
     def _build_vertices(self) -> list[Vertex]:
         """The uncertainty set's corners as plants under this governor's PD law."""
@@ -426,6 +454,7 @@ class Governor:
             self.estimate.update(
                 x, self._x_pred_models, self._noise / SIGMAS, self.settings.sample_time_s
             )
+            self._update_members(t_s)
 
         s = self.settings
         lin = self.linearizer.linearize(x, self.r_prev)
@@ -459,6 +488,8 @@ class Governor:
                 z_nominal = np.zeros(prediction.nz)
             self._multi = self._vertex_predictions(prediction, x, z_nominal) if finite else None
             q_des = self.reference.positions(t_s + self._sample_t)
+            if self.vertices and s.constrained:
+                q_des = self._admissible(q_des)
             self._q_des = q_des
             self._cost_stale = False
             P, qv = self._cost(prediction)
@@ -487,7 +518,7 @@ class Governor:
         self.x_pred = xa[: 2 * n, 1]  # xa is this step's own array, never written
         if self._multi is not None and self.estimate is not None:
             self._x_pred_models = np.asarray(
-                [xa[: 2 * n, 1], *(p.augmented(z)[: 2 * n, 1] for p in self._multi.models[1:])]
+                [xa[: 2 * n, 1], *(p.augmented(z)[: 2 * n, 1] for p in self._vertex_linear)]
             )
             self.estimate_log.append(self.estimate.weights.copy())
         self.r_prev = r
@@ -825,15 +856,25 @@ class Governor:
             excess = max(excess, self._verify_vertices(z, skip_first))
         return excess > 0.0
 
+    def _admissible(self, q_des: np.ndarray) -> np.ndarray:
+        """The desired angles (Np+1, n) within the joint rows' bounds (limits less the
+        back-off and the noise's tightening): under an uncertainty set a target beyond a
+        limit made the cost pull the models' joint rows taut and the plan alternate
+        between their faces (a period-2 cycle with the elbow 50 mrad short)."""
+        lo, hi = self.arm.joint_limits_rad[:, 0], self.arm.joint_limits_rad[:, 1]
+        back = JOINT_MARGIN_RAD + self._noise[: self.arm.n]
+        return np.clip(q_des, lo + back, hi - back)
+
     def _likely(self) -> np.ndarray:
-        """(1 + vertices,) bool: the models the estimate of the plant weighs at least
-        :data:`LIKELY_SHARE` of the heaviest weight (the nominal alone without one)."""
-        models = 1 + len(self.vertices)
+        """(1 + members,) bool: the models of the view the estimate of the plant weighs
+        at least :data:`LIKELY_SHARE` of the heaviest weight (the nominal alone without
+        one)."""
+        models = 1 + len(self.members)
         if self.estimate is None:
             out = np.zeros(models, dtype=bool)
             out[0] = True
             return out
-        w = self.estimate.weights
+        w = self.estimate.weights[[0, *(1 + k for k in self.members)]]
         return w >= LIKELY_SHARE * w.max()
 
     def _verify_vertices(self, z: np.ndarray, skip_first: bool) -> float:
@@ -846,9 +887,8 @@ class Governor:
         n, m = self.arm.n, multi.substeps
         nx = 2 * n
         worst = -np.inf
-        for model, (vertex, p_v) in enumerate(
-            zip(self.vertices, multi.models[1:], strict=True), start=1
-        ):
+        members = [self.vertices[k] for k in self.members]
+        for model, (vertex, p_v) in enumerate(zip(members, multi.models[1:], strict=True), start=1):
             xa = p_v.augmented(z)
             y = p_v.sample_outputs(xa, 0)
             if not self._near_bounds(y):
