@@ -127,6 +127,13 @@ the torque limit in the very next sample under any reference (335 N m), and the
 
 LIKELY_SHARE = 0.2
 
+PLAN_CONTINUITY = 10.0
+"""With an uncertainty set the cost also weighs the change from the previous plan (one
+sample on) by this many times lambda^2: re-planned from scratch each sample, the plan
+flipped between mirror images near a limit where a vertex's rows bound it (a period-2
+cycle 50 mrad short of the elbow's limit in 4 of 100 random cases; with it, 0 of those
+4). The nominal governor's cost is the paper's."""
+
 MEMBER_FITS = 3
 MEMBER_SHARE = 0.05
 """A vertex keeps its rows while the estimate weighs it at least this share of its
@@ -291,6 +298,7 @@ class Governor:
         self.estimate = PlantEstimate.nominal(1 + len(self.vertices)) if self.vertices else None
         self._x_pred_models: np.ndarray | None = None
         self.estimate_log: list[np.ndarray] = []
+        self.robust_log: list[tuple[np.ndarray, ...]] = []  # per step, see _envelope
         noise = (0.0, 0.0) if s.robust is None else (s.robust.noise_q_rad, s.robust.noise_qd_rad_s)
         self._noise = SIGMAS * np.repeat(np.asarray(noise), n)  # (nx,) on [q; qdot]
         margin_nm = TORQUE_MARGIN * self.arm.torque_limits_nm
@@ -353,7 +361,18 @@ class Governor:
 
     def _cost(self, prediction: Prediction) -> tuple[np.ndarray, np.ndarray]:
         """(P, q) of the tracking cost: on the nominal prediction, or with an uncertainty
-        set on the blend of the models that :class:`PlantEstimate` weighs."""
+        set on the blend of the models that :class:`PlantEstimate` weighs, plus
+        PLAN_CONTINUITY lambda^2 |z - z_shifted|^2 / 2 (the previous plan one sample on)."""
+        P, q = self._tracking_cost(prediction)
+        if not self.vertices:
+            return P, q
+        lam2 = PLAN_CONTINUITY * self._weights.lam2
+        P = P.copy()
+        P.flat[:: prediction.nz + 1] += lam2
+        shifted = self._shifted(prediction.nz)
+        return P, (q if shifted is None else q - lam2 * shifted)
+
+    def _tracking_cost(self, prediction: Prediction) -> tuple[np.ndarray, np.ndarray]:
         multi, estimate = self._multi, self.estimate
         if multi is None or estimate is None or multi.models[0] is not prediction:
             return tracking_cost(prediction, self._q_des, self._weights)
@@ -516,11 +535,16 @@ class Governor:
         r = self.r_prev + dr0
         xa = plan.xa if plan.xa is not None else plan.prediction.augmented(z)
         self.x_pred = xa[: 2 * n, 1]  # xa is this step's own array, never written
-        if self._multi is not None and self.estimate is not None:
-            self._x_pred_models = np.asarray(
-                [xa[: 2 * n, 1], *(p.augmented(z)[: 2 * n, 1] for p in self._vertex_linear)]
+        if self.estimate is not None:
+            self._x_pred_models = (
+                np.asarray(
+                    [xa[: 2 * n, 1], *(p.augmented(z)[: 2 * n, 1] for p in self._vertex_linear)]
+                )
+                if self._multi is not None
+                else None
             )
             self.estimate_log.append(self.estimate.weights.copy())
+            self.robust_log.append(self._envelope(z))
         self.r_prev = r
         self.last_plan = plan
 
@@ -855,6 +879,32 @@ class Governor:
         if z is not None and self._view(prediction) is not prediction:
             excess = max(excess, self._verify_vertices(z, skip_first))
         return excess > 0.0
+
+    def _envelope(self, z: np.ndarray) -> tuple[np.ndarray, ...]:
+        """The applied plan's predicted outputs over the set, per predicted sample i
+        (Np, n) each: the lowest and highest angle and commanded torque of any model in
+        the rows (the nominal and the member vertices) over the sample's physics steps,
+        then the nominal's own lowest and highest torque; and the members' count (for
+        the recording)."""
+        multi = self._multi
+        n = self.arm.n
+        Y = multi.outputs_by_step(z) if multi is not None else None
+        if Y is None:
+            nan = np.full((self.settings.horizon, n), np.nan)
+            return nan, nan, nan, nan, nan, nan, 0
+        models = Y.shape[1] // (2 * n)
+        per = Y.reshape(Y.shape[0], models, 2 * n, Y.shape[2])  # (m, S, ny, Np)
+        lo, hi = per.min(axis=(0, 1)).T, per.max(axis=(0, 1)).T  # (Np, ny)
+        nom_lo, nom_hi = per[:, 0].min(axis=0).T, per[:, 0].max(axis=0).T
+        return (
+            lo[:, :n],
+            hi[:, :n],
+            lo[:, n:],
+            hi[:, n:],
+            nom_lo[:, n:],
+            nom_hi[:, n:],
+            len(self.members),
+        )
 
     def _admissible(self, q_des: np.ndarray) -> np.ndarray:
         """The desired angles (Np+1, n) within the joint rows' bounds (limits less the
