@@ -49,10 +49,12 @@ def test_report_and_figures_are_produced(study: Path) -> None:
     tables = _tables(report)
     assert set(tables) == {c.name for c in NOMINAL}
     for case in NOMINAL:
-        assert [row[0] for row in tables[case.name]] == [m.name for m in METHODS]
+        ran = [m for m in METHODS if m.runs_on(case)]
+        assert [row[0] for row in tables[case.name]] == [m.name for m in ran]
         assert (study / "figures" / f"{case.name}.png").stat().st_size > 10_000
         for method in METHODS:
-            assert (study / "runs" / case.name / method.name / METRICS_FILE).is_file()
+            path = study / "runs" / case.name / method.name / METRICS_FILE
+            assert path.is_file() == method.runs_on(case)
 
 
 def test_every_table_value_comes_from_metrics_json(study: Path, tmp_path: Path) -> None:
@@ -125,3 +127,33 @@ def test_shipped_arms_pd_alone_breaks_the_limits_the_governor_keeps(study: Path,
     assert max(pd["torque_violation_nm"]) > 100.0
     assert max(gov["torque_violation_nm"]) == 0.0
     assert max(abs(e) for e in gov["final_admissible_error_rad"]) < 1e-3
+
+
+MISMATCH = tuple(c for c in CASES if not c.nominal)
+GOVERNORS = tuple(m for m in METHODS if m.name in ("governor-constrained", "governor-robust"))
+
+
+@pytest.fixture(scope="module")
+def mismatch(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """The mismatch cases (the plant is not the governor's model), both governors."""
+    out = tmp_path_factory.mktemp("mismatch")
+    compare(out, cases=MISMATCH, methods=GOVERNORS, duration_s=4.0, recording=False)
+    return out
+
+
+def test_robust_governor_keeps_the_limits_the_nominal_one_passes(mismatch: Path) -> None:
+    """On every mismatch case the plant lies in the robust governor's set: it keeps every
+    limit and settles; the nominal governor does pass a limit on some of them, so the
+    comparison shows what the set buys."""
+    nominal_over = 0.0
+    for case in MISMATCH:
+        robust = load_metrics(mismatch, case.name, "governor-robust")
+        nominal = load_metrics(mismatch, case.name, "governor-constrained")
+        assert robust["governor"]["robust"]["set"]["inertia"] == [0.7, 1.3], case.name
+        over = zip(robust["torque_violation_nm"], robust["torque_limit_nm"], strict=True)
+        assert all(v <= 1e-3 * lim for v, lim in over), case.name
+        assert max(robust["joint_violation_rad"]) <= 1e-3, case.name
+        assert max(abs(e) for e in robust["final_admissible_error_rad"]) < 0.0175, case.name
+        assert nominal["governor"]["robust"] is None
+        nominal_over = max(nominal_over, *nominal["torque_violation_nm"])
+    assert nominal_over > 1.0

@@ -18,6 +18,8 @@ method                       layer above the PD                                 
 ``scalar``                   scalar reference governor (Bemporad 1998)            saturated
 ``governor-point``           the constrained governor with one linearisation at   saturated
                              the current state for the whole horizon (not MPC-NSL)
+``governor-robust``          the constrained governor keeping its limits for every saturated
+                             plant of :data:`ROBUST_SET` (2-link cases only)
 ============================ ==================================================== =========
 
 Cases: the paper's step; a target outside the joint range; a target near the q2 limit;
@@ -130,6 +132,16 @@ class Method:
     scenario: str
     factory: Callable[[], SupervisorFactory] | None = None
     settings: dict[str, Any] = field(default_factory=dict)
+    only: tuple[str, ...] | None = None  # the cases it runs on (None: every case)
+
+    def runs_on(self, case: Case) -> bool:
+        return self.only is None or case.name in self.only
+
+
+ROBUST_SET = "inertia=0.7:1.3,payload=0:1,noise_q=1e-3,noise_qd=1e-2"
+"""The uncertainty set of ``governor-robust``: it holds every mismatch case's plant (the
+inertia +-30 % cases at its corners, the payload case on an edge) and the noise case's
+noise."""
 
 
 METHODS: tuple[Method, ...] = (
@@ -140,6 +152,21 @@ METHODS: tuple[Method, ...] = (
     Method("conventional", "governor-constrained", lambda: _baseline("conventional")),
     Method("scalar", "governor-constrained", lambda: _baseline("scalar")),
     Method("governor-point", "governor-constrained", settings={"prediction": "point"}),
+    Method(
+        "governor-robust",
+        "governor-constrained",
+        settings={"robust": ROBUST_SET},
+        only=(
+            "paper",
+            "outside-range",
+            "near-q2-limit",
+            "elbow-swing",
+            "inertia+30",
+            "inertia-30",
+            "payload",
+            "noise",
+        ),
+    ),
 )
 
 
@@ -162,12 +189,14 @@ def run_all(
     paper = arm if arm is not None else load_arm()
     arms: dict[str, Arm] = {}
     done: list[tuple[Case, Method]] = []
-    total = len(cases) * len(methods)
+    total = sum(method.runs_on(case) for case in cases for method in methods)
     k = 0
     for case in cases:
         model = case.settings.get("model")
         case_arm = paper if model is None else arms.setdefault(model, load_arm(model))
         for method in methods:
+            if not method.runs_on(case):
+                continue
             k += 1
             start = time.perf_counter()
             # one constructor call: an arm's own defaults fill what neither sets
@@ -227,6 +256,8 @@ def table(out: Path, case: Case, methods: tuple[Method, ...]) -> list[str]:
     sep = "|" + "---|" * (len(COLUMNS) + 2)
     lines = [header, sep]
     for method in methods:
+        if not method.runs_on(case):
+            continue
         m = load_metrics(out, case.name, method.name)
         cells = [format_value(m[key], fmt) for key, _, fmt in COLUMNS]
         lines.append(f"| {method.name} | " + " | ".join(cells) + f" | {step_ms(m)} |")
@@ -286,6 +317,8 @@ def write_figures(
     for case in cases:
         runs = {}
         for method in methods:
+            if not method.runs_on(case):
+                continue
             path = run_dir(out, case.name, method.name)
             with np.load(path / TRAJECTORY_FILE) as npz:
                 runs[method.name] = {k: npz[k] for k in npz.files}
