@@ -127,12 +127,14 @@ the torque limit in the very next sample under any reference (335 N m), and the
 
 LIKELY_SHARE = 0.2
 
-PLAN_CONTINUITY = 10.0
-"""With an uncertainty set the cost also weighs the change from the previous plan (one
-sample on) by this many times lambda^2: re-planned from scratch each sample, the plan
-flipped between mirror images near a limit where a vertex's rows bound it (a period-2
-cycle 50 mrad short of the elbow's limit in 4 of 100 random cases; with it, 0 of those
-4). The nominal governor's cost is the paper's."""
+PLAN_CONTINUITY = 100.0
+"""While vertices keep rows, the cost also weighs the change from the previous plan (one
+sample on) by this many times lambda^2. Re-planned from scratch each sample, with the
+paper's light lambda, the plan flipped between mirror images wherever the plant's gain
+was off from the cost's model by enough: period-2 cycles near a limit whose vertex rows
+bound the plan, and near rest with a heavy payload on the elbow. Random battery (100
+cases, seed 11): 15 cycles without it, 2 with 10 or 50 times, 0 with 100 times; its cost
+on the paper's step, elbow IAE 0.240 rad s against the nominal governor's 0.198."""
 
 MEMBER_FITS = 3
 MEMBER_SHARE = 0.05
@@ -364,7 +366,7 @@ class Governor:
         set on the blend of the models that :class:`PlantEstimate` weighs, plus
         PLAN_CONTINUITY lambda^2 |z - z_shifted|^2 / 2 (the previous plan one sample on)."""
         P, q = self._tracking_cost(prediction)
-        if not self.vertices:
+        if not self.members:  # the nominal governor, or a set the motion shrank to it
             return P, q
         lam2 = PLAN_CONTINUITY * self._weights.lam2
         P = P.copy()
