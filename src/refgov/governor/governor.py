@@ -133,8 +133,9 @@ sample on) by this many times lambda^2. Re-planned from scratch each sample, wit
 paper's light lambda, the plan flipped between mirror images wherever the plant's gain
 was off from the cost's model by enough: period-2 cycles near a limit whose vertex rows
 bound the plan, and near rest with a heavy payload on the elbow. Random battery (100
-cases, seed 11): 15 cycles without it, 2 with 10 or 50 times, 0 with 100 times; its cost
-on the paper's step, elbow IAE 0.240 rad s against the nominal governor's 0.198."""
+cases, seed 11): 3 cycles and 4 runs unsettled without it, 2 cycles with 10 or 50 times,
+none with 100 times; its cost on the paper's step: elbow IAE 0.240 rad s against the
+nominal governor's 0.198."""
 
 MEMBER_FITS = 3
 MEMBER_SHARE = 0.05
