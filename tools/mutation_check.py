@@ -8,6 +8,7 @@ run times out), *survived* when every test passes. The working tree is never mod
 
     python tools/mutation_check.py              # every mutant, prints the score
     python tools/mutation_check.py --list       # the catalogue
+    python tools/mutation_check.py --check      # every mutant still applies (no tests run)
     python tools/mutation_check.py --only S5 G1 # some of them
 
 The score is killed / (mutants - equivalent). A mutant marked ``equivalent`` changes no
@@ -15,7 +16,9 @@ behaviour a user can observe (its reason is given); it is still run, and the che
 reports it if it is killed (then the mark is wrong). Exit code: 0 when every
 non-equivalent mutant is killed, 1 when one survived, 2 when the unmutated suite fails
 or a mutant no longer applies (its ``old`` text is not found exactly once: the code
-changed; update the catalogue).
+changed; update the catalogue). ``--check`` only verifies, in about a second, that every
+mutant applies and that the mutated module still compiles (exit 0, or 2 naming the stale
+ones): run it after editing a mutated module.
 
 Not run in CI: it takes several minutes (each mutant runs up to the whole fast subset).
 """
@@ -452,6 +455,39 @@ MUTANTS: list[Mutant] = [
 ]
 
 
+def applicability(m: Mutant, root: Path = ROOT) -> str:
+    """Why mutant ``m`` does not apply to the sources under ``root`` ("" when it does):
+    its file is missing, its ``old`` text is not found exactly once, or the mutated module
+    does not compile."""
+    target = root / "src" / "refgov" / m.path
+    if not target.is_file():
+        return f"no file src/refgov/{m.path}"
+    original = target.read_text()
+    count = original.count(m.old)
+    if count != 1:
+        return f"{m.old!r} found {count} times in {m.path}"
+    if m.new == m.old:
+        return "new text equals old text"
+    try:
+        compile(original.replace(m.old, m.new), str(target), "exec")
+    except SyntaxError as exc:
+        return f"the mutated {m.path} does not compile: {exc.msg} (line {exc.lineno})"
+    return ""
+
+
+def check(mutants: list[Mutant], root: Path = ROOT) -> int:
+    """Print every mutant that does not apply; 0 when all do, else 2."""
+    ids = [m.id for m in MUTANTS]
+    twice = sorted({i for i in ids if ids.count(i) > 1})
+    stale = [(m, why) for m in mutants if (why := applicability(m, root))]
+    for m, why in stale:
+        print(f"{m.id:4} STALE: {why}")
+    for i in twice:
+        print(f"{i:4} DUPLICATE id in the catalogue")
+    print(f"{len(mutants) - len(stale)} of {len(mutants)} mutants apply")
+    return 2 if stale or twice else 0
+
+
 def _copy_repo(dest: Path) -> None:
     for name in COPY:
         src = ROOT / name
@@ -500,6 +536,11 @@ def _check_imports_copy(copy: Path) -> None:
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--list", action="store_true", help="print the catalogue and exit")
+    parser.add_argument(
+        "--check",
+        action="store_true",
+        help="only check that every mutant applies (its text found once, still compiles)",
+    )
     parser.add_argument("--only", nargs="+", metavar="ID", help="run these mutants only")
     parser.add_argument(
         "--pytest-args", default="", help="extra pytest arguments (e.g. a -k selection)"
@@ -517,6 +558,8 @@ def main(argv: list[str] | None = None) -> int:
             mark = f"  [equivalent: {m.equivalent}]" if m.equivalent else ""
             print(f"{m.id:4} {m.path:28} {m.what}{mark}")
         return 0
+    if args.check:
+        return check(mutants)
 
     extra = args.pytest_args.split()
     with tempfile.TemporaryDirectory(prefix="refgov-mutants-") as tmp:
@@ -532,12 +575,13 @@ def main(argv: list[str] | None = None) -> int:
         results: list[tuple[Mutant, str, str, float]] = []
         stale = []
         for m in mutants:
+            why = applicability(m, copy)
+            if why:
+                stale.append(m)
+                print(f"{m.id:4} STALE ({why})", flush=True)
+                continue
             target = copy / "src" / "refgov" / m.path
             original = target.read_text()
-            if original.count(m.old) != 1:
-                stale.append(m)
-                print(f"{m.id:4} STALE ({m.old!r} found {original.count(m.old)} times)")
-                continue
             target.write_text(original.replace(m.old, m.new))
             try:
                 outcome, first, seconds = _pytest(copy, extra, timeout_s)
