@@ -210,62 +210,89 @@ MUTANTS: list[Mutant] = [
         "    if True:\n        from refgov.recording import write_recording",
         "--no-recording is ignored",
     ),
-    # ---------------------------------------------------------------- recording.py
+    # ------------------------------------------------------------------ recording/
     Mutant(
         "S2a",
-        "recording.py",
-        "        _log_prediction_frame(stream, v, frame)\n",
+        "recording/governor.py",
+        "        log_prediction_frames(stream, v, frame_list)\n",
         "",
         "no governor/prediction/frame/** (axes, ticks, limit lines of the 2D plot)",
     ),
     Mutant(
         "S2b",
-        "recording.py",
-        '_limit_line(stream, f"{tbase}/limit_hi", f"{name} +τmax {kind} (N·m)", tau_max, t_span)',
+        "recording/recorder.py",
+        'limit_line(stream, f"{tbase}/limit_hi", f"+τmax ({kind})", tau_max,'
+        " t_span, COLOR_LIMIT_HI)",
         "pass",
         "no torques/<joint>/limit_hi",
     ),
     Mutant(
         "S2c",
-        "recording.py",
-        "        for kind in kinds:\n            mask = kind_arr == kind",
-        "        for kind in kinds[:0]:\n            mask = kind_arr == kind",
+        "recording/governor.py",
+        "    for kind in kinds:\n        mask = kind_arr == kind",
+        "    for kind in kinds[:0]:\n        mask = kind_arr == kind",
         "no governor/fallback_marker/<kind>",
     ),
     Mutant(
         "C1",
-        "recording.py",
-        '_limit_line(stream, f"{tbase}/limit_hi", f"{name} +τmax {kind} (N·m)", tau_max, t_span)',
-        '_limit_line(stream, f"{tbase}/limit_hi", f"{name} +τmax {kind} (N·m)", -tau_max, t_span)',
+        "recording/recorder.py",
+        'limit_line(stream, f"{tbase}/limit_hi", f"+τmax ({kind})", tau_max,'
+        " t_span, COLOR_LIMIT_HI)",
+        'limit_line(stream, f"{tbase}/limit_hi", f"+τmax ({kind})", -tau_max,'
+        " t_span, COLOR_LIMIT_HI)",
         "the upper torque limit line drawn at -limit",
     ),
     Mutant(
         "C2",
-        "recording.py",
+        "recording/recorder.py",
         "error = v.target_rad - v.q_rad",
         "error = v.q_rad - v.target_rad",
         "recorded error with the wrong sign",
     ),
     Mutant(
         "C3",
-        "recording.py",
+        "recording/governor.py",
         'idx = np.searchsorted(gov.t_s, gov.fallback_t_s, side="right") - 1',
         'idx = np.searchsorted(gov.t_s, gov.fallback_t_s, side="left") - 1',
         "fallback markers at the previous update's level",
     ),
     Mutant(
         "C4",
-        "recording.py",
-        "_scalars(stream, path, gov.t_s, np.ascontiguousarray(gov.reference_rad[:, j]))",
-        "_scalars(stream, path, gov.t_s, np.ascontiguousarray(gov.reference_rad[:, 0]))",
+        "recording/governor.py",
+        "send_scalars(stream, path, gov.t_s, np.ascontiguousarray(gov.reference_rad[:, j]))",
+        "send_scalars(stream, path, gov.t_s, np.ascontiguousarray(gov.reference_rad[:, 0]))",
         "every joint's governor reference is joint 1's",
     ),
     Mutant(
         "C5",
-        "recording.py",
+        "recording/recorder.py",
         "            stream.disconnect()\n            tmp.unlink(missing_ok=True)",
         "            stream.disconnect()",
         "the recorder's temporary file is left behind on failure",
+    ),
+    Mutant(
+        "C6",
+        "recording/governor.py",
+        "        if gov.nsl is not None:\n            _log_nsl(stream, v, gov,"
+        " gov.nsl, frame_list)\n",
+        "",
+        "no governor/nsl/** (MPC-NSL's gaps, segments, simulated samples)",
+    ),
+    Mutant(
+        "C7",
+        "recording/governor.py",
+        '("point_gap", nsl.point_gap_nm, "single point off by", LINE_WIDTH_PX),\n'
+        '            ("correction", nsl.correction_nm, "linearised off by", 1.0),',
+        '("point_gap", nsl.correction_nm, "single point off by", LINE_WIDTH_PX),\n'
+        '            ("correction", nsl.point_gap_nm, "linearised off by", 1.0),',
+        "governor/nsl/<joint>/point_gap and .../correction swapped",
+    ),
+    Mutant(
+        "C8",
+        "governor/report.py",
+        "relinearized[k, np.asarray(starts, dtype=int) - 1] = True",
+        "relinearized[k, np.asarray(starts, dtype=int)] = True",
+        "relinearisation markers one sample late on the prediction plots",
     ),
     # ------------------------------------------------------------------- governor/
     Mutant(
@@ -278,8 +305,8 @@ MUTANTS: list[Mutant] = [
     Mutant(
         "G1",
         "governor/governor.py",
-        "if self._screen(prediction, z, skip_first=False, xa=xa)[0]:",
-        "if self._screen(prediction, z, skip_first=False, xa=xa)[1]:",
+        "if self.refiner.screen(prediction, z, skip_first=False, xa=xa)[0]:",
+        "if self.refiner.screen(prediction, z, skip_first=False, xa=xa)[1]:",
         "closed form judged by new rows only (a broken carried row passes)",
     ),
     Mutant(
@@ -306,15 +333,15 @@ MUTANTS: list[Mutant] = [
     Mutant(
         "G5",
         "governor/governor.py",
-        "shifted = np.vstack([prev[1:], np.zeros((1, n))]).reshape(nz)",
-        "shifted = np.vstack([prev[:-1], np.zeros((1, n))]).reshape(nz)",
+        "return np.vstack([prev[1:], np.zeros((1, n))]).reshape(nz)",
+        "return np.vstack([prev[:-1], np.zeros((1, n))]).reshape(nz)",
         "the previous plan is not shifted by one sample",
     ),
     Mutant(
         "G6",
         "governor/governor.py",
-        'if self.last_plan is not None and self.last_plan.how != "hold":',
-        "if self.last_plan is not None:",
+        'if self.last_plan is None or self.last_plan.how == "hold":',
+        "if self.last_plan is None:",
         "a held reference is 'shifted' instead of held",
     ),
     Mutant(
@@ -326,14 +353,14 @@ MUTANTS: list[Mutant] = [
     ),
     Mutant(
         "G8",
-        "governor/governor.py",
+        "governor/refinement.py",
         "Y[0, :n, 0] = Y[1, :n, 0]",
         "pass",
         "the current angle (no reference changes it) is screened as a row",
     ),
     Mutant(
         "G9",
-        "governor/governor.py",
+        "governor/refinement.py",
         "        if self._joint_box is None or all(",
         "        if True or all(",
         "an arm resting inside the joint margin keeps the full margin",
@@ -347,15 +374,10 @@ MUTANTS: list[Mutant] = [
     ),
     Mutant(
         "G11",
-        "governor/governor.py",
+        "governor/refinement.py",
         "KEEP_TOL = 0.05",
         "KEEP_TOL = -1.0",
         "no rows carried to the next step",
-        equivalent="the working set only decides how fast the QP's optimum is found: "
-        "every plan is still screened at every physics step until clean. Measured on the "
-        "7 test cases and +30 % inertia: same violations and fallbacks, 0 cap steps, "
-        "runs within 3e-5 rad in transients (3 mrad where the arm rests at a limit, "
-        "inside the PD's stiction band), -3 to +2 solves per run",
     ),
     Mutant(
         "G12",
@@ -363,10 +385,6 @@ MUTANTS: list[Mutant] = [
         "SEED_JUMP_ROWS = True",
         "SEED_JUMP_ROWS = False",
         "QPs start without the jump torque rows",
-        equivalent="a speed-up only: the screening finds the rows it seeds. Measured on "
-        "the 7 test cases and +30 % inertia: same violations and fallbacks, 0 cap steps, "
-        "runs within 1e-5 rad in transients (3 mrad at rest on a limit, inside the "
-        "stiction band), 0 to 7 more solves per run",
     ),
     Mutant(
         "G13",
@@ -374,6 +392,199 @@ MUTANTS: list[Mutant] = [
         "if float(np.abs(dr0).max()) >= at_bound:",
         "if float(np.abs(z).max()) >= at_bound:",
         "increment_bound_applied_steps counts planned moves, not applied ones",
+    ),
+    Mutant(
+        "G14",
+        "governor/refinement.py",
+        "                hi = np.where(\n"
+        "                    q > lim[:, 1], bound.hi,"
+        " np.minimum(np.maximum(bound.hi, q), lim[:, 1])\n"
+        "                )\n"
+        "                lo = np.where(\n"
+        "                    q < lim[:, 0], bound.lo,"
+        " np.maximum(np.minimum(bound.lo, q), lim[:, 0])\n"
+        "                )",
+        "                hi = np.minimum(np.maximum(bound.hi, q), lim[:, 1])\n"
+        "                lo = np.maximum(np.minimum(bound.lo, q), lim[:, 0])",
+        "an arm past its limit gets a bound at the limit (held there, not brought back)",
+    ),
+    Mutant(
+        "G15",
+        "governor/governor.py",
+        "        if finite and np.isfinite(P).all() and np.isfinite(qv).all():",
+        "        if True:",
+        "a non-finite prediction is solved on, not held with its event",
+    ),
+    Mutant(
+        "G16",
+        "governor/governor.py",
+        "            if self._solves >= MAX_SOLVES:\n"
+        "                return None, build_ms, solve_ms, result\n",
+        "",
+        "MAX_SOLVES not enforced inside a stage",
+    ),
+    Mutant(
+        "G17",
+        "governor/governor.py",
+        "        if deadline is None:\n            return\n        calls",
+        "        if True:\n            return\n        calls",
+        "the deadline is never checked between solves",
+    ),
+    Mutant(
+        "G18",
+        "governor/governor.py",
+        "if best is None or excess < best[0]:",
+        "if best is None or excess > best[0]:",
+        "the deadline fallback applies the worst candidate",
+    ),
+    # ------------------------------------------------ governor/ MPC-NSL verification
+    Mutant(
+        "V3",
+        "governor/governor.py",
+        "        if self.free_response is None or not self.refiner.bounds:\n  "
+        "          return False",
+        "        if True:\n            return False",
+        "the applied sample is never verified on the nonlinear model",
+    ),
+    Mutant(
+        "V4",
+        "governor/governor.py",
+        "prediction.offset[:, :, 0] += correction",
+        "prediction.offset[:, :, 0] -= correction",
+        "the verification's correction applied with the wrong sign",
+    ),
+    Mutant(
+        "V5",
+        "governor/governor.py",
+        "        prediction.version += 1\n        # the verified sample",
+        "        # the verified sample",
+        "the corrected prediction keeps its version (QP rows cached without the correction)",
+    ),
+    Mutant(
+        "V6",
+        "governor/governor.py",
+        "return self._sample_excess(y + correction, skip_first) > 0.0",
+        "return False",
+        "a verified sample over its rows is applied without a re-solve",
+    ),
+    Mutant(
+        "V7",
+        "governor/governor.py",
+        "q_sim, tau_sim = self.sample_check.simulate(x0, r0, prediction.substeps)",
+        "q_sim, tau_sim = self.sample_check.simulate(x0, prediction.r_prev, prediction.substeps)",
+        "the sample check simulates with the held reference r_prev, not the plan's r0",
+    ),
+    Mutant(
+        "V8",
+        "governor/governor.py",
+        "worst = np.abs(self.linearizer.torques(states[probes], refs) - y[probes, n:])",
+        "worst = self.linearizer.torques(states[probes], refs) - y[probes, n:]",
+        "verification probes compared signed (a model too high by any amount passes)",
+    ),
+    Mutant(
+        "V9",
+        "governor/governor.py",
+        'slack = dq if bound.name == "joint" else dtau',
+        "slack = dq",
+        "near-bounds test with the joint slack (rad) for the torque rows",
+    ),
+    Mutant(
+        "V10",
+        "governor/governor.py",
+        "            if np.any(values.max(axis=0) + slack > bound.hi) or np.any(\n"
+        "                values.min(axis=0) - slack < bound.lo\n"
+        "            ):",
+        "            if np.any(values.max(axis=0) + slack > bound.hi):",
+        "near-bounds test on the upper side only",
+    ),
+    Mutant(
+        "V11",
+        "governor/verification.py",
+        "accel = np.dot(np.abs(inv_mass), coulomb_nm) * (2.0 * SAFETY)",
+        "accel = np.dot(np.abs(inv_mass), coulomb_nm) * SAFETY",
+        "friction bound from fs, not 2 fs (the PD's compensation forgotten)",
+    ),
+    Mutant(
+        "V12",
+        "governor/verification.py",
+        "return dq, np.dot(np.abs(mass), kp * dq + kd * (accel * sample_s))",
+        "return dq, np.dot(np.abs(mass), kp * dq)",
+        "friction torque bound without the velocity (Kd) term",
+    ),
+    Mutant(
+        "V13",
+        "governor/governor.py",
+        "                    room_hi = np.fmin(VERIFIED_SLACK *"
+        " JOINT_MARGIN_RAD, limits[:, 1] - bound.hi)\n"
+        "                    room_lo = np.fmin(VERIFIED_SLACK *"
+        " JOINT_MARGIN_RAD, bound.lo - limits[:, 0])",
+        "                    room_hi = room_lo = VERIFIED_SLACK * JOINT_MARGIN_RAD",
+        "VERIFIED_SLACK lets a bound relaxed onto its limit pass the real limit",
+    ),
+    Mutant(
+        "V14",
+        "governor/verification.py",
+        "        tau -= arm.coulomb_nm * np.where(np.abs(qd) > band, np.sign(qd), 0.0)\n",
+        "",
+        "the simulated sample's torques keep the PD's Coulomb term",
+    ),
+    # ------------------------------------------------ governor/ MPC-NSL free response
+    Mutant(
+        "F1",
+        "governor/free_response.py",
+        "return np.concatenate((moves[1:].ravel(), np.zeros(n)))",
+        "return previous.copy()",
+        "the nominal plan is the previous plan as is, not shifted",
+    ),
+    Mutant(
+        "F2",
+        "governor/free_response.py",
+        "            prediction.offset = offset\n",
+        "",
+        "the free response's nonlinear correction is dropped",
+    ),
+    Mutant(
+        "F3",
+        "governor/free_response.py",
+        "W[j, a], W[j, b] = 1.0 - w, w",
+        "W[j, a], W[j, b] = w, 1.0 - w",
+        "the correction's interpolation weights reversed inside a sample",
+    ),
+    Mutant(
+        "F4",
+        "governor/free_response.py",
+        "        if dq.max() <= RELINEARIZE_Q_RAD and dqd.max() <= RELINEARIZE_QD_RAD_S:\n"
+        "            return seg, maps, points, starts",
+        "        if True:\n            return seg, maps, points, starts",
+        "segments never relinearised (one torque map along the horizon)",
+    ),
+    Mutant(
+        "F5",
+        "governor/free_response.py",
+        "gap = np.abs(exact - model)",
+        "gap = exact - model",
+        "the cheap probes test compares signed gaps with the skip tolerance",
+    ),
+    Mutant(
+        "F6",
+        "governor/free_response.py",
+        "ratio = float((np.abs(d_probe) / self.skip_nm).max())",
+        "ratio = float((d_probe / self.skip_nm).max())",
+        "the probes' ratio signed (a model too high is never corrected)",
+    ),
+    Mutant(
+        "F7",
+        "governor/free_response.py",
+        "D[far : Np - 1, 1:-1] = (1 - w) * D[far : Np - 1, :1] + w * D[far : Np - 1, -1:]",
+        "D[far : Np - 1, 1:-1] = w * D[far : Np - 1, :1] + (1 - w) * D[far : Np - 1, -1:]",
+        "far samples' correction interpolated the wrong way round",
+    ),
+    Mutant(
+        "F8",
+        "governor/free_response.py",
+        "        prediction.Zj = powers[:m]\n",
+        "        prediction.Zj = powers[1 : m + 1]\n",
+        "intra-sample powers Z^j off by one step",
     ),
     Mutant(
         "P1",
@@ -390,6 +601,20 @@ MUTANTS: list[Mutant] = [
         "v(k) left out of the sample-to-sample prediction",
     ),
     Mutant(
+        "P3",
+        "governor/prediction.py",
+        "            g = g + self.offset[j, y, i]\n",
+        "            pass\n",
+        "the QP rows leave out the nonlinear correction (screening has it)",
+    ),
+    Mutant(
+        "P4",
+        "governor/prediction.py",
+        "            h = self.H2s[self.seg[i], j * ny + y]",
+        "            h = self.H2s[0, j * ny + y]",
+        "the QP rows use the first segment's map for every sample",
+    ),
+    Mutant(
         "L1",
         "governor/linearization.py",
         "torque[:, n:nx] -= mass * self.kd",
@@ -402,6 +627,13 @@ MUTANTS: list[Mutant] = [
         "self.model.dof_frictionloss[:] = 0.0",
         "pass",
         "the prediction model keeps MuJoCo's dry friction",
+    ),
+    Mutant(
+        "L3",
+        "governor/linearization.py",
+        "        self.model.jnt_limited[:] = 0\n",
+        "",
+        "MuJoCo's joint limits left on in the prediction model",
     ),
     Mutant(
         "K1",
@@ -434,9 +666,40 @@ MUTANTS: list[Mutant] = [
     Mutant(
         "Q2",
         "governor/qp.py",
-        "    G[np.arange(nb + k, nb + 2 * k), np.arange(nz, nz + k)] = -1.0\n",
-        "",
+        "            [None, -eye],\n"
+        "        ],\n"
+        '        format="csc",\n'
+        "    )\n"
+        "    if nb == 0:  # bmat needs a shape for the empty box block\n"
+        "        G = sp.bmat([[sp.csc_matrix(G_out), -eye], [sp.csc_matrix((k,"
+        ' nz)), -eye]], format="csc")',
+        "            [None, 0 * eye],\n"
+        "        ],\n"
+        '        format="csc",\n'
+        "    )\n"
+        "    if nb == 0:  # bmat needs a shape for the empty box block\n"
+        "        G = sp.bmat([[sp.csc_matrix(G_out), -eye], [sp.csc_matrix((k,"
+        ' nz)), 0 * eye]], format="csc")',
         "soft QP slacks may go negative",
+    ),
+    Mutant(
+        "Q3",
+        "governor/qp.py",
+        "            [sp.csc_matrix(G_out), -eye],\n"
+        "            [None, -eye],\n"
+        "        ],\n"
+        '        format="csc",\n'
+        "    )\n"
+        "    if nb == 0:  # bmat needs a shape for the empty box block\n"
+        "        G = sp.bmat([[sp.csc_matrix(G_out), -eye],",
+        "            [sp.csc_matrix(G_out), eye],\n"
+        "            [None, -eye],\n"
+        "        ],\n"
+        '        format="csc",\n'
+        "    )\n"
+        "    if nb == 0:  # bmat needs a shape for the empty box block\n"
+        "        G = sp.bmat([[sp.csc_matrix(G_out), eye],",
+        "soft QP's slack with the wrong sign (G z + s <= h: tighter, not softer)",
     ),
     Mutant(
         "V1",
@@ -451,6 +714,14 @@ MUTANTS: list[Mutant] = [
         "if not solution.found or x is None:",
         "if x is None:",
         "qpsolvers' found flag is not checked",
+    ),
+    # ------------------------------------------------------------------------ cli.py
+    Mutant(
+        "X1",
+        "cli.py",
+        '    if gov.get("fallbacks"):\n        sys.stderr.write(',
+        "    if False:\n        sys.stderr.write(",
+        "a run on governor fallbacks prints no warning",
     ),
 ]
 
