@@ -315,6 +315,7 @@ class Governor:
         if finite and np.isfinite(P).all() and np.isfinite(qv).all():
             plan, build_extra, solve_ms = self._solve(t_s, prediction, P, qv, box)
         else:  # never a silent garbage plan: say why the reference is held
+            finite = False
             detail = f"prediction not finite at q = {np.round(q, 6).tolist()} rad"
             self.events.append((t_s, "hold", detail))
             plan, build_extra, solve_ms = (
@@ -331,7 +332,9 @@ class Governor:
                 self.box_applied_steps += 1
         r = self.r_prev + dr0
         xa = plan.xa if plan.xa is not None else plan.prediction.augmented(z)
-        self.x_pred = xa[: 2 * n, 1]  # xa is this step's own array, never written
+        # the next step's disturbance estimate compares its state with this one-sample
+        # prediction; an overflowed one would poison v (and every later prediction)
+        self.x_pred = xa[: 2 * n, 1] if finite else None  # this step's own array
         self.r_prev = r
         self.last_plan = plan
 
