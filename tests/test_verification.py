@@ -1,0 +1,130 @@
+"""The pieces of MPC-NSL's verification of the applied sample (refgov.governor.verification
+and Governor._near_bounds / _sample_excess):
+
+* the friction bounds cover, with their safety factor, how far the model's one
+  unmodelled force (MuJoCo's frictionloss fs plus the PD's compensation fs, at most 2 fs
+  per joint) moves the arm and its PD torque over one sample;
+* a sample is "near" a bound when it comes within those bounds of it, on either side,
+  each channel with its own (rad for the angles, N m for the torques);
+* a verified sample may pass its rows by ``VERIFIED_SLACK`` of their margins, never past
+  the real limit (a joint bound relaxed onto the limit has no slack).
+"""
+
+from __future__ import annotations
+
+import itertools
+
+import mujoco
+import numpy as np
+import pytest
+
+from refgov.governor.constraints import JOINT_MARGIN_RAD, TORQUE_MARGIN
+from refgov.governor.governor import VERIFIED_SLACK
+from refgov.governor.linearization import Linearizer
+from refgov.governor.verification import SAFETY, friction_bounds
+from refgov.simulation import RunConfig, run
+
+KP = np.array([450.0, 60.0])
+KD = np.array([10.0, 0.7])
+SAMPLE_S = 0.05
+
+
+@pytest.fixture(scope="module")
+def gov():
+    """A governor after one step of the paper's case (its bounds and settings)."""
+    return run(RunConfig("governor-constrained", duration_s=0.05)).supervisor
+
+
+@pytest.mark.parametrize("q", [(0.0, 0.0), (0.9, -2.5), (-0.3, 2.8)])
+def test_friction_bounds_cover_the_drift_of_2_fs_with_their_safety_factor(arm, q):
+    """Open loop on the frictionless model from rest, gravity held: a constant 2 fs per
+    joint (every sign pattern) moves the angles, the velocities and so the PD torque
+    M (Kp dq + Kd dqd) over one sample; the bounds are SAFETY times that worst drift (to
+    10 %: M(q) changes within the sample)."""
+    linearizer = Linearizer(arm, KP, KD)
+    model, data = linearizer.model, linearizer.data
+    n = arm.n
+    x = np.concatenate((np.asarray(q), np.zeros(n)))
+    lin = linearizer.linearize(x, x[:n])
+    mass = lin.T_r / KP[None, :]
+    dq_bound, dtau_bound = friction_bounds(mass, lin.inv_mass, KP, KD, arm.coulomb_nm, SAMPLE_S)
+    steps = round(SAMPLE_S / model.opt.timestep)
+
+    def rollout(force: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        mujoco.mj_resetData(model, data)
+        data.qpos[arm.qpos_ids] = x[:n]
+        mujoco.mj_forward(model, data)
+        hold = data.qfrc_bias[arm.dof_ids].copy()  # gravity at the start, held
+        for _ in range(steps):
+            data.ctrl[arm.actuator_ids] = (hold + force) / arm.gear
+            mujoco.mj_step(model, data)
+        return data.qpos[arm.qpos_ids].copy(), data.qvel[arm.dof_ids].copy()
+
+    q0, qd0 = rollout(np.zeros(n))
+    drift_q = np.zeros(n)
+    drift_tau = np.zeros(n)
+    for signs in itertools.product((-1.0, 1.0), repeat=n):
+        q1, qd1 = rollout(2.0 * arm.coulomb_nm * np.asarray(signs))
+        dq, dqd = q1 - q0, qd1 - qd0
+        drift_q = np.maximum(drift_q, np.abs(dq))
+        drift_tau = np.maximum(drift_tau, np.abs(mass @ (KP * dq + KD * dqd)))
+    assert np.all(dq_bound >= 0.9 * SAFETY * drift_q), (dq_bound, drift_q)
+    assert np.all(dtau_bound >= 0.9 * SAFETY * drift_tau), (dtau_bound, drift_tau)
+    # and not far more (the bound decides when a sample is simulated)
+    assert np.all(dq_bound <= 1.5 * SAFETY * drift_q), (dq_bound, drift_q)
+
+
+def _inside(gov) -> np.ndarray:
+    """Sample 0's outputs (m, ny) at mid-range angles and zero torque."""
+    lim = gov.arm.joint_limits_rad
+    y = np.zeros((gov.substeps, 2 * gov.arm.n))
+    y[:, : gov.arm.n] = lim.mean(axis=1)
+    return y
+
+
+def test_near_is_within_each_channels_own_friction_bound_on_either_side(gov):
+    n = gov.arm.n
+    gov.refiner.start_step(gov.arm.joint_limits_rad.mean(axis=1))  # the base bounds
+    dq, dtau = np.array([2e-4, 1e-4]), np.array([5.0, 1.0])
+    gov._friction = (dq, dtau)
+    joint, torque = gov.refiner.bounds
+    assert not gov._near_bounds(_inside(gov))
+    for c in range(n):
+        for side, bound, slack, channel in (
+            ("hi", joint.hi, dq, c),
+            ("lo", joint.lo, dq, c),
+            ("hi", torque.hi, dtau, n + c),
+            ("lo", torque.lo, dtau, n + c),
+        ):
+            inward = -1.0 if side == "hi" else 1.0
+            for fraction, near in ((0.5, True), (2.0, False)):
+                y = _inside(gov)
+                y[7, channel] = bound[c] + inward * fraction * slack[c]
+                assert gov._near_bounds(y) is near, (side, channel, fraction)
+
+
+def test_the_verified_slack_never_passes_the_real_limit(gov):
+    n = gov.arm.n
+    lim = gov.arm.joint_limits_rad
+    room_q = VERIFIED_SLACK * JOINT_MARGIN_RAD
+    # the base bounds: a verified sample may pass a row by a tenth of its margin
+    gov.refiner.start_step(lim.mean(axis=1))
+    joint, torque = gov.refiner.bounds
+    for channel, edge, room in (
+        (1, joint.hi[1], room_q),
+        (n, torque.hi[0], VERIFIED_SLACK * TORQUE_MARGIN * torque.scale[0]),
+    ):
+        for fraction, passes in ((0.5, True), (1.5, False)):
+            y = _inside(gov)
+            y[1:, channel] = edge + fraction * room
+            assert (gov._sample_excess(y) <= 0.0) is passes, (channel, fraction)
+    # an arm resting on the elbow's upper limit: its bound is relaxed onto the limit,
+    # and no verified sample may pass that
+    gov.refiner.start_step(np.array([lim[0].mean(), lim[1, 1]]))
+    relaxed = gov.refiner.bounds[0]
+    assert relaxed.hi[1] == lim[1, 1]
+    y = _inside(gov)
+    y[1:, 1] = lim[1, 1] + 0.5 * room_q
+    assert gov._sample_excess(y) > 0.0
+    y[1:, 1] = lim[1, 1]
+    assert gov._sample_excess(y) <= 0.0
