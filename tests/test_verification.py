@@ -7,7 +7,9 @@ and Governor._near_bounds / _sample_excess):
 * a sample is "near" a bound when it comes within those bounds of it, on either side,
   each channel with its own (rad for the angles, N m for the torques);
 * a verified sample may pass its rows by ``VERIFIED_SLACK`` of their margins, never past
-  the real limit (a joint bound relaxed onto the limit has no slack).
+  the real limit (a joint bound relaxed onto the limit has no slack);
+* after the verification, the probes of a sample far from the bounds are the nonlinear
+  model's, whether the model was too low or too high there.
 """
 
 from __future__ import annotations
@@ -19,7 +21,8 @@ import numpy as np
 import pytest
 
 from refgov.governor.constraints import JOINT_MARGIN_RAD, TORQUE_MARGIN
-from refgov.governor.governor import VERIFIED_SLACK
+from refgov.governor.free_response import probe_order
+from refgov.governor.governor import VERIFIED_SLACK, Governor
 from refgov.governor.linearization import Linearizer
 from refgov.governor.verification import SAFETY, friction_bounds
 from refgov.simulation import RunConfig, run
@@ -27,6 +30,7 @@ from refgov.simulation import RunConfig, run
 KP = np.array([450.0, 60.0])
 KD = np.array([10.0, 0.7])
 SAMPLE_S = 0.05
+SWING = {"target_rad": (0.49, 3.248), "initial_rad": (0.655, -2.601)}  # the elbow swing
 
 
 @pytest.fixture(scope="module")
@@ -128,3 +132,38 @@ def test_the_verified_slack_never_passes_the_real_limit(gov):
     assert gov._sample_excess(y) > 0.0
     y[1:, 1] = lim[1, 1]
     assert gov._sample_excess(y) <= 0.0
+
+
+def test_after_verification_the_probes_are_the_nonlinear_models(monkeypatch):
+    """Each verified sample far from the bounds (not simulated): at its probes, the
+    states farthest from the current one, the model's torque is within the tolerance of
+    the nonlinear torque after the correction, whichever side the model was off on."""
+    verify = Governor._verify
+    gaps: list[float] = []
+    high_only = []  # samples whose model was too high (never too low) beyond the tolerance
+
+    def spy(self, prediction, xa, skip_first=False):
+        simulations = self.sample_check.calls
+        _, before = prediction.first_sample(xa)
+        out = verify(self, prediction, xa, skip_first)
+        if self.sample_check.calls != simulations:
+            return out  # simulated: the plant's torques, friction and all
+        n = self.arm.n
+        tol = self._verify_tol_nm
+        states, y = prediction.first_sample(xa)
+        x0 = xa[: 2 * n, 0]
+        probes = probe_order(
+            np.abs(states[:, :n] - x0[:n]).max(axis=1),
+            np.abs(states[:, n:] - x0[n:]).max(axis=1),
+        )
+        refs = np.broadcast_to(xa[2 * n : 3 * n, 0], (len(probes), n))
+        exact = self.linearizer.torques(states[probes], refs)
+        gaps.append(float((np.abs(exact - y[probes, n:]) / tol).max()))
+        error = exact - before[probes, n:]
+        high_only.append(bool(np.all(error <= tol) and np.any(error < -tol)))
+        return out
+
+    monkeypatch.setattr(Governor, "_verify", spy)
+    run(RunConfig("governor-constrained", duration_s=2.0, **SWING))
+    assert max(gaps) <= 1.0, max(gaps)
+    assert sum(high_only) >= 2, high_only  # the case exercises it (measured: 5 of 13)
