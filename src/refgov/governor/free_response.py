@@ -287,7 +287,6 @@ class FreeResponse:
                 point_exact.append((rest, exact_rest))
             info.evaluations += int(rest.size)
             if far < Np - 1:
-                D = d.reshape(Np, J.size, n)
                 starts = np.arange(far, Np - 1)
                 ends = starts * J.size + J.size - 1
                 nxt = (starts + 1) * J.size  # the next sample's start: same state, same r
@@ -297,9 +296,10 @@ class FreeResponse:
                 have = done[nxt]
                 # exact there = d + model at the next start, so d at the end = that - model
                 d[ends[have]] = d[nxt[have]] + model(nxt[have]) - model(ends[have])
-                w = (J[1:-1] / m)[None, :, None]
-                D[far : Np - 1, 1:-1] = (1 - w) * D[far : Np - 1, :1] + w * D[far : Np - 1, -1:]
             D = d.reshape(Np, J.size, n)
+            if far < Np:  # inside a far sample, the last included: linear start to end
+                w = (J[1:-1] / m)[None, :, None]
+                D[far:, 1:-1] = (1 - w) * D[far:, :1] + w * D[far:, -1:]
             info.evaluated_samples = int(np.count_nonzero(np.abs(D).max(axis=(1, 2))))
             offset = np.zeros((m, 2 * n, Np))
             offset[:, n:, :] = (
