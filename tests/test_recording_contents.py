@@ -166,3 +166,38 @@ def test_recorded_fallback_markers_are_the_runs_events(written_runs) -> None:
         np.testing.assert_allclose(times, at, rtol=0, atol=1e-9)
         # drawn at the active-constraint count of that step's update
         assert levels == [float(active[t]) for t in at]
+
+
+def test_recorded_nsl_gaps_are_the_free_responses(written_runs) -> None:
+    """Per joint and update: governor/nsl/<joint>/point_gap is how far the single point
+    was from the nonlinear free torque, .../correction the largest correction the
+    prediction carried (each from the governor's own log of that update)."""
+    result, rrd = written_runs["governor"]
+    gov = result.supervisor
+    for j, name in enumerate(result.arm.joint_names):
+        for leaf, attr in (("point_gap", "point_gap_nm"), ("correction", "max_correction_nm")):
+            times, values = rrd_scalars(rrd, f"/governor/nsl/{name}/{leaf}")
+            np.testing.assert_allclose(times, gov.t_log, rtol=0, atol=1e-9)
+            expected = [
+                0.0 if getattr(i, attr) is None else getattr(i, attr)[j] for i in gov.nsl_log
+            ]
+            np.testing.assert_array_equal(values, expected, err_msg=leaf)
+    gaps = np.array([i.point_gap_nm for i in gov.nsl_log if i.point_gap_nm is not None])
+    corrections = np.array([i.max_correction_nm for i in gov.nsl_log if i.point_gap_nm is not None])
+    assert not np.array_equal(gaps, corrections)  # the two differ on this run
+
+
+def test_relinearisation_markers_are_at_the_segment_starts(written_runs) -> None:
+    """The trace marks, per update, the predicted samples where a segment starts: at the
+    time t + s Ts of each segment's first sample s."""
+    result, _ = written_runs["governor"]
+    gov = result.supervisor
+    trace = gov.trace()
+    ts = gov.settings.sample_time_s
+    marked = 0
+    for k, info in enumerate(gov.nsl_log):
+        times = trace.predicted_t_s[k, trace.nsl.relinearized[k]]
+        starts = [s for s in info.segment_starts if s > 0]
+        np.testing.assert_allclose(times, gov.t_log[k] + ts * np.asarray(starts), atol=1e-9)
+        marked += len(starts)
+    assert marked > 0
