@@ -1,10 +1,11 @@
 """Mutation check: does the test suite catch the bugs users would hit?
 
 Applies a curated list of realistic mutants (one small change each, in
-``src/refgov/governor/``, ``metrics.py``, ``rundir.py``, ``recording.py`` and
-``simulation.py``), one at a time, to a private copy of the repository, and runs the
-suite's fast subset on each with ``-x``. A mutant is *killed* when a test fails (or the
-run times out), *survived* when every test passes. The working tree is never modified.
+``src/refgov/governor/``, ``recording/``, ``metrics.py``, ``rundir.py``,
+``simulation.py`` and ``cli.py``), one at a time, to a private copy of the repository,
+and runs the suite's fast subset on each with ``-x``. A mutant is *killed* when a test
+fails (or the run times out), *survived* when every test passes. The working tree is
+never modified.
 
     python tools/mutation_check.py              # every mutant, prints the score
     python tools/mutation_check.py --list       # the catalogue
@@ -575,9 +576,9 @@ MUTANTS: list[Mutant] = [
     Mutant(
         "F7",
         "governor/free_response.py",
+        "D[far:, 1:-1] = (1 - w) * D[far:, :1] + w * D[far:, -1:]",
         "D[far : Np - 1, 1:-1] = (1 - w) * D[far : Np - 1, :1] + w * D[far : Np - 1, -1:]",
-        "D[far : Np - 1, 1:-1] = w * D[far : Np - 1, :1] + (1 - w) * D[far : Np - 1, -1:]",
-        "far samples' correction interpolated the wrong way round",
+        "the horizon's last sample left out of the far samples' interpolation",
     ),
     Mutant(
         "F8",
