@@ -121,6 +121,8 @@ def test_the_deadline_fallback_is_the_least_over_the_rows(monkeypatch):
     assert any(max(values) > min(values) for values, _ in choices)
 
 
+# the held step's overflowed prediction is still propagated for the logged prediction
+@pytest.mark.filterwarnings("ignore:invalid value encountered in dot:RuntimeWarning")
 @pytest.mark.parametrize("gain", [0.0, 0.5])
 def test_a_non_finite_prediction_holds_with_its_event(monkeypatch, gain):
     """An unstable linearisation at one step (its state map doubled: the prediction
