@@ -97,13 +97,15 @@ def documented_entities(
     torque_limits: bool = True,
     geom_kinds: set[str] | frozenset[str] = frozenset(),
     nsl: bool = False,
+    robust: bool = False,
 ) -> set[str]:
     """The entity paths the README's run-directory contract promises in recording.rrd,
     apart from the family under ``governor/prediction/frame/`` (checked separately).
 
     ``joint_limits`` / ``torque_limits``: whether every joint has finite limits (an
     unlimited side has no limit line). ``geom_kinds``: the arm's drawn geom kinds
-    (``arm/geoms/<kind>``, e.g. ``capsules``); ``nsl``: a governor run with MPC-NSL.
+    (``arm/geoms/<kind>``, e.g. ``capsules``); ``nsl``: a governor run with MPC-NSL;
+    ``robust``: a governor run with an uncertainty set (``RunConfig.robust``).
     """
     paths = {"/arm", "/arm/joints", "/scenario"}
     paths |= {f"/arm/geoms/{kind}" for kind in geom_kinds}
@@ -125,6 +127,18 @@ def documented_entities(
                     f"/governor/nsl/{j}/correction",
                     f"/governor/prediction/{j}/relinearized",
                 }
+        if robust:
+            paths |= {
+                "/governor/robust/inertia_estimate",
+                "/governor/robust/payload_estimate_kg",
+                "/governor/robust/members",
+            }
+            for j in joints:
+                paths |= {
+                    f"/governor/robust/{j}/{leaf}"
+                    for leaf in ("torque_hi", "torque_lo", "torque_nominal_hi", "torque_nominal_lo")
+                }
+                paths |= {f"/governor/prediction/{j}/set_lo", f"/governor/prediction/{j}/set_hi"}
         for j in joints:
             paths |= {
                 f"/governor/{j}/reference",
@@ -145,6 +159,7 @@ def check_documented_recording(
     fallback_kinds: set[str] | frozenset[str] = frozenset(),
     geom_kinds: set[str] | frozenset[str] = frozenset(),
     nsl: bool = False,
+    robust: bool = False,
 ) -> dict[str, dict[str, int]]:
     """Assert that the .rrd file holds exactly the documented entities; returns them.
 
@@ -155,7 +170,12 @@ def check_documented_recording(
     found = rrd_entities(path)
     frame = {p for p in found if p.startswith(PREDICTION_FRAME)}
     expected = documented_entities(
-        joints, governor=governor, fallback_kinds=fallback_kinds, geom_kinds=geom_kinds, nsl=nsl
+        joints,
+        governor=governor,
+        fallback_kinds=fallback_kinds,
+        geom_kinds=geom_kinds,
+        nsl=nsl,
+        robust=robust,
     )
     rest = set(found) - frame
     assert rest == expected, (

@@ -172,6 +172,36 @@ def _nsl_trace(gov: Governor) -> Any:
     )
 
 
+def _robust_trace(gov: Governor) -> Any:
+    """The robust governor's part of the recording: per update the set's envelope of the
+    applied plan and the plant estimate (None for the nominal governor)."""
+    from refgov.recording import RobustTrace
+
+    if not gov.vertices:
+        return None
+    n, Np, K = gov.arm.n, gov.settings.horizon, len(gov.t_log)
+    log, weights = gov.robust_log[:K], gov.estimate_log[:K]
+    if len(log) < K or len(weights) < K:
+        return None
+    envelope = [
+        np.asarray([entry[i] for entry in log], dtype=float).reshape(K, Np, n) for i in range(6)
+    ]
+    w = np.asarray(weights, dtype=float).reshape(K, 1 + len(gov.vertices))  # (K, 1 + V)
+    inertia = np.asarray([1.0, *(v.inertia for v in gov.vertices)])
+    payload_kg = np.asarray([0.0, *(v.payload_kg for v in gov.vertices)])
+    return RobustTrace(
+        q_lo_rad=envelope[0],
+        q_hi_rad=envelope[1],
+        torque_lo_nm=envelope[2],
+        torque_hi_nm=envelope[3],
+        torque_nominal_lo_nm=envelope[4],
+        torque_nominal_hi_nm=envelope[5],
+        inertia_estimate=w @ inertia,
+        payload_estimate_kg=w @ payload_kg,
+        members=np.asarray([entry[6] for entry in log], dtype=int).reshape(K),
+    )
+
+
 def governor_trace(gov: Governor) -> Any:
     """The governor's data for the rerun recording."""
     from refgov.recording import GovernorTrace
@@ -189,4 +219,5 @@ def governor_trace(gov: Governor) -> Any:
         fallback_t_s=np.asarray([tt for tt, _ in fallback], dtype=float),
         fallback_kind=[kind for _, kind in fallback],
         nsl=_nsl_trace(gov),
+        robust=_robust_trace(gov),
     )

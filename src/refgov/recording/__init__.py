@@ -2,9 +2,11 @@
 paths).
 
 ``write_recording`` writes one run; ``RecordingData`` (with an optional
-``GovernorTrace`` and ``ArmGeoms``) is what it takes; ``RecordingError`` is raised on
+``GovernorTrace``, itself with an optional ``NslTrace`` and ``RobustTrace``, and an
+optional ``ArmGeoms``) is what it takes; ``RecordingError`` is raised on
 inconsistent data. Modules: ``data`` (the dataclasses and their validation), ``style``
-(colours and send helpers), ``governor`` (the governor's views), ``blueprint`` (the
+(colours and send helpers), ``governor`` (the governor's views), ``robust`` (the robust
+governor's set predictions), ``blueprint`` (the
 default layout and the scenario text), ``recorder`` (the writer, on top).
 """
 
@@ -18,6 +20,7 @@ from refgov.recording.data import (
     NslTrace,
     RecordingData,
     RecordingError,
+    RobustTrace,
 )
 from refgov.recording.recorder import write_recording
 from refgov.recording.style import TIMELINE
@@ -31,5 +34,6 @@ __all__ = [
     "NslTrace",
     "RecordingData",
     "RecordingError",
+    "RobustTrace",
     "write_recording",
 ]

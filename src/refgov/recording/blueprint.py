@@ -37,6 +37,7 @@ def _series_views(v: Validated) -> tuple[list[rrb.View], list[rrb.View], rrb.Vie
     sat = "plant saturates at ±τmax" if v.saturated else "no saturation"
     angles: list[rrb.View] = []
     torques: list[rrb.View] = []
+    robust = v.governor is not None and v.governor.robust is not None
     for j, (name, part) in enumerate(zip(v.names, v.parts, strict=True)):
         contents = [f"+ /joints/{part}/**"]
         if v.governor is not None:
@@ -53,7 +54,11 @@ def _series_views(v: Validated) -> tuple[list[rrb.View], list[rrb.View], rrb.Vie
         torques.append(
             rrb.TimeSeriesView(
                 origin=f"/torques/{part}",
-                name=f"{name}: torque (N·m), {sat}",
+                # the robust set's predicted torques beside the joint's torque limits
+                contents=[f"+ /torques/{part}/**"]
+                + ([f"+ /governor/robust/{part}/**"] if robust else []),
+                name=f"{name}: torque (N·m), {sat}"
+                + (", predicted by the set (brown) and the nominal (green)" if robust else ""),
                 axis_x=linked,
                 plot_legend=_legend(compact or j == 0),
             )
@@ -109,6 +114,21 @@ def _governor_status(gov: ValidatedGovernor) -> rrb.Container:
         ),
         rrb.TextLogView(origin="/governor/fallbacks", name="governor fallbacks (log)"),
     ]
+    if gov.robust is not None:
+        views.insert(
+            1,
+            rrb.TimeSeriesView(
+                origin="/governor/robust",
+                contents=[
+                    "+ /governor/robust/inertia_estimate",
+                    "+ /governor/robust/payload_estimate_kg",
+                    "+ /governor/robust/members",
+                ],
+                name="robust: plant estimate (inertia factor, payload kg) & members",
+                axis_x=linked,
+                plot_legend=_legend(True),
+            ),
+        )
     if gov.nsl is not None:
         views.insert(
             1,
@@ -203,4 +223,12 @@ def scenario_markdown(v: Validated) -> str:
             "y = joint angle (rad, up = larger; the raw plot coordinate is -q). "
             "Thin faded line: what actually happened.",
         ]
+        if gov.robust is not None:
+            lines += [
+                "",
+                "Robust governor: brown steps in the prediction plots are the lowest and "
+                "highest angle any model of the uncertainty set predicts over each sample; "
+                "the torque plots add the set's (brown) and the nominal model's (thin green) "
+                "lowest and highest predicted torque of the applied sample.",
+            ]
     return "\n".join(lines)

@@ -1,5 +1,6 @@
-"""What a recording holds: :class:`RecordingData`, :class:`GovernorTrace`,
-:class:`ArmGeoms`, their validation, and :class:`RecordingError`.
+"""What a recording holds: :class:`RecordingData`, :class:`GovernorTrace` (with its
+optional :class:`NslTrace` and :class:`RobustTrace`), :class:`ArmGeoms`, their
+validation, and :class:`RecordingError`.
 
 Validation turns the user-facing dataclasses into float64, contiguous, checked arrays
 (:class:`Validated`); nothing is written when it fails. Imports no other module of the
@@ -23,7 +24,7 @@ IntArray = npt.NDArray[np.int64]
 #: Joint names that would collide with fixed entity paths under ``governor/``
 #: (``governor/<name>/reference``) or ``governor/prediction/`` (``.../frame``).
 RESERVED_JOINT_NAMES = frozenset(
-    {"prediction", "active_constraints", "fallbacks", "fallback_marker", "frame", "nsl"}
+    {"prediction", "active_constraints", "fallbacks", "fallback_marker", "frame", "nsl", "robust"}
 )
 
 #: The shapes :class:`ArmGeoms` can hold (MuJoCo's sphere is an ellipsoid here).
@@ -57,6 +58,8 @@ class GovernorTrace:
         fallback_kind: ``E`` labels of the fallback events, e.g. ``"soft"``,
             ``"shifted"``, ``"hold"``.
         nsl: what MPC-NSL added at each update (None for ``prediction="point"``).
+        robust: the uncertainty set's predictions at each update (None for the
+            nominal governor).
     """
 
     t_s: np.ndarray
@@ -67,6 +70,7 @@ class GovernorTrace:
     fallback_t_s: np.ndarray
     fallback_kind: list[str]
     nsl: NslTrace | None = None
+    robust: RobustTrace | None = None
 
 
 @dataclass(frozen=True, eq=False)
@@ -90,6 +94,52 @@ class NslTrace:
     correction_nm: np.ndarray
     relinearized: np.ndarray
     simulated: np.ndarray
+
+
+@dataclass(frozen=True, eq=False)
+class RobustTrace:
+    """What the robust governor predicted for its uncertainty set at each update (``K``
+    updates, ``Np`` predicted samples, ``n`` joints).
+
+    The envelope arrays are over the applied plan's predicted samples i = 0..Np-1
+    (sample i: the physics steps from ``predicted_t_s[:, i-1]``, or the update, to
+    ``predicted_t_s[:, i]``); the "set" is the nominal model and the member vertices
+    still in the rows. They are NaN where an update had no prediction.
+
+    Attributes:
+        q_lo_rad: ``(K, Np, n)`` lowest joint angle of any model of the set, rad.
+        q_hi_rad: ``(K, Np, n)`` highest joint angle of any model of the set, rad.
+        torque_lo_nm: ``(K, Np, n)`` lowest commanded torque of any model of the set, N m.
+        torque_hi_nm: ``(K, Np, n)`` highest commanded torque of any model of the set, N m.
+        torque_nominal_lo_nm: ``(K, Np, n)`` the nominal model's lowest commanded
+            torque, N m.
+        torque_nominal_hi_nm: ``(K, Np, n)`` the nominal model's highest commanded
+            torque, N m.
+        inertia_estimate: ``(K,)`` estimated inertia factor of the plant (1 = nominal).
+        payload_estimate_kg: ``(K,)`` estimated payload of the plant, kg.
+        members: ``(K,)`` non-negative integer number of vertices still in the rows.
+    """
+
+    q_lo_rad: np.ndarray
+    q_hi_rad: np.ndarray
+    torque_lo_nm: np.ndarray
+    torque_hi_nm: np.ndarray
+    torque_nominal_lo_nm: np.ndarray
+    torque_nominal_hi_nm: np.ndarray
+    inertia_estimate: np.ndarray
+    payload_estimate_kg: np.ndarray
+    members: np.ndarray
+
+
+#: The envelope fields of :class:`RobustTrace`, each ``(K, Np, n)`` (NaN allowed).
+ROBUST_ENVELOPE = (
+    "q_lo_rad",
+    "q_hi_rad",
+    "torque_lo_nm",
+    "torque_hi_nm",
+    "torque_nominal_lo_nm",
+    "torque_nominal_hi_nm",
+)
 
 
 @dataclass(frozen=True, eq=False)
@@ -174,6 +224,7 @@ class ValidatedGovernor:
     fallback_t_s: FloatArray
     fallback_kind: list[str]
     nsl: ValidatedNsl | None = None
+    robust: ValidatedRobust | None = None
 
 
 @dataclass(frozen=True, eq=False)
@@ -182,6 +233,14 @@ class ValidatedNsl:
     correction_nm: FloatArray
     relinearized: npt.NDArray[np.bool_]
     simulated: npt.NDArray[np.bool_]
+
+
+@dataclass(frozen=True, eq=False)
+class ValidatedRobust:
+    envelope: dict[str, FloatArray]  # ROBUST_ENVELOPE field -> (K, Np, n), NaN allowed
+    inertia_estimate: FloatArray
+    payload_estimate_kg: FloatArray
+    members: IntArray
 
 
 @dataclass(frozen=True, eq=False)
@@ -210,11 +269,12 @@ def float_array(
     labels: Sequence[str],
     *,
     allow_inf: bool = False,
+    allow_nan: bool = False,
 ) -> FloatArray:
     """Convert ``value`` to a float64 array and check its shape and finiteness.
 
     ``shape`` entries of ``None`` accept any size; ``labels`` name each axis in
-    error messages (e.g. ``"T"``, ``"n"``).
+    error messages (e.g. ``"T"``, ``"n"``); ``allow_nan`` lets NaN mark missing values.
     """
     try:
         arr = np.array(value, dtype=np.float64, copy=True)
@@ -231,9 +291,9 @@ def float_array(
         want is not None and got != want for got, want in zip(arr.shape, shape, strict=True)
     ):
         raise RecordingError(f"{name} has shape {arr.shape}, expected {expected}")
-    if np.isnan(arr).any():
+    if not allow_nan and np.isnan(arr).any():
         raise RecordingError(f"{name} (shape {arr.shape}) contains NaN")
-    if not allow_inf and not np.isfinite(arr).all():
+    if not allow_inf and np.isinf(arr).any():
         raise RecordingError(f"{name} (shape {arr.shape}) contains non-finite values")
     return np.ascontiguousarray(arr)
 
@@ -311,6 +371,7 @@ def validate_governor(gov: GovernorTrace, n: int) -> ValidatedGovernor:
         fallback_t_s=fallback_t,
         fallback_kind=list(kinds),
         nsl=None if gov.nsl is None else validate_nsl(gov.nsl, k, n_pred, n),
+        robust=None if gov.robust is None else validate_robust(gov.robust, k, n_pred, n),
     )
 
 
@@ -331,6 +392,39 @@ def validate_nsl(nsl: NslTrace, k: int, n_pred: int, n: int) -> ValidatedNsl:
         flags.append(np.ascontiguousarray(arr))
     return ValidatedNsl(
         point_gap_nm=gap, correction_nm=corr, relinearized=flags[0], simulated=flags[1]
+    )
+
+
+def validate_robust(robust: RobustTrace, k: int, n_pred: int, n: int) -> ValidatedRobust:
+    """Checked copies of ``robust``: the envelope (K, Np, n), finite or NaN; the
+    estimates (K,), finite; ``members`` (K,) non-negative integers."""
+    if not isinstance(robust, RobustTrace):
+        raise RecordingError(
+            f"governor.robust must be a RobustTrace or None, got {type(robust).__name__}"
+        )
+    envelope = {
+        name: float_array(
+            f"governor.robust.{name}",
+            getattr(robust, name),
+            (k, n_pred, n),
+            ("K", "Np", "n"),
+            allow_nan=True,
+        )
+        for name in ROBUST_ENVELOPE
+    }
+    inertia, payload, members = (
+        float_array(f"governor.robust.{name}", getattr(robust, name), (k,), ("K",))
+        for name in ("inertia_estimate", "payload_estimate_kg", "members")
+    )
+    if bool(np.any(members < 0)) or bool(np.any(members != np.round(members))):
+        raise RecordingError(
+            f"governor.robust.members (shape {members.shape}) must hold non-negative integers"
+        )
+    return ValidatedRobust(
+        envelope=envelope,
+        inertia_estimate=inertia,
+        payload_estimate_kg=payload,
+        members=members.astype(np.int64),
     )
 
 

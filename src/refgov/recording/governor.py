@@ -1,5 +1,6 @@
 """The governor's part of a recording: its reference samples, the prediction made at each
-update (one 2D plot per joint), the active constraints and the fallback events.
+update (one 2D plot per joint), the active constraints and the fallback events (MPC-NSL's
+entities here too, the robust governor's in :mod:`refgov.recording.robust`).
 
 Prediction plots. Rerun has no time-series view of a curve that changes at every update,
 so each joint's prediction is a 2D line strip per update (scrub the timeline to see the
@@ -19,6 +20,7 @@ import numpy.typing as npt
 import rerun as rr
 
 from refgov.recording.data import FloatArray, Validated, ValidatedGovernor, ValidatedNsl
+from refgov.recording.robust import log_robust
 from refgov.recording.style import (
     COLOR_AXES,
     COLOR_GOV_REF,
@@ -42,8 +44,9 @@ class PredictionFrame:
     """Maps (horizon s, angle rad) of one joint to its 2D prediction plot.
 
     ``x = (horizon - h_lo) * sx``, ``y = -angle``; the angle range [a_lo, a_hi] covers the
-    joint's predicted, referenced and realised angles, and a limit only when it lies
-    within half that span of them (a far limit would squash the curves).
+    joint's predicted, referenced and realised angles (and the robust set's envelope),
+    and a limit only when it lies within half that span of them (a far limit would
+    squash the curves).
     """
 
     h_lo: float
@@ -61,6 +64,12 @@ class PredictionFrame:
         data = np.concatenate(
             [gov.predicted_q_rad[:, :, j].ravel(), gov.reference_rad[:, j], v.q_rad[in_span, j]]
         )
+        if gov.robust is not None:
+            env = gov.robust.envelope
+            band = np.concatenate(
+                [env["q_lo_rad"][:, :, j].ravel(), env["q_hi_rad"][:, :, j].ravel()]
+            )
+            data = np.concatenate([data, band[np.isfinite(band)]])
         d_lo, d_hi = float(data.min()), float(data.max())
         reach = 0.5 * max(d_hi - d_lo, 0.1)
         limits = v.joint_limits_rad[j]
@@ -247,6 +256,8 @@ def log_governor(stream: rr.RecordingStream, v: Validated, gov: ValidatedGoverno
             )
         if gov.nsl is not None:
             _log_nsl(stream, v, gov, gov.nsl, frame_list)
+        if gov.robust is not None:
+            log_robust(stream, v, gov, gov.robust, frame_list)
     _log_fallbacks(stream, gov)
 
 

@@ -30,6 +30,12 @@ Entity paths (``<name>`` is a joint name, escaped for use in an entity path):
   (TextLog, WARN, one entry per fallback), ``governor/fallbacks/summary`` (static
   TextLog, INFO: how many fallbacks, or none) and ``governor/fallback_marker/<kind>``
   (scatter markers at fallback times; only when there were fallbacks).
+* only with a robust governor (:class:`RobustTrace`, see :mod:`refgov.recording.robust`):
+  ``governor/robust/<name>/torque_hi``, ``.../torque_lo``, ``.../torque_nominal_hi``,
+  ``.../torque_nominal_lo`` (N·m, the set's and the nominal's predicted torque of the
+  applied sample), ``governor/prediction/<name>/set_lo`` and ``.../set_hi`` (the set's
+  angle envelope over the horizon), ``governor/robust/inertia_estimate``,
+  ``governor/robust/payload_estimate_kg`` (kg) and ``governor/robust/members``.
 """
 
 from __future__ import annotations

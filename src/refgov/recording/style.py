@@ -28,6 +28,8 @@ COLOR_GOV_REF: Rgb = (148, 103, 189)  # purple: governor reference samples
 COLOR_TAU_CMD: Rgb = (255, 127, 14)  # orange, thin, on top: commanded torque
 COLOR_TAU_APPLIED: Rgba = (31, 119, 180, 150)  # translucent blue, wide, below: applied
 COLOR_AXES: Rgb = (150, 150, 150)
+COLOR_SET: Rgb = (140, 86, 75)  # brown: the robust governor's uncertainty-set envelope
+COLOR_SET_NOMINAL: Rgb = (44, 160, 44)  # green, thin: the nominal model inside the set
 
 # One colour per joint wherever joints share a plot (errors) or stand for a joint
 # (prediction strips). No red (the limits are red).
@@ -53,6 +55,7 @@ LINE_WIDTH_PX = 1.5  # ui points
 LIMIT_WIDTH_PX = 1.0  # ui points
 TAU_CMD_WIDTH_PX = 1.25  # ui points: thin, so the wide applied torque shows around it
 TAU_APPLIED_WIDTH_PX = 4.5  # ui points
+SET_NOMINAL_WIDTH_PX = 1.0  # ui points: the nominal's torque, thinner than the set's
 ARM_LINK_RADIUS_M = 0.006
 ARM_JOINT_RADIUS_M = 0.02
 STRIP_RADIUS_UI = 1.5  # ui points (2D prediction plot)
