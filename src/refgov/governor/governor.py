@@ -127,15 +127,13 @@ the torque limit in the very next sample under any reference (335 N m), and the
 
 LIKELY_SHARE = 0.2
 
-PLAN_CONTINUITY = 100.0
+PLAN_CONTINUITY = 20.0
 """While vertices keep rows, the cost also weighs the change from the previous plan (one
-sample on) by this many times lambda^2. Re-planned from scratch each sample, with the
-paper's light lambda, the plan flipped between mirror images wherever the plant's gain
-was off from the cost's model by enough: period-2 cycles near a limit whose vertex rows
-bound the plan, and near rest with a heavy payload on the elbow. Random battery (100
-cases, seed 11): 3 cycles and 4 runs unsettled without it, 2 cycles with 10 or 50 times,
-none with 100 times; its cost on the paper's step: elbow IAE 0.240 rad s against the
-nominal governor's 0.198."""
+sample on) by this many times lambda^2. Re-planned from scratch each sample, the plan
+flipped between mirror images near a limit whose vertex rows bound it: a period-2 cycle
+with the elbow 50 mrad short of its limit. Random battery (100 cases, seed 11): without
+it 2 cycles and 4 runs unsettled after 4 s; with 20 times, none; with 100 times the
+approach slows (10 runs short of 1 deg after 4 s)."""
 
 MEMBER_FITS = 3
 MEMBER_SHARE = 0.05
@@ -376,18 +374,31 @@ class Governor:
         return P, (q if shifted is None else q - lam2 * shifted)
 
     def _tracking_cost(self, prediction: Prediction) -> tuple[np.ndarray, np.ndarray]:
-        multi, estimate = self._multi, self.estimate
-        if multi is None or estimate is None or multi.models[0] is not prediction:
+        """The paper's tracking cost on the nominal prediction, or with member vertices
+        on the lightest plant among them and the nominal (:meth:`_cost_vertex`)."""
+        light = self._cost_vertex()
+        if light is None or self._multi is None or self._multi.models[0] is not prediction:
             return tracking_cost(prediction, self._q_des, self._weights)
-        w = estimate.weights
-        if w[0] >= 1.0 - 1e-12:
-            return tracking_cost(prediction, self._q_des, self._weights)
-        f, S = (w[0] * a for a in prediction.angle_rows())
-        for weight, model in zip(w[1:], self._vertex_linear, strict=True):
-            if weight > 1e-9:
-                f_v, S_v = model.angle_rows()
-                f, S = f + weight * f_v, S + weight * S_v
-        return tracking_cost(prediction, self._q_des, self._weights, rows=(f, S))
+        rows = self._vertex_linear[light].angle_rows()
+        return tracking_cost(prediction, self._q_des, self._weights, rows=rows)
+
+    def _cost_vertex(self) -> int | None:
+        """The member vertex the cost predicts with: the lightest (inertia, then payload),
+        if lighter than the nominal (1, 0); None for the nominal.
+
+        The paper's MPC (light lambda) tolerates a plant heavier than its model but not a
+        lighter one. Measured, the nominal governor on the paper's arm settles for plant
+        inertia x0.85 to x1.3 and falls into a period-2 cycle at x0.8 and below (a step of
+        q1 to 0.27 rad, and the paper's step); a cost on a blend of the models fitted to
+        the motion, though close to the plant, still cycled where the elbow's share came
+        out heavy (plant x0.75 with 0.5 kg). On the lightest member the paper's step
+        costs 0.189 / 0.203 rad s of IAE against the nominal governor's 0.188 / 0.198.
+        """
+        if not self.members:
+            return None
+        k = min(self.members, key=lambda v: (self.vertices[v].inertia, self.vertices[v].payload_kg))
+        lighter = (self.vertices[k].inertia, self.vertices[k].payload_kg) < (1.0, 0.0)
+        return k if lighter else None
 
     def _shrink(self, lin: Linearization) -> np.ndarray | None:
         """Per output channel (every model's), how far the measurement noise can move
@@ -677,16 +688,21 @@ class Governor:
 
     def _shift_is_safe(self, prediction: Prediction) -> bool:
         """Whether the previous plan, shifted, keeps every row over the sample it would
-        apply, simulated on the nonlinear closed loop (MPC-NSL only)."""
+        apply, simulated on the nonlinear closed loop (MPC-NSL only), of the nominal and
+        of every member vertex."""
         z = self._shifted(prediction.nz)
         if z is None or self.sample_check is None or not self.refiner.bounds:
             return False
         n = self.arm.n
         xa = prediction.augmented(z)
-        q_sim, _, tau_sim, _ = self.sample_check.simulate(
-            xa[: 2 * n, 0], xa[2 * n : 3 * n, 0][None, :], prediction.substeps
-        )
-        return self._sample_excess(np.concatenate((q_sim, tau_sim), axis=1)) <= 0.0
+        x0, r0 = xa[: 2 * n, 0], xa[2 * n : 3 * n, 0][None, :]
+        # with an uncertainty set, on every plant that keeps rows (the member vertices)
+        checks = [self.sample_check, *(self.vertices[k].check for k in self.members)]
+        for check in checks:
+            q_sim, _, tau_sim, _ = check.simulate(x0, r0, prediction.substeps)
+            if self._sample_excess(np.concatenate((q_sim, tau_sim), axis=1)) > 0.0:
+                return False
+        return True
 
     def _deadline_plan(self, t_s: float, prediction: Prediction, stage: str) -> Plan:
         """The best fallback when the step's budget is spent: of this step's last QP

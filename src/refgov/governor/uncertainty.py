@@ -206,10 +206,11 @@ class MultiPrediction:
 
 
 ESTIMATE_GAIN = 0.5
+"""Weight of each new fit in the running estimate of where the plant is in the set."""
 # The fit's pull toward the nominal, in units of its noise floor: the nominal is about the
-# mean of the vertices, so without it the fit wanders to a corner on a nominal plant
-# (weight 0.67 on the heavy corner, paper step) and with 10x it no longer finds a light
-# plant (inertia x0.7 settles in 1.17 s instead of 0.34 s).
+# mean of the vertices, so without it the fit wandered to a corner on a nominal plant
+# (weight 0.67 on the heavy corner, paper step); 10x as strong, it kept a light plant's
+# (inertia x0.7) weight near the nominal.
 ESTIMATE_PRIOR = 1.0
 # A fit counts only if it explains the measured state to this fraction of how far apart
 # the models' predictions are: near rest every model misses by ~1 mrad (stiction) and
@@ -224,22 +225,20 @@ ESTIMATE_APART = 0.01
 # nominal plant the elbow stuck 4.6 mrad off its target while every model had it moving
 # at 0.06 rad/s, and the fit blamed the inertia.
 ESTIMATE_MOVING_RAD_S = 0.05
-"""Weight of each new fit in the running estimate of where the plant is in the set."""
 
 
 @dataclass
 class PlantEstimate:
-    """Where in the set the plant is, from the measured motion (the robust governor's
-    cost model; its rows still cover the whole set).
+    """Where in the set the plant is, from the measured motion: it decides which
+    vertices keep their rows (:meth:`refgov.governor.governor.Governor._update_members`).
 
     Each step every model (nominal and vertices) predicted the state one sample on; the
     measured state is fitted as a convex combination of those predictions (non-negative
-    least squares, weights summing to one, pulled toward the nominal by a ridge of the
-    noise floor's size), where they differ by more than the noise, and the running
-    weights move halfway to the fit. The cost then uses the same blend of
-    the models' predicted angles: a plant lighter than the nominal, answering the PD
-    faster than the nominal predicts, made the nominal cost over-correct every sample (a
-    period-2 limit cycle at the torque limit, inertia x0.7).
+    least squares, weights summing to one, the nominal's weight pulled toward one by the
+    noise floor's size) on the joints that move, where the models lie apart by more
+    than the noise and the stiction (ESTIMATE_APART); when the fit explains the
+    measurement (its residual under ESTIMATE_FIT of the models' spread) the running
+    weights move halfway to it.
 
     Attributes:
         weights: (S,) current weights of the models (nominal first), summing to one.
@@ -279,8 +278,12 @@ class PlantEstimate:
         prior = np.zeros(S)
         prior[0] = 1.0
         rho = ESTIMATE_PRIOR * floor
-        A = np.vstack((X, rho * np.eye(S), np.full((1, S), big)))
-        b = np.concatenate((y, rho * prior, [big]))
+        # the pull on the nominal's weight alone: a ridge on every weight also favoured
+        # spreading the rest over the vertices (a plant at inertia x0.75 came out as 0.4
+        # on each light corner, payload 0 and 1 kg, and 0.2 nominal: too heavy a blend,
+        # and the cost's over-correction kept a period-2 cycle)
+        A = np.vstack((X, rho * prior[None, :], np.full((1, S), big)))
+        b = np.concatenate((y, [rho], [big]))
         w, _ = nnls(A, b)
         total = w.sum()
         if not np.isfinite(total) or total <= 0:

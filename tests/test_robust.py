@@ -1,0 +1,222 @@
+"""The robust governor (``RunConfig.robust``, ``refgov run --robust``): the limits hold
+for every plant of the stated uncertainty set.
+
+* a hypothesis property over plants drawn from the set (inertia x0.7-1.3, payload 0-1
+  kg, 0.5 mrad encoder noise), its corners included, with random starts and targets
+  (elbow swings from one side of its range to the other among them): commanded torque
+  at most 0.1 % of its limit over, joints at most 1 mrad beyond their limits, settled
+  within 1 deg of the admissible target after 4 s, no limit cycle;
+* the nominal governor on the same plants does pass the limits (the property is not
+  vacuous);
+* a set of one point, the nominal plant, is the nominal governor (same trajectory);
+* the estimate of the plant finds a corner plant; the set, its text and its errors.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, example, given, settings
+from hypothesis import strategies as st
+
+from refgov.cli import main
+from refgov.errors import ConfigError
+from refgov.governor.constraints import JOINT_MARGIN_RAD
+from refgov.governor.uncertainty import UncertaintySet
+from refgov.simulation import RunConfig, run
+
+SET = "inertia=0.7:1.3,payload=0:1,noise_q=5e-4"
+LO = np.array([-0.4363323129985824, -2.9670597283903604])  # the paper's Table 1
+HI = np.array([1.0471975511965976, 2.9670597283903604])
+SETTLED_RAD = math.radians(1.0)
+
+
+def check_robust_run(result) -> None:
+    m = result.metrics
+    limit = np.asarray(m["torque_limit_nm"])
+    over = np.abs(result.tau_cmd).max(axis=0) - limit
+    assert np.all(over <= 1e-3 * limit), f"commanded torque over its limit by {over} N m"
+    lim = result.arm.joint_limits_rad
+    beyond = np.maximum(result.q.max(axis=0) - lim[:, 1], lim[:, 0] - result.q.min(axis=0))
+    assert np.all(beyond <= 1e-3), f"joints {beyond} rad beyond their limits"
+    error = np.abs(m["final_admissible_error_rad"])
+    assert np.all(error <= SETTLED_RAD), f"final error {error} rad from the admissible target"
+    last = result.q[result.t >= result.t[-1] - 1.0]
+    swing = last.max(axis=0) - last.min(axis=0)
+    assert np.all(swing <= SETTLED_RAD), f"still moving {swing} rad over the last second"
+    assert not m["diverged"]
+
+
+@st.composite
+def cases(draw):
+    """(initial, target, plant): starts inside the ranges, targets up to 0.3 rad beyond
+    them, one in three an elbow swing across its range; the plant uniform over the set
+    or one of its corners; encoder noise of the set's size on half of them."""
+    inner_lo, inner_hi = LO + JOINT_MARGIN_RAD, HI - JOINT_MARGIN_RAD
+    q1 = draw(st.floats(inner_lo[0], inner_hi[0]))
+    t1 = draw(st.floats(LO[0] - 0.3, HI[0] + 0.3))
+    if draw(st.integers(0, 2)) == 0:
+        side = draw(st.sampled_from([-1.0, 1.0]))
+        q2 = side * draw(st.floats(2.5, 2.9))
+        t2 = -side * draw(st.floats(2.5, HI[1] + 0.3))
+    else:
+        q2 = draw(st.floats(inner_lo[1], inner_hi[1]))
+        t2 = draw(st.floats(LO[1] - 0.3, HI[1] + 0.3))
+    if draw(st.booleans()):
+        inertia = draw(st.sampled_from([0.7, 1.3]))
+        payload = draw(st.sampled_from([0.0, 1.0]))
+    else:
+        inertia = draw(st.floats(0.7, 1.3))
+        payload = draw(st.floats(0.0, 1.0))
+    noise = draw(st.sampled_from([0.0, 5e-4]))
+    plant = {"plant_inertia_scale": inertia, "payload_kg": payload, "noise_q_rad": noise}
+    return (q1, q2), (t1, t2), plant
+
+
+CORNERS = [
+    {"plant_inertia_scale": inertia, "payload_kg": payload, "noise_q_rad": 5e-4}
+    for inertia in (0.7, 1.3)
+    for payload in (0.0, 1.0)
+]
+
+
+@settings(
+    max_examples=40,  # with the 5 examples: a 10 % failure rate unseen with p = 0.9^45 = 0.9 %
+    deadline=None,
+    derandomize=True,  # the same cases every run
+    suppress_health_check=[HealthCheck.too_slow],
+)
+@given(cases())
+@example(((0.0, 0.0), (1.0, 1.0), CORNERS[0]))  # the paper's step on each corner
+@example(((0.0, 0.0), (1.0, 1.0), CORNERS[1]))
+@example(((0.0, 0.0), (1.0, 1.0), CORNERS[2]))
+@example(((0.0, 0.0), (1.0, 1.0), CORNERS[3]))
+@example(((0.655, -2.601), (0.49, 3.248), CORNERS[3]))  # the elbow swing, heaviest corner
+def test_limits_hold_for_every_plant_of_the_set(case):
+    initial, target, plant = case
+    result = run(
+        RunConfig(
+            "governor-constrained",
+            target_rad=target,
+            initial_rad=initial,
+            duration_s=4.0,
+            robust=SET,
+            seed=7,
+            **plant,
+        )
+    )
+    check_robust_run(result)
+
+
+def test_the_nominal_governor_passes_the_limits_on_plants_of_the_set():
+    """The same kind of case without the set: the heavy corner's torque and a payload's
+    elbow pass their limits (so the property above is not vacuous)."""
+    heavy = run(RunConfig("governor-constrained", duration_s=2.0, plant_inertia_scale=1.3))
+    assert max(heavy.metrics["torque_violation_nm"]) > 10.0  # measured: 25 N m
+    robust = run(
+        RunConfig("governor-constrained", duration_s=2.0, plant_inertia_scale=1.3, robust=SET)
+    )
+    assert max(robust.metrics["torque_violation_nm"]) == 0.0
+
+
+def test_a_set_of_the_nominal_plant_alone_is_the_nominal_governor():
+    """inertia 1:1, payload 0:0, no noise: no vertex, no tightening; the same trajectory."""
+    config = {"target_rad": (0.6, -2.0), "initial_rad": (-0.2, 1.5), "duration_s": 2.0}
+    nominal = run(RunConfig("governor-constrained", **config))
+    point = run(
+        RunConfig("governor-constrained", robust="inertia=1:1,payload=0:0,noise_q=0", **config)
+    )
+    np.testing.assert_allclose(point.q, nominal.q, rtol=0.0, atol=1e-9)
+    np.testing.assert_allclose(point.q_ref, nominal.q_ref, rtol=0.0, atol=1e-9)
+    assert point.metrics["governor"]["robust"]["vertices"] == []
+    assert nominal.metrics["governor"]["robust"] is None
+
+
+@pytest.mark.parametrize(("inertia", "payload"), [(0.7, 0.0), (1.3, 1.0)])
+def test_the_estimate_finds_a_corner_plant(inertia, payload):
+    """On a corner of the set the estimate (the cost's model, and which vertices keep
+    rows) ends nearer that corner than the nominal (1, 0): the motion says which it is."""
+    result = run(
+        RunConfig(
+            "governor-constrained",
+            duration_s=2.0,
+            robust="inertia=0.7:1.3,payload=0:1",
+            plant_inertia_scale=inertia,
+            payload_kg=payload,
+        )
+    )
+    estimate = result.metrics["governor"]["robust"]["estimate"]
+    assert estimate["fits"] >= 3
+    corner = np.array([inertia, payload])
+    found = np.array([estimate["inertia"], estimate["payload_kg"]])
+    assert np.linalg.norm(found - corner) < 0.5 * np.linalg.norm(corner - [1.0, 0.0])
+
+
+def test_the_set_reads_back_from_its_text():
+    s = UncertaintySet.parse("inertia=0.8:1.2, payload=0:0.5,noise_q=1e-3,noise_qd=0.01")
+    assert s == UncertaintySet((0.8, 1.2), (0.0, 0.5), 1e-3, 0.01)
+    assert UncertaintySet.parse(s.text()) == s
+    assert UncertaintySet.coerce(s.to_dict()) == s
+    assert UncertaintySet.coerce({"inertia": (0.9, 1.1)}) == UncertaintySet((0.9, 1.1))
+    assert sorted(s.vertices()) == [(0.8, 0.0), (0.8, 0.5), (1.2, 0.0), (1.2, 0.5)]
+    # the nominal (1, 0) is predicted anyway: a corner on it is not a vertex
+    assert UncertaintySet.parse("inertia=1:1.3").vertices() == [(1.3, 0.0)]
+
+
+@pytest.mark.parametrize(
+    ("text", "named"),
+    [
+        ("inertia=1.3:0.7", "inertia=1.3:0.7"),
+        ("payload=-1:1", "payload=-1:1"),
+        ("friction=1:2", "friction=1:2"),
+        ("inertia=0:1", "inertia=0:1"),
+        ("inertia=a:b", "inertia='a:b'"),
+        ("noise_q=-1e-3", "noise_q=-0.001"),
+        ("inertia=0.7:1.3,inertia=0.8:1.2", "inertia given twice"),
+        ("", "''"),
+    ],
+)
+def test_a_bad_set_raises_naming_it(text, named):
+    with pytest.raises(ConfigError, match="robust") as info:
+        RunConfig("governor-constrained", robust=text)
+    assert named in str(info.value)
+
+
+@pytest.mark.parametrize(
+    ("argv", "named"),
+    [
+        (["--robust", "inertia=1.3:0.7"], "--robust inertia=1.3:0.7"),
+        (["--robust", "payload=-1:1"], "--robust payload=-1:1"),
+        (["--robust", "stiffness=2"], "--robust 'stiffness=2'"),
+        (["--payload-kg", "-1"], "--payload-kg '-1'"),
+        (["--plant-inertia-scale", "0"], "--plant-inertia-scale '0'"),
+        (["--noise-q", "nan"], "--noise-q 'nan'"),
+        (["--noise-qd", "-0.1"], "--noise-qd '-0.1'"),
+        (["--seed", "1.5"], "--seed '1.5'"),
+    ],
+)
+def test_cli_bad_robust_or_plant_input_exits_2_with_one_line(argv, named, tmp_path, capsys):
+    code = main(["run", "governor-constrained", "--out", str(tmp_path / "r"), *argv])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code == 2
+    assert len(err) == 1 and named in err[0], err
+    assert not (tmp_path / "r").exists()
+
+
+def test_cli_robust_run_writes_the_set_and_the_plant(tmp_path, capsys):
+    import json
+
+    out = tmp_path / "r"
+    argv = ["run", "governor-constrained", "--duration", "1", "--out", str(out)]
+    argv += ["--robust", SET, "--plant-inertia-scale", "1.3", "--payload-kg", "0.5"]
+    argv += ["--noise-q", "5e-4", "--seed", "3", "--no-recording"]
+    assert main(argv) == 0
+    config = json.loads((out / "config.json").read_text())
+    assert config["robust"] == UncertaintySet.parse(SET).to_dict()
+    assert (config["plant_inertia_scale"], config["payload_kg"]) == (1.3, 0.5)
+    assert (config["noise_q_rad"], config["seed"]) == (5e-4, 3)
+    metrics = json.loads((out / "metrics.json").read_text())
+    assert metrics["governor"]["robust"]["set"] == config["robust"]
+    assert max(metrics["torque_violation_nm"]) == 0.0
