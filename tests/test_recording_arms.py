@@ -20,8 +20,8 @@ from helpers import run_rerun
 from refgov.geometry import geom_frames
 from refgov.recording import GovernorTrace, RecordingData, write_recording
 from refgov.recording.blueprint import build_blueprint
-from refgov.recording.data import validate
 from refgov.recording.style import nice_ticks
+from refgov.recording.validation import validate
 from refgov.rundir import recording_data, save
 from refgov.simulation import RunConfig, run
 

@@ -17,7 +17,8 @@ from rerun.chunk import RrdReader
 from helpers import check_documented_recording, rrd_entities, rrd_scalars
 from refgov.recording import GovernorTrace, RecordingError, RobustTrace, write_recording
 from refgov.recording.blueprint import build_blueprint
-from refgov.recording.data import ROBUST_ENVELOPE, validate
+from refgov.recording.data import ROBUST_ENVELOPE
+from refgov.recording.validation import validate
 from refgov.rundir import save
 from refgov.simulation import RunConfig, run
 from test_recording import _data, _governor

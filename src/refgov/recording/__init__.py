@@ -4,10 +4,10 @@ paths).
 ``write_recording`` writes one run; ``RecordingData`` (with an optional
 ``GovernorTrace``, itself with an optional ``NslTrace`` and ``RobustTrace``, and an
 optional ``ArmGeoms``) is what it takes; ``RecordingError`` is raised on
-inconsistent data. Modules: ``data`` (the dataclasses and their validation), ``style``
-(colours and send helpers), ``governor`` (the governor's views), ``robust`` (the robust
-governor's set predictions), ``blueprint`` (the
-default layout and the scenario text), ``recorder`` (the writer, on top).
+inconsistent data. Modules: ``data`` (the dataclasses), ``validation`` (their
+validation), ``style`` (colours and send helpers), ``governor`` (the governor's views),
+``robust`` (the robust governor's set predictions), ``blueprint`` (the default layout and
+the scenario text), ``recorder`` (the writer, on top).
 """
 
 from __future__ import annotations

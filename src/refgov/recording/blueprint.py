@@ -12,8 +12,8 @@ from __future__ import annotations
 
 import rerun.blueprint as rrb
 
-from refgov.recording.data import Validated, ValidatedGovernor
 from refgov.recording.governor import fallback_summary, frames
+from refgov.recording.validation import Validated, ValidatedGovernor
 
 COMPACT_JOINTS = 3
 """Most joints laid out as rows of plots; more go into tabs of two-column grids."""

@@ -19,7 +19,6 @@ import numpy as np
 import numpy.typing as npt
 import rerun as rr
 
-from refgov.recording.data import FloatArray, Validated, ValidatedGovernor, ValidatedNsl
 from refgov.recording.robust import log_robust
 from refgov.recording.style import (
     COLOR_AXES,
@@ -37,6 +36,7 @@ from refgov.recording.style import (
     send_strips,
     tick_label,
 )
+from refgov.recording.validation import FloatArray, Validated, ValidatedGovernor, ValidatedNsl
 
 
 @dataclass(frozen=True)

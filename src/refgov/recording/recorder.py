@@ -48,7 +48,7 @@ import rerun as rr
 
 from refgov.errors import OutputError
 from refgov.recording.blueprint import build_blueprint, scenario_markdown
-from refgov.recording.data import ArmGeoms, RecordingData, RecordingError, Validated, validate
+from refgov.recording.data import ArmGeoms, RecordingData, RecordingError
 from refgov.recording.governor import log_governor
 from refgov.recording.style import (
     ARM_JOINT_RADIUS_M,
@@ -68,6 +68,7 @@ from refgov.recording.style import (
     send_columns,
     send_scalars,
 )
+from refgov.recording.validation import Validated, validate
 
 __all__ = ["write_recording"]
 

@@ -21,7 +21,6 @@ from typing import TYPE_CHECKING
 import numpy as np
 import rerun as rr
 
-from refgov.recording.data import FloatArray, Validated, ValidatedGovernor, ValidatedRobust
 from refgov.recording.style import (
     COLOR_AXES,
     COLOR_GOV_REF,
@@ -32,6 +31,7 @@ from refgov.recording.style import (
     send_scalars,
     send_strips,
 )
+from refgov.recording.validation import FloatArray, Validated, ValidatedGovernor, ValidatedRobust
 
 if TYPE_CHECKING:  # governor.py imports this module
     from refgov.recording.governor import PredictionFrame
