@@ -442,7 +442,7 @@ MUTANTS: list[Mutant] = [
     # ------------------------------------------------ governor/ MPC-NSL verification
     Mutant(
         "V3",
-        "governor/governor.py",
+        "governor/checks.py",
         "        if self.free_response is None or not self.refiner.bounds:\n  "
         "          return False",
         "        if True:\n            return False",
@@ -450,7 +450,7 @@ MUTANTS: list[Mutant] = [
     ),
     Mutant(
         "V4",
-        "governor/governor.py",
+        "governor/checks.py",
         "prediction.offset[:, :, 0] += correction",
         "prediction.offset[:, :, 0] -= correction",
         "the verification's correction applied with the wrong sign",
