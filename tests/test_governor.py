@@ -20,7 +20,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-import refgov.governor.governor as governor_module
+import refgov.governor.stages as stages_module
 from refgov.arm import arm_from_model
 from refgov.errors import ConfigError
 from refgov.governor import build_governor
@@ -401,7 +401,7 @@ def test_every_solve_fails_holds_reference(monkeypatch):
         calls.append(solver)
         return _failed(solver)
 
-    monkeypatch.setattr(governor_module, "solve_qp", failing)
+    monkeypatch.setattr(stages_module, "solve_qp", failing)
     initial = (0.3, -0.5)
     result = run(RunConfig("governor-constrained", initial_rad=initial, duration_s=0.5))
     gov = result.supervisor
@@ -447,7 +447,7 @@ def test_failures_after_k_calls_shift_previous_plan(monkeypatch, runs):
     # every step must reach the solver: switch off the closed-form shortcut
     config = RunConfig("governor-constrained", duration_s=1.0, extra={"closed_form": False})
     reference = run(config)  # unpatched
-    monkeypatch.setattr(governor_module, "solve_qp", flaky)
+    monkeypatch.setattr(stages_module, "solve_qp", flaky)
     result = run(config, supervisor=factory)
     gov = holder["gov"]
     n, Nu = 2, config.control_horizon
@@ -489,7 +489,7 @@ def test_callback_removed_when_governor_raises(monkeypatch):
     def broken(P, q, G, h, solver):
         raise RuntimeError("solver exploded (test)")
 
-    monkeypatch.setattr(governor_module, "solve_qp", broken)
+    monkeypatch.setattr(stages_module, "solve_qp", broken)
     with pytest.raises(RuntimeError, match="solver exploded"):
         run(RunConfig("governor-constrained", duration_s=0.2))
     assert mujoco.get_mjcb_control() is None

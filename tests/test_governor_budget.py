@@ -19,6 +19,7 @@ import numpy as np
 import pytest
 
 import refgov.governor.governor as governor_module
+import refgov.governor.stages as stages_module
 from refgov.governor import build_governor
 from refgov.governor.governor import Governor
 from refgov.governor.linearization import Linearizer
@@ -34,7 +35,7 @@ def _counting_run(monkeypatch, config: RunConfig, solve_s: float | None = None):
     as that too)."""
     holder: dict[str, Governor] = {}
     per_step: dict[int, int] = {}
-    original = governor_module.solve_qp
+    original = stages_module.solve_qp
     clock = [0.0]
 
     def counting(P, q, G, h, solver):
@@ -50,18 +51,20 @@ def _counting_run(monkeypatch, config: RunConfig, solve_s: float | None = None):
         holder["gov"] = build_governor(config, arm, reference)
         return holder["gov"]
 
-    monkeypatch.setattr(governor_module, "solve_qp", counting)
+    monkeypatch.setattr(stages_module, "solve_qp", counting)
     if solve_s is not None:
-        monkeypatch.setattr(
-            governor_module, "time", types.SimpleNamespace(perf_counter=lambda: clock[0])
-        )
+        # the step's start (governor) and the stages' deadline checks read the same clock
+        for module in (governor_module, stages_module):
+            monkeypatch.setattr(
+                module, "time", types.SimpleNamespace(perf_counter=lambda: clock[0])
+            )
     result = run(config, supervisor=factory)
     return result, per_step
 
 
 @pytest.mark.parametrize("cap", [3, 5])
 def test_no_step_makes_more_solves_than_the_cap(monkeypatch, cap):
-    monkeypatch.setattr(governor_module, "MAX_SOLVES", cap)
+    monkeypatch.setattr(stages_module, "MAX_SOLVES", cap)
     config = RunConfig("governor-constrained", duration_s=1.0, **CASE)
     result, per_step = _counting_run(monkeypatch, config)
     assert max(per_step.values()) == cap  # the cap was reached, and never passed

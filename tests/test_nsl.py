@@ -23,7 +23,7 @@ import scipy.sparse as sp
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-import refgov.governor.governor as governor_module
+import refgov.governor.stages as stages_module
 from refgov.errors import ConfigError
 from refgov.governor import build_governor
 from refgov.governor.constraints import JOINT_MARGIN_RAD
@@ -239,7 +239,7 @@ def test_work_per_step_is_bounded(monkeypatch):
     cap, and the soft QP is sparse."""
     sizes: list[tuple[int, int, bool]] = []
     holder = {}
-    original = governor_module.solve_qp
+    original = stages_module.solve_qp
 
     def counting(P, q, G, h, solver):
         sizes.append((len(holder["gov"].t_log), G.shape[0], sp.issparse(G)))
@@ -249,7 +249,7 @@ def test_work_per_step_is_bounded(monkeypatch):
         holder["gov"] = build_governor(config, arm, reference)
         return holder["gov"]
 
-    monkeypatch.setattr(governor_module, "solve_qp", counting)
+    monkeypatch.setattr(stages_module, "solve_qp", counting)
     config = RunConfig(
         "governor-constrained",
         target_rad=(-0.64, 2.822),
@@ -264,7 +264,7 @@ def test_work_per_step_is_bounded(monkeypatch):
     for step, rows, _ in sizes:
         per_step[step] = per_step.get(step, 0) + 1
         assert rows <= MAX_ROWS * 2 + 2 * 8  # output rows (+ their slacks) and the box
-    assert max(per_step.values()) <= governor_module.MAX_SOLVES
+    assert max(per_step.values()) <= stages_module.MAX_SOLVES
     soft = [sparse for _, rows, sparse in sizes if sparse]
     assert soft, "the soft stage's QP is built sparse"
     assert result.metrics["governor"]["steps"] == 20
@@ -364,7 +364,7 @@ def test_cli_warns_of_fallbacks(tmp_path, capsys, monkeypatch):
     def failing(P, q, G, h, solver):
         return QPResult(False, "forced failure (test)", None, 0.0, solver)
 
-    monkeypatch.setattr(governor_module, "solve_qp", failing)
+    monkeypatch.setattr(stages_module, "solve_qp", failing)
     out = tmp_path / "held"
     code, _, err = call(
         ["run", "governor-constrained", "--duration", "0.5", "--no-recording", "--out", out],

@@ -334,21 +334,21 @@ MUTANTS: list[Mutant] = [
     ),
     Mutant(
         "G5",
-        "governor/governor.py",
+        "governor/stages.py",
         "return np.vstack([prev[1:], np.zeros((1, n))]).reshape(nz)",
         "return np.vstack([prev[:-1], np.zeros((1, n))]).reshape(nz)",
         "the previous plan is not shifted by one sample",
     ),
     Mutant(
         "G6",
-        "governor/governor.py",
+        "governor/stages.py",
         'if self.last_plan is None or self.last_plan.how == "hold":',
         "if self.last_plan is None:",
         "a held reference is 'shifted' instead of held",
     ),
     Mutant(
         "G7",
-        "governor/governor.py",
+        "governor/stages.py",
         "MAX_REFINEMENTS = 12",
         "MAX_REFINEMENTS = 2",
         "refinement cap 2: plans not checked clean",
@@ -383,7 +383,7 @@ MUTANTS: list[Mutant] = [
     ),
     Mutant(
         "G12",
-        "governor/governor.py",
+        "governor/stages.py",
         "SEED_JUMP_ROWS = True",
         "SEED_JUMP_ROWS = False",
         "QPs start without the jump torque rows",
@@ -419,7 +419,7 @@ MUTANTS: list[Mutant] = [
     ),
     Mutant(
         "G16",
-        "governor/governor.py",
+        "governor/stages.py",
         "            if self._solves >= MAX_SOLVES:\n"
         "                return None, build_ms, solve_ms, result\n",
         "",
@@ -427,14 +427,14 @@ MUTANTS: list[Mutant] = [
     ),
     Mutant(
         "G17",
-        "governor/governor.py",
+        "governor/stages.py",
         "        if deadline is None:\n            return\n        calls",
         "        if True:\n            return\n        calls",
         "the deadline is never checked between solves",
     ),
     Mutant(
         "G18",
-        "governor/governor.py",
+        "governor/stages.py",
         "if best is None or excess < best[0]:",
         "if best is None or excess > best[0]:",
         "the deadline fallback applies the worst candidate",
