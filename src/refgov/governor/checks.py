@@ -41,7 +41,7 @@ MAX_RELINEARIZED = 8
 """Most physics steps of the applied sample relinearised per verification."""
 
 NEXT_SAMPLE_CHECKS = 2
-"""Re-solves per step that the verified next sample may ask for (see Governor._verify)."""
+"""Re-solves per step that the verified next sample may ask for (see PlanChecks._verify)."""
 
 
 class PlanChecks:
@@ -169,8 +169,13 @@ class PlanChecks:
                 excess = max(
                     excess, self._sample_excess(y1 + correction1, False, current=False, share=0.5)
                 )
-        if z is not None and self._view(prediction) is not prediction:
-            excess = max(excess, self._verify_vertices(z, skip_first))
+        if z is not None and self._view(prediction) is not prediction:  # the set's vertices
+            excess = max(
+                excess,
+                self.robust_models.verify_vertices(
+                    z, skip_first, self._near_bounds, self._sample_excess
+                ),
+            )
         return excess > 0.0
 
     def _first_sample_excess(self, prediction: Prediction, z: np.ndarray) -> float:

@@ -134,13 +134,14 @@ def robust_summary(gov: Governor) -> dict[str, Any] | None:
         ],
         "estimate": None,
     }
-    if gov.estimate is not None:
-        w = gov.estimate.weights
+    if gov.robust_models is not None:
+        estimate = gov.robust_models.estimate
+        w = estimate.weights
         out["estimate"] = {
             "weights": [float(x) for x in w],
             "inertia": float(sum(wi * m[0] for wi, m in zip(w, models, strict=True))),
             "payload_kg": float(sum(wi * m[1] for wi, m in zip(w, models, strict=True))),
-            "fits": gov.estimate.fits,
+            "fits": estimate.fits,
         }
     return out
 
@@ -177,10 +178,11 @@ def _robust_trace(gov: Governor) -> Any:
     applied plan and the plant estimate (None for the nominal governor)."""
     from refgov.recording import RobustTrace
 
-    if not gov.vertices:
+    robust = gov.robust_models
+    if robust is None:
         return None
     n, Np, K = gov.arm.n, gov.settings.horizon, len(gov.t_log)
-    log, weights = gov.robust_log[:K], gov.estimate_log[:K]
+    log, weights = robust.robust_log[:K], robust.estimate_log[:K]
     if len(log) < K or len(weights) < K:
         return None
     envelope = [

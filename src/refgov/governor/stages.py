@@ -121,7 +121,7 @@ class FallbackChain:
         if SEED_JUMP_ROWS:
             self.refiner.seed_jump_rows(prediction)
         reason = "hard and soft QP failed"
-        for stage in ROBUST_STAGES if self.vertices else STAGES:
+        for stage in ROBUST_STAGES if self.robust_models is not None else STAGES:
             try:
                 plan, b_ms, s_ms, result = self._refine(
                     prediction,
@@ -210,7 +210,9 @@ class FallbackChain:
         the reference can barely influence: the relaxed stage of the fallback chain.
         """
         refiner = self.refiner
-        self._hard_models = self._likely() if soft == "models" else None
+        robust = self.robust_models
+        if robust is not None:
+            robust.hard = robust.likely() if soft == "models" else None
         if skip_first:
             refiner.drop_first_sample_joint_rows()
         nz = prediction.nz
@@ -228,7 +230,7 @@ class FallbackChain:
             if soft == "later":
                 mask = refiner.row_samples() > 0
             elif soft == "models":
-                mask = ~self._likely()[refiner.row_models()]
+                mask = ~robust.likely()[refiner.row_models()]  # only with a set's models
             else:
                 mask = bool(soft)
             Pa, qa, G, h = assemble(P, qv, refiner.box_subset(box, bool(rows)), rows, soft=mask)

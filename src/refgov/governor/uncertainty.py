@@ -230,7 +230,7 @@ ESTIMATE_MOVING_RAD_S = 0.05
 @dataclass
 class PlantEstimate:
     """Where in the set the plant is, from the measured motion: it decides which
-    vertices keep their rows (:meth:`refgov.governor.governor.Governor._update_members`).
+    vertices keep their rows (:meth:`refgov.governor.robust.RobustModels.update_members`).
 
     Each step every model (nominal and vertices) predicted the state one sample on; the
     measured state is fitted as a convex combination of those predictions (non-negative
