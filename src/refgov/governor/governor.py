@@ -50,6 +50,9 @@ from refgov.governor.verification import SampleCheck
 from refgov.pd import COULOMB_DEADBAND_RAD_S, PDGains, PDMode
 from refgov.reference import Reference
 
+# Plan (stages) and Vertex (robust) are re-exported: they were defined here
+__all__ = ["NOMINAL", "PREDICTIONS", "Governor", "GovernorSettings", "Plan", "Vertex"]
+
 NOMINAL = "shifted"
 
 PREDICTIONS = ("nsl", "point")
