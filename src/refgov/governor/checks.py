@@ -15,7 +15,7 @@ fallback picks its plan (:meth:`PlanChecks._first_sample_excess`).
 :class:`PlanChecks` is a mixin of :class:`refgov.governor.governor.Governor`: its
 methods use the governor's state (``arm``, ``settings``, ``refiner``, ``linearizer``,
 ``sample_check``, this step's linearisation ``_lin`` and friction bounds
-``_friction_by``).
+``_friction_by``; with an uncertainty set, ``robust_models`` for its vertices' samples).
 """
 
 from __future__ import annotations
