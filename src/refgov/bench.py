@@ -3,11 +3,12 @@
 ``refgov bench`` runs the paper's constrained case (target [1, 1], 5 s, 1 ms physics) with
 refgov's governor on every installed qpsolvers backend, and the same case with the
 single-point prediction (``refgov/clarabel-point``), so that MPC-NSL's cost is measured
-beside it. ``--model`` (repeatable) benches other arms on their default cases (for the
-shipped arms: from the keyframe ``home`` to the model's ``refgov_target``,
-:mod:`refgov.defaults`) in the same run, beside the paper arm with clarabel as the
-reference. Methods are interleaved across repeats so that machine drift affects all of
-them alike. Every figure is measured and printed, never asserted in tests.
+beside it, and with the robust governor over an uncertainty set
+(``refgov/clarabel-robust``, :data:`ROBUST_SET`). ``--model`` (repeatable) benches other
+arms on their default cases (for the shipped arms: from the keyframe ``home`` to the
+model's ``refgov_target``, :mod:`refgov.defaults`) in the same run, beside the paper arm
+with clarabel as the reference. Methods are interleaved across repeats so that machine
+drift affects all of them alike. Every figure is measured and printed, never asserted in tests.
 """
 
 from __future__ import annotations
@@ -153,6 +154,19 @@ def point_method(duration_s: float = 5.0) -> Method:
     return Method(
         "refgov/clarabel-point",
         RunConfig("governor-constrained", duration_s=duration_s, prediction="point"),
+    )
+
+
+ROBUST_SET = "inertia=0.7:1.3,payload=0:1,noise_q=5e-4"
+"""The uncertainty set of ``refgov/clarabel-robust`` (the README's robust figures)."""
+
+
+def robust_method(duration_s: float = 5.0) -> Method:
+    """The paper's case (the nominal plant) with the robust governor over ROBUST_SET:
+    what keeping the limits for the set costs per step, beside the nominal governor."""
+    return Method(
+        "refgov/clarabel-robust",
+        RunConfig("governor-constrained", duration_s=duration_s, robust=ROBUST_SET),
     )
 
 

@@ -374,6 +374,7 @@ def _cmd_bench(args: argparse.Namespace) -> int:
         peer_methods,
         point_method,
         qp_floor_ms,
+        robust_method,
         rows,
         run_methods,
         solver_methods,
@@ -395,6 +396,7 @@ def _cmd_bench(args: argparse.Namespace) -> int:
     if not models:
         methods = solver_methods(solvers, duration_s=duration)
         methods.append(point_method(duration_s=duration))
+        methods.append(robust_method(duration_s=duration))
         reference = "refgov/clarabel"
     else:  # the paper's arm (clarabel) as the reference, then each arm, every backend
         reference = f"{paper.name}/refgov/clarabel"
