@@ -210,11 +210,41 @@ def test_command_is_refgov_run_when_the_cli_has_every_flag(capsys) -> None:
 
 
 def test_command_is_python_when_a_setting_has_no_flag() -> None:
-    config = {"scenario": "pd-saturated", "plant_inertia_scale": 1.1, "noise_q_rad": 0.001}
+    config = {"scenario": "pd-saturated", "horizon": 30, "noise_q_rad": 0.001}
     config["seed"] = 5
     assert cli_command(config) is None
     cmd = reproduce_command(config)
     assert cmd == python_command(config)
     code = shlex.split(cmd)[2]
-    assert "plant_inertia_scale=1.1" in code and "seed=5" in code  # noise: the seed matters
+    assert "horizon=30" in code and "seed=5" in code  # noise: the seed matters
     assert cmd.startswith('python -c "from refgov.simulation import RunConfig, run;')
+
+
+def test_plant_and_robust_settings_are_one_refgov_run_command(tmp_path) -> None:
+    """A robustness case (plant, noise, seed, uncertainty set as text or as a table) is
+    a ``refgov run`` command that gives the same config.json."""
+    import json
+
+    from refgov.cli import main
+    from refgov.simulation import RunConfig
+
+    for robust in ("inertia=0.7:1.3,payload=0:1,noise_q=5e-4", {"inertia": [0.8, 1.2]}):
+        config = {
+            "scenario": "governor-constrained",
+            "target_rad": (0.5, -1.0),
+            "initial_rad": (0.0, 0.0),
+            "duration_s": 0.2,
+            "plant_inertia_scale": 0.8,
+            "payload_kg": 0.25,
+            "noise_q_rad": 5e-4,
+            "seed": 123456,
+            "robust": robust,
+        }
+        out = tmp_path / str(len(str(robust)))
+        argv = shlex.split(cli_command(config, str(out)))
+        assert argv[:2] == ["refgov", "run"]
+        assert main([*argv[1:], "--no-recording"]) == 0
+        written = json.loads((out / "config.json").read_text())
+        expected = RunConfig(**config).to_dict()
+        for key in ("plant_inertia_scale", "payload_kg", "noise_q_rad", "seed", "robust"):
+            assert written[key] == expected[key], key

@@ -189,6 +189,7 @@ class RunConfig:
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready form (written as ``config.json``)."""
         d = asdict(self)
+        d["robust"] = None if self.robust is None else self.robust.to_dict()
         return {k: (list(v) if isinstance(v, tuple) else v) for k, v in d.items()}
 
 

@@ -28,6 +28,12 @@ CLI_FLAGS: dict[str, str] = {
     "lam": "--lam",
     "prediction": "--prediction",
     "deadline_ms": "--deadline-ms",
+    "robust": "--robust",
+    "plant_inertia_scale": "--plant-inertia-scale",
+    "payload_kg": "--payload-kg",
+    "noise_q_rad": "--noise-q",
+    "noise_qd_rad_s": "--noise-qd",
+    "seed": "--seed",
 }
 """RunConfig fields that ``refgov run`` takes as flags (besides the scenario)."""
 
@@ -55,6 +61,11 @@ def _number(value: Any) -> str:
 
 
 def _flag_value(value: Any) -> str:
+    if isinstance(value, dict):  # an uncertainty set's fields: its --robust text
+        from refgov.governor.uncertainty import UncertaintySet
+
+        robust = UncertaintySet.coerce(value)
+        return robust.text() if robust is not None else ""
     if isinstance(value, tuple | list):
         return ",".join(_number(v) for v in value)
     if isinstance(value, int | float) and not isinstance(value, bool):
@@ -102,7 +113,8 @@ def cli_command(config: dict[str, Any], out: str | None = None) -> str | None:
             if value is None:  # the arm's default: the flag left out means the same
                 continue
             # --flag=VALUE: a negative angle list is not taken for an option
-            parts.append(f"{flag}={shlex.quote(_flag_value(value))}")
+            text = str(int(value)) if key == "seed" else _flag_value(value)
+            parts.append(f"{flag}={shlex.quote(text)}")
     if out is not None:
         parts.append(f"--out={shlex.quote(out)}")
     return " ".join(parts)
