@@ -26,7 +26,7 @@ from helpers import call
 from refgov.cli import main
 from refgov.simulation import RunConfig, run
 from refgov.sweep.case import metric_columns
-from refgov.sweep.command import reproduce_command
+from refgov.sweep.command import python_command, reproduce_command
 from refgov.sweep.journal import lock
 from refgov.sweep.report import case_command
 from refgov.sweep.results import read_results, timing_columns
@@ -456,8 +456,12 @@ def test_python_command_of_a_case_reproduces_its_row(local) -> None:
     spec_path, table = local
     spec = load_spec(spec_path)
     row = table.slice(3, 1).to_pylist()[0]
-    command = reproduce_command(spec.case(3).config)
-    assert command.startswith('python -c "')  # plant_inertia_scale has no refgov run flag
+    config = spec.case(3).config
+    # every varied field has a refgov run flag: the shortest command is a refgov run line
+    assert reproduce_command(config).startswith("refgov run ")
+    assert f"--plant-inertia-scale={config['plant_inertia_scale']!r}" in reproduce_command(config)
+    command = python_command(config)  # the Python one-liner, for fields without a flag
+    assert command.startswith('python -c "')
     argv = shlex.split(command)
     done = subprocess.run(
         [sys.executable, *argv[1:]], capture_output=True, text=True, timeout=120, check=True
