@@ -306,9 +306,9 @@ MUTANTS: list[Mutant] = [
     ),
     Mutant(
         "G1",
-        "governor/governor.py",
-        "if self.refiner.screen(prediction, z, skip_first=False, xa=xa)[0]:",
-        "if self.refiner.screen(prediction, z, skip_first=False, xa=xa)[1]:",
+        "governor/stages.py",
+        "if self._screen(prediction, z, False, xa)[0]:  # the box included",
+        "if self._screen(prediction, z, False, xa)[1]:  # the box included",
         "closed form judged by new rows only (a broken carried row passes)",
     ),
     Mutant(
@@ -327,9 +327,9 @@ MUTANTS: list[Mutant] = [
     ),
     Mutant(
         "G4",
-        "governor/governor.py",
-        'for stage in ("qp", "relaxed", "soft"):',
-        'for stage in ("qp", "soft"):',
+        "governor/stages.py",
+        'STAGES = ("qp", "softened", "relaxed", "soft")',
+        'STAGES = ("qp", "softened", "soft")',
         "no relaxed stage in the fallback chain",
     ),
     Mutant(
@@ -363,8 +363,8 @@ MUTANTS: list[Mutant] = [
     Mutant(
         "G9",
         "governor/refinement.py",
-        "        if self._joint_box is None or all(",
-        "        if True or all(",
+        "        inside = self._joint_box is None or all(",
+        "        inside = True or all(",
         "an arm resting inside the joint margin keeps the full margin",
     ),
     Mutant(
@@ -398,16 +398,12 @@ MUTANTS: list[Mutant] = [
     Mutant(
         "G14",
         "governor/refinement.py",
-        "                hi = np.where(\n"
-        "                    q > lim[:, 1], bound.hi,"
-        " np.minimum(np.maximum(bound.hi, q), lim[:, 1])\n"
-        "                )\n"
-        "                lo = np.where(\n"
-        "                    q < lim[:, 0], bound.lo,"
-        " np.maximum(np.minimum(bound.lo, q), lim[:, 0])\n"
-        "                )",
-        "                hi = np.minimum(np.maximum(bound.hi, q), lim[:, 1])\n"
-        "                lo = np.maximum(np.minimum(bound.lo, q), lim[:, 0])",
+        "hi = np.where(q > lim[:, 1], hi, np.minimum(np.maximum(hi, q), lim[:, 1]))\n"
+        + " " * 16
+        + "lo = np.where(q < lim[:, 0], lo, np.maximum(np.minimum(lo, q), lim[:, 0]))",
+        "hi = np.minimum(np.maximum(hi, q), lim[:, 1])\n"
+        + " " * 16
+        + "lo = np.maximum(np.minimum(lo, q), lim[:, 0])",
         "an arm past its limit gets a bound at the limit (held there, not brought back)",
     ),
     Mutant(
@@ -457,46 +453,46 @@ MUTANTS: list[Mutant] = [
     ),
     Mutant(
         "V5",
-        "governor/governor.py",
-        "        prediction.version += 1\n        # the verified sample",
-        "        # the verified sample",
+        "governor/checks.py",
+        "            prediction.version += 1\n            # the verified samples may use",
+        "            # the verified samples may use",
         "the corrected prediction keeps its version (QP rows cached without the correction)",
     ),
     Mutant(
         "V6",
-        "governor/governor.py",
-        "return self._sample_excess(y + correction, skip_first) > 0.0",
-        "return False",
+        "governor/checks.py",
+        "            excess = self._sample_excess(y + correction, skip_first)",
+        "            excess = -np.inf",
         "a verified sample over its rows is applied without a re-solve",
     ),
     Mutant(
         "V7",
-        "governor/governor.py",
-        "q_sim, tau_sim = self.sample_check.simulate(x0, r0, prediction.substeps)",
-        "q_sim, tau_sim = self.sample_check.simulate(x0, prediction.r_prev, prediction.substeps)",
+        "governor/checks.py",
+        "q_sim, qd_sim, tau_sim, x_end = self.sample_check.simulate(x0, refs, m)",
+        "q_sim, qd_sim, tau_sim, x_end = self.sample_check.simulate(\n"
+        "                x0, np.broadcast_to(prediction.r_prev, refs.shape), m\n"
+        "            )",
         "the sample check simulates with the held reference r_prev, not the plan's r0",
     ),
     Mutant(
         "V8",
-        "governor/governor.py",
-        "worst = np.abs(self.linearizer.torques(states[probes], refs) - y[probes, n:])",
-        "worst = self.linearizer.torques(states[probes], refs) - y[probes, n:]",
+        "governor/checks.py",
+        "            gap = np.abs(\n",
+        "            gap = (\n",
         "verification probes compared signed (a model too high by any amount passes)",
     ),
     Mutant(
         "V9",
-        "governor/governor.py",
-        'slack = dq if bound.name == "joint" else dtau',
-        "slack = dq",
+        "governor/checks.py",
+        "self._friction_by[samples] = (*bounds, np.concatenate(bounds))",
+        "self._friction_by[samples] = (*bounds, np.concatenate((bounds[0], bounds[0])))",
         "near-bounds test with the joint slack (rad) for the torque rows",
     ),
     Mutant(
         "V10",
-        "governor/governor.py",
-        "            if np.any(values.max(axis=0) + slack > bound.hi) or np.any(\n"
-        "                values.min(axis=0) - slack < bound.lo\n"
-        "            ):",
-        "            if np.any(values.max(axis=0) + slack > bound.hi):",
+        "governor/checks.py",
+        "return bool(np.any(y.max(axis=0) + slack > hi) or np.any(y.min(axis=0) - slack < lo))",
+        "return bool(np.any(y.max(axis=0) + slack > hi))",
         "near-bounds test on the upper side only",
     ),
     Mutant(
@@ -509,18 +505,16 @@ MUTANTS: list[Mutant] = [
     Mutant(
         "V12",
         "governor/verification.py",
-        "return dq, np.dot(np.abs(mass), kp * dq + kd * (accel * sample_s))",
+        "return dq, np.dot(np.abs(mass), kp * dq + kd * (accel * span))",
         "return dq, np.dot(np.abs(mass), kp * dq)",
         "friction torque bound without the velocity (Kd) term",
     ),
     Mutant(
         "V13",
-        "governor/governor.py",
-        "                    room_hi = np.fmin(VERIFIED_SLACK *"
-        " JOINT_MARGIN_RAD, limits[:, 1] - bound.hi)\n"
-        "                    room_lo = np.fmin(VERIFIED_SLACK *"
-        " JOINT_MARGIN_RAD, bound.lo - limits[:, 0])",
-        "                    room_hi = room_lo = VERIFIED_SLACK * JOINT_MARGIN_RAD",
+        "governor/refinement.py",
+        "                hi = np.fmin(VERIFIED_SLACK * JOINT_MARGIN_RAD, lim[:, 1] - bound.hi)\n"
+        "                lo = np.fmin(VERIFIED_SLACK * JOINT_MARGIN_RAD, bound.lo - lim[:, 0])",
+        "                hi = lo = np.full(len(lim), VERIFIED_SLACK * JOINT_MARGIN_RAD)",
         "VERIFIED_SLACK lets a bound relaxed onto its limit pass the real limit",
     ),
     Mutant(
@@ -626,14 +620,14 @@ MUTANTS: list[Mutant] = [
     Mutant(
         "L2",
         "governor/linearization.py",
-        "self.model.dof_frictionloss[:] = 0.0",
-        "pass",
+        "    model.dof_frictionloss[:] = 0.0\n",
+        "    pass\n",
         "the prediction model keeps MuJoCo's dry friction",
     ),
     Mutant(
         "L3",
         "governor/linearization.py",
-        "        self.model.jnt_limited[:] = 0\n",
+        "    model.jnt_limited[:] = 0\n",
         "",
         "MuJoCo's joint limits left on in the prediction model",
     ),
@@ -668,39 +662,15 @@ MUTANTS: list[Mutant] = [
     Mutant(
         "Q2",
         "governor/qp.py",
-        "            [None, -eye],\n"
-        "        ],\n"
-        '        format="csc",\n'
-        "    )\n"
-        "    if nb == 0:  # bmat needs a shape for the empty box block\n"
-        "        G = sp.bmat([[sp.csc_matrix(G_out), -eye], [sp.csc_matrix((k,"
-        ' nz)), -eye]], format="csc")',
-        "            [None, 0 * eye],\n"
-        "        ],\n"
-        '        format="csc",\n'
-        "    )\n"
-        "    if nb == 0:  # bmat needs a shape for the empty box block\n"
-        "        G = sp.bmat([[sp.csc_matrix(G_out), -eye], [sp.csc_matrix((k,"
-        ' nz)), 0 * eye]], format="csc")',
+        "            [sp.csc_matrix((k, nz)), -eye],\n        ],",
+        "            [sp.csc_matrix((k, nz)), 0 * eye],\n        ],",
         "soft QP slacks may go negative",
     ),
     Mutant(
         "Q3",
         "governor/qp.py",
-        "            [sp.csc_matrix(G_out), -eye],\n"
-        "            [None, -eye],\n"
-        "        ],\n"
-        '        format="csc",\n'
-        "    )\n"
-        "    if nb == 0:  # bmat needs a shape for the empty box block\n"
-        "        G = sp.bmat([[sp.csc_matrix(G_out), -eye],",
-        "            [sp.csc_matrix(G_out), eye],\n"
-        "            [None, -eye],\n"
-        "        ],\n"
-        '        format="csc",\n'
-        "    )\n"
-        "    if nb == 0:  # bmat needs a shape for the empty box block\n"
-        "        G = sp.bmat([[sp.csc_matrix(G_out), eye],",
+        "            [sp.csc_matrix(G_out[slack]), -eye],",
+        "            [sp.csc_matrix(G_out[slack]), eye],",
         "soft QP's slack with the wrong sign (G z + s <= h: tighter, not softer)",
     ),
     Mutant(
@@ -716,6 +686,112 @@ MUTANTS: list[Mutant] = [
         "if not solution.found or x is None:",
         "if x is None:",
         "qpsolvers' found flag is not checked",
+    ),
+    # ------------------------------------------------- governor/ the uncertainty set
+    Mutant(
+        "U1",
+        "governor/robust.py",
+        "return MultiPrediction([prediction, *(models[1 + k] for k in self.members)])",
+        "return MultiPrediction([prediction, *(models[1 + k] for k in self.members[:1])])",
+        "only the first member vertex keeps rows",
+    ),
+    Mutant(
+        "U2",
+        "governor/robust.py",
+        "one = np.concatenate((noise[:n], np.dot(np.abs(lin.T_x), noise)))",
+        "one = np.concatenate((noise[:n], np.zeros(n)))",
+        "the noise tightens the joint rows only (its effect on the PD torque ignored)",
+    ),
+    Mutant(
+        "U3",
+        "governor/robust.py",
+        "if w[k + 1] >= MEMBER_SHARE * w.max())",
+        "if w[k] >= MEMBER_SHARE * w.max())",
+        "membership read from the wrong weight (vertex k judged by model k, off by one)",
+    ),
+    Mutant(
+        "U4",
+        "governor/robust.py",
+        "k = min(self.members, key=",
+        "k = max(self.members, key=",
+        "the cost predicts with the heaviest member, not the lightest",
+    ),
+    Mutant(
+        "U5",
+        "governor/robust.py",
+        "return np.clip(q_des, lo + back, hi - back)",
+        "return q_des",
+        "a target beyond a limit is not clipped inside the rows",
+    ),
+    Mutant(
+        "U6",
+        "governor/robust.py",
+        "            if not near_bounds(y):\n                continue",
+        "            if True:\n                continue",
+        "no vertex's applied sample is simulated on its nonlinear plant",
+    ),
+    Mutant(
+        "U7",
+        "governor/robust.py",
+        "worst = max(worst, sample_excess(y + correction, skip_first))",
+        "worst = max(worst, sample_excess(y, skip_first))",
+        "a vertex's simulated sample is judged on its linear prediction",
+    ),
+    Mutant(
+        "U8",
+        "governor/stages.py",
+        "checks = [self.sample_check, *(self.vertices[k].check for k in self.members)]",
+        "checks = [self.sample_check]",
+        "the shifted plan is checked on the nominal plant only",
+    ),
+    Mutant(
+        "U9",
+        "governor/uncertainty.py",
+        "return [c for c in corners if c != (1.0, 0.0)]",
+        "return [c for c in corners if c != (1.0, 0.0)][:-1]",
+        "the heaviest corner of the set (inertia high, payload high) left out",
+    ),
+    Mutant(
+        "U10",
+        "governor/uncertainty.py",
+        "            if lo > hi:\n",
+        "            if False:\n",
+        "an uncertainty set with LO > HI accepted",
+    ),
+    Mutant(
+        "U11",
+        "governor/uncertainty.py",
+        "SIGMAS = 3.0",
+        "SIGMAS = 1.0",
+        "the rows tightened by one standard deviation of the noise, not three",
+    ),
+    Mutant(
+        "U12",
+        "governor/uncertainty.py",
+        "self.weights = (1 - ESTIMATE_GAIN) * self.weights + ESTIMATE_GAIN * w",
+        "self.weights = self.weights",
+        "the plant estimate never moves (every vertex keeps its rows for good)",
+    ),
+    Mutant(
+        "U13",
+        "arm.py",
+        "    model.dof_armature[:] *= inertia_scale\n",
+        "",
+        "a plant's inertia factor leaves the armature unscaled",
+    ),
+    Mutant(
+        "U14",
+        "arm.py",
+        "inertia = model.body_inertia[last] + shift(m0, c0 - c1) + shift(payload_kg, tip - c1)",
+        "inertia = model.body_inertia[last] + shift(m0, c0 - c1)",
+        "the payload's own inertia about the new centre of mass left out",
+    ),
+    Mutant(
+        "U15",
+        "recording/robust.py",
+        "np.ascontiguousarray(env[key][:, 0, j]),",
+        "np.ascontiguousarray(env[key][:, 0, 0]),",
+        "every joint's torque envelope in the recording is joint 1's",
     ),
     # ------------------------------------------------------------------------ cli.py
     Mutant(
