@@ -110,6 +110,37 @@ def test_limits_hold_for_every_plant_of_the_set(case):
     check_robust_run(result)
 
 
+# motions of the random battery (``python tools/battery.py 200 12 --robust SET``) that
+# once passed a limit: fast elbow swings, the heavy corner's shoulder thrown past its limit
+# two samples on (the moves' effect on a vertex is linear about the current state), a
+# plan over rows the full working set could not take, a capped plan past the increment box
+BATTERY = [
+    ((-0.2852, -2.5216), (-0.4511, 3.1351), 1.3, 1.0, 59),
+    ((0.9474, 2.5116), (0.1302, -2.9649), 0.7969, 0.276, 75),
+    ((0.0857, -2.5354), (-0.6443, 2.6597), 1.2468, 0.7541, 127),
+    ((-0.0091, -2.8725), (-0.3884, 2.87), 0.8592, 0.353, 195),
+    ((0.0775, 2.7992), (1.1276, -3.2278), 1.3, 1.0, 199),
+]
+
+
+@pytest.mark.parametrize(("initial", "target", "inertia", "payload", "seed"), BATTERY)
+def test_the_battery_swings_that_once_passed_a_limit(initial, target, inertia, payload, seed):
+    result = run(
+        RunConfig(
+            "governor-constrained",
+            target_rad=target,
+            initial_rad=initial,
+            duration_s=4.0,
+            robust=SET,
+            plant_inertia_scale=inertia,
+            payload_kg=payload,
+            noise_q_rad=5e-4,
+            seed=seed,
+        )
+    )
+    check_robust_run(result)
+
+
 def test_the_nominal_governor_passes_the_limits_on_plants_of_the_set():
     """The same kind of case without the set: the heavy corner's torque and a payload's
     elbow pass their limits (so the property above is not vacuous)."""

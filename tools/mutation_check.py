@@ -726,16 +726,16 @@ MUTANTS: list[Mutant] = [
     Mutant(
         "U6",
         "governor/robust.py",
-        "            if not near_bounds(y):\n                continue",
+        "            if not near:\n                continue",
         "            if True:\n                continue",
-        "no vertex's applied sample is simulated on its nonlinear plant",
+        "no vertex's samples are simulated on its nonlinear plant",
     ),
     Mutant(
         "U7",
         "governor/robust.py",
-        "worst = max(worst, sample_excess(y + correction, skip_first))",
-        "worst = max(worst, sample_excess(y, skip_first))",
-        "a vertex's simulated sample is judged on its linear prediction",
+        "y = Y[:, :, :last] + correction",
+        "y = Y[:, :, :last]",
+        "a vertex's simulated samples are judged on its linear prediction",
     ),
     Mutant(
         "U8",
@@ -792,6 +792,34 @@ MUTANTS: list[Mutant] = [
         "np.ascontiguousarray(env[key][:, 0, j]),",
         "np.ascontiguousarray(env[key][:, 0, 0]),",
         "every joint's torque envelope in the recording is joint 1's",
+    ),
+    Mutant(
+        "U16",
+        "governor/robust.py",
+        "VERTEX_SAMPLES = 3\n",
+        "VERTEX_SAMPLES = 1\n",
+        "only the applied sample of each vertex is checked on its nonlinear plant",
+    ),
+    Mutant(
+        "U17",
+        "governor/robust.py",
+        "                if ahead and last > 1:",
+        "                if False:",
+        "a vertex's later simulated samples never force a re-solve",
+    ),
+    Mutant(
+        "U18",
+        "governor/refinement.py",
+        "        if needed <= room:\n            return room\n",
+        "        if True:\n            return room\n",
+        "a full working set takes no new row (the plan over them is used unverified)",
+    ),
+    Mutant(
+        "U19",
+        "governor/stages.py",
+        "if float(np.abs(z).max()) > self.increment.max_rad + FEASIBILITY_TOL:",
+        "if False:",
+        "a capped plan past the increment box is applied",
     ),
     # ------------------------------------------------------------------------ cli.py
     Mutant(

@@ -114,6 +114,14 @@ class WorkingSet:
     def size(self) -> int:
         return int(sum(len(r) for r in self.rows.values()))
 
+    def remove(self, name: str, drop: np.ndarray) -> None:
+        """Remove the rows of bound ``name`` at the positions ``drop``."""
+        rows = self.get(name)
+        keep = np.ones(len(rows), dtype=bool)
+        keep[drop] = False
+        self.rows[name] = rows[keep]
+        self._keys.pop(name, None)  # rebuilt on the next add
+
     def shifted(self, keep: dict[str, np.ndarray]) -> WorkingSet:
         """The kept rows one governor sample later (i -> i - 1, dropping i = 0)."""
         out = WorkingSet()

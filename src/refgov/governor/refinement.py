@@ -323,7 +323,8 @@ class Refiner:
                 name, col, k = self.channel_col[c]
                 new.setdefault(name, []).append((i, j, col + side * k))
                 excess.setdefault(name, []).append(e)
-        room = MAX_ROWS - self.working.size()
+        later = sum(1 for rows in new.values() for r in rows if r[0] > 0)
+        room = self._make_room(prediction, z, later)
         for name, rows in new.items():
             violated += len(rows)
             # the applied sample's rows always join (at most one per channel and side:
@@ -339,6 +340,32 @@ class Refiner:
             added += fresh
             room -= fresh
         return violated, added
+
+    def _make_room(self, prediction: Prediction, z: np.ndarray, needed: int) -> int:
+        """Room for ``needed`` new rows under :data:`MAX_ROWS`: when full, the working
+        rows with the most slack at ``z`` (beyond KEEP_TOL) leave first. Returns the room.
+
+        Rows a far-off candidate added (the closed form's, with several models hundreds
+        at once) otherwise fill the set, and the QP's plan, over rows it could not add,
+        was used unverified (measured: 18 rows over, the heavy corner's shoulder 12 mrad
+        past its limit two samples on)."""
+        room = MAX_ROWS - self.working.size()
+        if needed <= room:
+            return room
+        slack = []  # (slack, bound name, position)
+        for bound in self.bounds:
+            if self.working.get(bound.name).size:
+                G, h = self.rows(prediction, bound)
+                s = h - G @ z
+                slack += [(float(s[k]), bound.name, k) for k in np.flatnonzero(s > KEEP_TOL)]
+        slack.sort(key=lambda e: -e[0])
+        drop: dict[str, list[int]] = {}
+        for _, name, k in slack[: needed - room]:
+            drop.setdefault(name, []).append(k)
+        for name, positions in drop.items():
+            self.working.remove(name, np.asarray(positions, dtype=int))
+            self._row_cache.pop(name, None)  # the cache holds appended rows only
+        return MAX_ROWS - self.working.size()
 
     # ------------------------------------------------------------------ after a step
     def _keep_box_rows(self, z: np.ndarray) -> int:

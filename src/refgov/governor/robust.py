@@ -12,7 +12,7 @@ governor asks of them each step:
   (:meth:`RobustModels.likely`, LIKELY_SHARE);
 - every vertex's prediction (:meth:`RobustModels.vertex_predictions`), the nominal and
   the member vertices seen as one model (:meth:`RobustModels.view`), and the check of
-  each member's applied sample on its nonlinear plant
+  each member's first samples (VERTEX_SAMPLES) on its nonlinear plant
   (:meth:`RobustModels.verify_vertices`);
 - what the cost takes from the set: the vertex it predicts with
   (:meth:`RobustModels.cost_vertex`), the desired angles within the rows
@@ -55,6 +55,17 @@ flipped between mirror images near a limit whose vertex rows bound it: a period-
 with the elbow 50 mrad short of its limit. Random battery (100 cases, seed 11): without
 it 2 cycles and 4 runs unsettled after 4 s; with 20 times, none; with 100 times the
 approach slows (10 runs short of 1 deg after 4 s)."""
+
+VERTEX_SAMPLES = 3
+"""Samples of each member vertex checked on its plant's nonlinear closed loop, from the
+applied one (:meth:`RobustModels.verify_vertices`). The moves' effect on a vertex is
+linearised at the current state: from rest it cannot see the centrifugal reaction of a
+fast elbow swing on the heavy plant's shoulder (measured: 12 mrad past the shoulder's
+limit two samples after a start at rest, with sample 0 alone checked)."""
+
+AHEAD_CHECKS = 2
+"""Verifications per step whose later vertex samples (after the applied one) may force
+a re-solve."""
 
 MEMBER_FITS = 3
 MEMBER_SHARE = 0.05
@@ -145,6 +156,7 @@ class RobustModels:
     hard: np.ndarray | None = field(init=False, default=None)
     vertex_linear: list[Prediction] = field(init=False, default_factory=list)
     x_pred_models: np.ndarray | None = field(init=False, default=None)
+    ahead_checks: int = field(init=False, default=0)
 
     def __post_init__(self) -> None:
         self.members = tuple(range(len(self.vertices)))
@@ -240,6 +252,7 @@ class RobustModels:
             p_v.offset = None if offset is None else offset.copy()
             models.append(p_v)
         self.vertex_linear = models[1:]
+        self.ahead_checks = 0
         return MultiPrediction([prediction, *(models[1 + k] for k in self.members)])
 
     def view(self, prediction: Prediction) -> Prediction | MultiPrediction:
@@ -253,12 +266,16 @@ class RobustModels:
         self,
         z: np.ndarray,
         skip_first: bool,
-        near_bounds: Callable[[np.ndarray], bool],
-        sample_excess: Callable[[np.ndarray, bool], float],
+        near_bounds: Callable[[np.ndarray, int], bool],
+        sample_excess: Callable[..., float],
     ) -> float:
-        """The applied sample of every vertex model, simulated where it nears a bound
-        (that plant under the PD law); its outputs corrected to the simulation's, and
-        the largest excess over the rows (beyond the applied sample's room) returned.
+        """The first VERTEX_SAMPLES samples of every member vertex model along plan
+        ``z``, simulated up to the last that nears a bound (that plant under the PD law);
+        its outputs corrected to the simulation's, the later samples started where it
+        ends, and the largest excess over the rows (beyond the applied sample's room)
+        returned: of the applied sample always, of the later ones in the step's first
+        AHEAD_CHECKS verifications (their corrections are linearised about ``z`` and
+        need not converge over re-solves).
 
         ``near_bounds`` and ``sample_excess`` are the governor's
         (:meth:`refgov.governor.checks.PlanChecks._near_bounds`, ``._sample_excess``)."""
@@ -268,24 +285,36 @@ class RobustModels:
         n, m = self.arm.n, multi.substeps
         nx = 2 * n
         worst = -np.inf
+        ahead = self.ahead_checks < AHEAD_CHECKS
         members = [self.vertices[k] for k in self.members]
         for model, (vertex, p_v) in enumerate(zip(members, multi.models[1:], strict=True), start=1):
             xa = p_v.augmented(z)
-            y = p_v.sample_outputs(xa, 0)
-            if not near_bounds(y):
+            count = min(VERTEX_SAMPLES, p_v.horizon)
+            Y = p_v.outputs_by_step(z, xa)[:, :, :count]  # (m, ny, count)
+            near = [i for i in range(count) if near_bounds(Y[:, :, i], i + 1)]
+            if not near:
                 continue
+            last = near[-1] + 1
             q_sim, _, tau_sim, x_end = vertex.check.simulate(
-                xa[:nx, 0], xa[nx : nx + n, 0][None, :], m
+                xa[:nx, 0], xa[nx : nx + n, :last].T, m
             )
-            vertex.simulations += 1
-            correction = np.concatenate((q_sim - y[:, :n], tau_sim - y[:, n:]), axis=1)
+            vertex.simulations += last
+            sim = np.concatenate((q_sim, tau_sim), axis=1).reshape(last, m, nx)
+            correction = sim.transpose(1, 2, 0) - Y[:, :, :last]
             if p_v.offset is None:
-                p_v.offset = np.zeros((m, 2 * n, p_v.horizon))
-            p_v.offset[:, :, 0] += correction
-            p_v.shift_free(1, x_end - xa[:nx, 1])
+                p_v.offset = np.zeros((m, nx, p_v.horizon))
+            p_v.offset[:, :, :last] += correction
+            p_v.shift_free(last, x_end - xa[:nx, last])
             hard = self.hard
             if hard is None or hard[model]:  # a soft model's rows may be passed
-                worst = max(worst, sample_excess(y + correction, skip_first))
+                y = Y[:, :, :last] + correction
+                worst = max(worst, sample_excess(y[:, :, 0], skip_first))
+                if ahead and last > 1:
+                    for i in range(1, last):
+                        later = sample_excess(y[:, :, i], False, current=False, share=0.5)
+                        worst = max(worst, later)
+        if ahead:
+            self.ahead_checks += 1
         return worst
 
     # ------------------------------------------------------------ the cost
