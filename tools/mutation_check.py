@@ -796,7 +796,7 @@ MUTANTS: list[Mutant] = [
     Mutant(
         "U16",
         "governor/robust.py",
-        "VERTEX_SAMPLES = 3\n",
+        "VERTEX_SAMPLES = 2\n",
         "VERTEX_SAMPLES = 1\n",
         "only the applied sample of each vertex is checked on its nonlinear plant",
     ),

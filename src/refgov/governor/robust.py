@@ -35,6 +35,7 @@ import numpy as np
 
 from refgov.arm import Arm, varied_arm
 from refgov.governor.constraints import JOINT_MARGIN_RAD
+from refgov.governor.free_response import RELINEARIZE_Q_RAD
 from refgov.governor.linearization import Linearization, Linearizer
 from refgov.governor.prediction import Prediction, predict
 from refgov.governor.uncertainty import SIGMAS, MultiPrediction, PlantEstimate
@@ -56,12 +57,14 @@ with the elbow 50 mrad short of its limit. Random battery (100 cases, seed 11): 
 it 2 cycles and 4 runs unsettled after 4 s; with 20 times, none; with 100 times the
 approach slows (10 runs short of 1 deg after 4 s)."""
 
-VERTEX_SAMPLES = 3
+VERTEX_SAMPLES = 2
 """Samples of each member vertex checked on its plant's nonlinear closed loop, from the
-applied one (:meth:`RobustModels.verify_vertices`). The moves' effect on a vertex is
-linearised at the current state: from rest it cannot see the centrifugal reaction of a
-fast elbow swing on the heavy plant's shoulder (measured: 12 mrad past the shoulder's
-limit two samples after a start at rest, with sample 0 alone checked)."""
+applied one, while the arm moves (the nominal free response is not the linearisation's)
+or the plan moves a reference by more than RELINEARIZE_Q_RAD; else the applied one only
+(:meth:`RobustModels.verify_vertices`). The moves' effect on a vertex is linearised at
+the current state: from rest it cannot see the centrifugal reaction of a fast elbow
+swing on the heavy plant's shoulder (measured: 12 mrad past the shoulder's limit two
+samples after a start at rest, with sample 0 alone checked)."""
 
 AHEAD_CHECKS = 2
 """Verifications per step whose later vertex samples (after the applied one) may force
@@ -157,6 +160,7 @@ class RobustModels:
     vertex_linear: list[Prediction] = field(init=False, default_factory=list)
     x_pred_models: np.ndarray | None = field(init=False, default=None)
     ahead_checks: int = field(init=False, default=0)
+    moving: bool = field(init=False, default=False)
 
     def __post_init__(self) -> None:
         self.members = tuple(range(len(self.vertices)))
@@ -253,6 +257,7 @@ class RobustModels:
             models.append(p_v)
         self.vertex_linear = models[1:]
         self.ahead_checks = 0
+        self.moving = not prediction.linear_enough
         return MultiPrediction([prediction, *(models[1 + k] for k in self.members)])
 
     def view(self, prediction: Prediction) -> Prediction | MultiPrediction:
@@ -286,10 +291,12 @@ class RobustModels:
         nx = 2 * n
         worst = -np.inf
         ahead = self.ahead_checks < AHEAD_CHECKS
+        # the arm moves, or the plan moves it: the later samples may be far from linear
+        moving = self.moving or float(np.abs(z).max()) > RELINEARIZE_Q_RAD
         members = [self.vertices[k] for k in self.members]
         for model, (vertex, p_v) in enumerate(zip(members, multi.models[1:], strict=True), start=1):
             xa = p_v.augmented(z)
-            count = min(VERTEX_SAMPLES, p_v.horizon)
+            count = min(VERTEX_SAMPLES if moving else 1, p_v.horizon)
             Y = p_v.outputs_by_step(z, xa)[:, :, :count]  # (m, ny, count)
             near = [i for i in range(count) if near_bounds(Y[:, :, i], i + 1)]
             if not near:
