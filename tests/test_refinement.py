@@ -58,3 +58,58 @@ def test_binding_rows_are_carried_one_sample_on_the_tightest_per_sample_and_colu
             assert not missing, f"binding {name} rows not carried: {sorted(missing)}"
         assert set(expected) <= set(carried), (set(expected), set(carried))
     assert binding_steps >= 10  # the property was exercised (measured: all 20 steps)
+
+
+def test_the_rows_a_qp_gets_are_those_of_the_current_prediction(monkeypatch):
+    """Rows are cached within a step; every (G, h) the QP gets equals the rows built
+    afresh from the prediction as it is then, after the verification's corrections too
+    (a stale cache would re-solve against the uncorrected model)."""
+    compared = 0
+    rows = Refiner.rows
+
+    def spy(self, prediction, bound):
+        nonlocal compared
+        G, h = rows(self, prediction, bound)
+        self._row_cache.pop(bound.name, None)
+        G2, h2 = rows(self, prediction, bound)
+        assert np.allclose(G, G2, rtol=0.0, atol=1e-12), bound.name
+        assert np.allclose(h, h2, rtol=0.0, atol=1e-12), bound.name
+        compared += 1
+        return G, h
+
+    monkeypatch.setattr(Refiner, "rows", spy)
+    # an elbow swing across its range: torque rows bind and the applied samples are
+    # corrected, by the probes of the linearisation and by simulation
+    result = run(
+        RunConfig(
+            "governor-constrained",
+            initial_rad=(0.655, -2.601),
+            target_rad=(0.49, 3.248),
+            duration_s=0.6,
+        )
+    )
+    assert compared >= 20  # the property was exercised
+    assert sum(result.supervisor.simulated_log) >= 1  # with corrections among them
+
+
+def test_the_current_angle_is_never_a_row(monkeypatch):
+    """y(0, 0), the joint angle now, is no reference's to change: no joint row (0, 0)
+    joins a QP, even with the arm started past its limit (the row alone would make the
+    hard QP infeasible at every step until the arm is back)."""
+    seen: list[np.ndarray] = []
+    output_rows = Refiner.output_rows
+
+    def spy(self, prediction):
+        joint = self.working.get("joint")
+        seen.append(joint[(joint[:, 0] == 0) & (joint[:, 1] == 0)].copy())
+        return output_rows(self, prediction)
+
+    monkeypatch.setattr(Refiner, "output_rows", spy)
+    # the shoulder 3.7 mrad past its lower limit, at rest
+    run(
+        RunConfig(
+            "governor-constrained", initial_rad=(-0.44, 0.0), target_rad=(0.5, 1.0), duration_s=0.5
+        )
+    )
+    assert len(seen) >= 10
+    assert all(rows.size == 0 for rows in seen), "a joint row on the current angle"

@@ -158,6 +158,24 @@ def test_the_battery_motions_that_once_failed(initial, target, inertia, payload,
     check_robust_run(result)
 
 
+def test_on_the_lightest_corner_the_cost_leaves_an_unmoved_joint_alone():
+    """The cost predicts with the lightest plant the rows keep: on the lightest corner a
+    shoulder-only step leaves the elbow where it was and both joints end on target
+    (measured: 0.0 mrad; with the heaviest member's prediction the elbow ended 7.1 mrad
+    off and its IAE was 0.032 rad s)."""
+    result = run(
+        RunConfig(
+            "governor-constrained",
+            target_rad=(0.27, 0.0),
+            plant_inertia_scale=0.7,
+            robust=SET,
+            duration_s=4.0,
+        )
+    )
+    assert np.all(np.abs(result.metrics["final_admissible_error_rad"]) <= 1e-3)
+    assert result.metrics["iae_rad_s"][1] <= 2e-3
+
+
 def test_the_nominal_governor_passes_the_limits_on_plants_of_the_set():
     """The same kind of case without the set: the heavy corner's torque and a payload's
     elbow pass their limits (so the property above is not vacuous)."""

@@ -49,3 +49,24 @@ def test_a_success_within_the_tolerance_is_taken(monkeypatch):
     result = solve_qp(P, Q, G, H, "clarabel")
     assert result.found is True
     np.testing.assert_array_equal(result.x, [0.5 + 0.5 * FEASIBILITY_TOL])
+
+
+# ---------------------------------------------------------------- the soft QP (qp.assemble)
+def test_a_soft_row_that_holds_costs_nothing_and_one_that_cannot_is_relaxed_exactly():
+    """Soft rows get slacks s >= 0 priced SLACK_WEIGHT (s + s^2): where the hard optimum
+    keeps a row its slack is 0 and the optimum is the hard one; a row no x can keep
+    (x >= 1 against the hard box x <= 0.5) is passed by exactly what it must."""
+    from refgov.governor.qp import assemble
+
+    box = (np.array([[1.0], [-1.0]]), np.array([0.5, 0.5]))  # |x| <= 0.5, hard
+    keeps = (np.array([[1.0]]), np.array([0.8]))  # x <= 0.8: the optimum x = 0.5 keeps it
+    cannot = (np.array([[-1.0]]), np.array([-1.0]))  # x >= 1: beyond the box
+    for rows, x_expected, slack_expected in (
+        ([keeps], 0.5, [0.0]),
+        ([keeps, cannot], 0.5, [0.0, 0.5]),
+    ):
+        Pa, qa, Ga, ha = assemble(P, Q, box, rows, soft=True)
+        result = solve_qp(Pa, qa, Ga, ha, "clarabel")
+        assert result.found and result.x is not None
+        assert result.x[0] == pytest.approx(x_expected, abs=1e-6)
+        assert result.x[1:] == pytest.approx(slack_expected, abs=1e-6)

@@ -107,6 +107,24 @@ def test_near_is_within_each_channels_own_friction_bound_on_either_side(gov):
                 assert gov._near_bounds(y) is near, (side, channel, fraction)
 
 
+def test_near_uses_the_friction_bounds_it_computes_channel_by_channel(gov):
+    """The same, with the bounds the governor computes from its own linearisation
+    (friction_bounds): the torque channels are near within dtau (N m), not dq (rad)."""
+    n = gov.arm.n
+    gov.refiner.start_step(gov.arm.joint_limits_rad.mean(axis=1))  # the base bounds
+    gov._friction_by = {}
+    assert not gov._near_bounds(_inside(gov))  # computes this step's bounds
+    dq, dtau = gov._friction_by[1][:2]
+    assert np.all(dtau > 10 * dq)  # N m against rad: the test tells them apart
+    joint, torque = gov.refiner.bounds
+    for c in range(n):
+        for bound, slack, channel in ((joint, dq, c), (torque, dtau, n + c)):
+            for fraction, near in ((0.5, True), (2.0, False)):
+                y = _inside(gov)
+                y[7, channel] = bound.hi[c] - fraction * slack[c]
+                assert gov._near_bounds(y) is near, (channel, fraction)
+
+
 def test_the_verified_slack_never_passes_the_real_limit(gov):
     n = gov.arm.n
     lim = gov.arm.joint_limits_rad

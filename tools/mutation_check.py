@@ -356,7 +356,7 @@ MUTANTS: list[Mutant] = [
     Mutant(
         "G8",
         "governor/refinement.py",
-        "Y[0, :n, 0] = Y[1, :n, 0]",
+        "j_idx[(i_idx == 0) & (j_idx == 0) & np.isin(c_idx, jc)] = 1",
         "pass",
         "the current angle (no reference changes it) is screened as a row",
     ),

@@ -291,9 +291,11 @@ class Refiner:
         if not self.bounds:
             return violated, added
         Y = prediction.outputs_by_step(z, xa)  # (m, ny, Np)
-        n = self.n
-        # the current angle y(0, 0) cannot be changed by any reference: leave it out
-        Y[0, :n, 0] = Y[1, :n, 0]
+        # the current angle y(0, 0) cannot be changed by any reference: leave it out (of
+        # every model), and a worst step found there is its next one (same value)
+        jc = self.joint_channels
+        if jc is not None:
+            Y[0, jc, 0] = Y[1, jc, 0]
         hi, lo = self.limits
         y_max, y_min = Y.max(axis=0), Y.min(axis=0)
         above = y_max > hi  # (ny, Np): some physics step of sample i is over
@@ -314,6 +316,8 @@ class Refiner:
                 continue
             steps = Y[:, c_idx, i_idx]  # (m, hits)
             j_idx = steps.argmax(axis=0) if side == 0 else steps.argmin(axis=0)
+            if jc is not None:
+                j_idx[(i_idx == 0) & (j_idx == 0) & np.isin(c_idx, jc)] = 1
             worst = (
                 steps.max(axis=0) - hi[c_idx, 0] if side == 0 else lo[c_idx, 0] - steps.min(axis=0)
             )
