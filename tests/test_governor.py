@@ -355,6 +355,30 @@ def test_constrained_governor_keeps_limits_where_pd_does_not(runs, paper_step):
 # -------------------------------------------------------------- 3. infeasible start
 
 
+@pytest.mark.parametrize(
+    ("initial", "target"),
+    [
+        ((-0.4363323129985824 - 1e-4, 0.0), (-0.74, 0.0)),  # shoulder 0.1 mrad past, held
+        ((-0.4363323129985824 - 2e-3, 0.0), (-0.74, 0.0)),  # 2 mrad past
+        ((0.0, 2.9670597283903604 + 2e-3), (0.0, 3.27)),  # elbow 2 mrad past its upper
+    ],
+    ids=["shoulder-0.1mrad", "shoulder-2mrad", "elbow-2mrad"],
+)
+def test_an_arm_started_past_a_limit_with_the_target_beyond_comes_back_inside(initial, target):
+    """The margined bound, not the limit, for an arm past its limit: one relaxed step
+    (no reference changes its first sample) and then hard QPs bring it back inside its
+    margin, where the target beyond the limit holds it (measured: 1 relaxed step; with
+    the bound at the limit itself the arm sat on it, 3 and 22 relaxed steps)."""
+    result = run(
+        RunConfig("governor-constrained", initial_rad=initial, target_rad=target, duration_s=2.0)
+    )
+    fallbacks = result.metrics["governor"]["fallbacks"]
+    assert set(fallbacks) <= {"relaxed"} and fallbacks.get("relaxed", 0) <= 2, fallbacks
+    lim = result.arm.joint_limits_rad
+    inside = np.minimum(lim[:, 1] - result.q[-1], result.q[-1] - lim[:, 0])
+    assert np.all(inside >= 0.5e-3), inside  # inside the 1 mrad back-off, not on the limit
+
+
 def test_start_outside_joint_limits(runs):
     result = runs("governor-constrained", (1.0, 1.0), (1.2, 0.0), 3.0)  # q1 = 68.8 deg
     summary = result.metrics["governor"]
