@@ -230,3 +230,59 @@ def test_load_arm_refuses_while_a_callback_is_installed():
         assert mujoco.get_mjcb_control() is dummy
     finally:
         mujoco.set_mjcb_control(None)
+
+
+# ------------------------------------------------------------ the plant of a mismatch case
+def _mass_matrix(model: mujoco.MjModel, q: np.ndarray) -> np.ndarray:
+    data = mujoco.MjData(model)
+    data.qpos[:] = q
+    mujoco.mj_forward(model, data)
+    M = np.zeros((model.nv, model.nv))
+    mujoco.mj_fullM(model, data, M)
+    return M
+
+
+@pytest.mark.parametrize("model_name", ["two_link_arm", "ur5e"])
+def test_a_plant_with_an_inertia_factor_has_that_factor_on_its_mass_matrix(model_name):
+    """Every link's mass and inertia and every joint's armature times s: the joint-space
+    mass matrix M(q) is s M(q) at any pose (armature included, it sits on M's diagonal)."""
+    from refgov.arm import varied_arm
+
+    arm = load_arm(model_name)
+    for s in (0.7, 1.3):
+        plant = varied_arm(arm, inertia_scale=s)
+        for q in np.random.default_rng(3).uniform(-1.5, 1.5, (5, arm.model.nq)):
+            nominal = _mass_matrix(arm.model, q)
+            assert np.allclose(_mass_matrix(plant.model, q), s * nominal, rtol=1e-9, atol=1e-12)
+
+
+@pytest.mark.parametrize("model_name", ["two_link_arm"])
+def test_a_payload_is_a_point_mass_at_the_tool_tip(model_name):
+    """A payload m at the last body's site adds m J^T J to M(q), J the site's
+    translational Jacobian: a point mass there, nothing else (the arms whose last body's
+    inertial frame is rotated are refused, below)."""
+    from refgov.arm import varied_arm
+
+    arm = load_arm(model_name)
+    mass = 0.8
+    plant = varied_arm(arm, payload_kg=mass)
+    model = arm.model
+    last = int(model.jnt_bodyid[model.joint(arm.joint_names[-1]).id])
+    site = next(k for k in range(model.nsite) if int(model.site_bodyid[k]) == last)
+    for q in np.random.default_rng(4).uniform(-1.5, 1.5, (5, model.nq)):
+        data = mujoco.MjData(model)
+        data.qpos[:] = q
+        mujoco.mj_forward(model, data)
+        jac = np.zeros((3, model.nv))
+        mujoco.mj_jacSite(model, data, jac, None, site)
+        expected = _mass_matrix(model, q) + mass * jac.T @ jac
+        assert np.allclose(_mass_matrix(plant.model, q), expected, rtol=1e-9, atol=1e-9)
+
+
+def test_a_payload_on_a_rotated_inertial_frame_is_refused_naming_it():
+    from refgov.arm import varied_arm
+
+    with pytest.raises(ModelError, match="inertial frame"):
+        varied_arm(load_arm("ur5e"), payload_kg=0.5)
+    with pytest.raises(ModelError, match=r"-0\.5 kg"):
+        varied_arm(load_arm(), payload_kg=-0.5)

@@ -286,3 +286,46 @@ def test_cli_robust_run_writes_the_set_and_the_plant(tmp_path, capsys):
     metrics = json.loads((out / "metrics.json").read_text())
     assert metrics["governor"]["robust"]["set"] == config["robust"]
     assert max(metrics["torque_violation_nm"]) == 0.0
+
+
+def test_a_shifted_plan_is_taken_only_once_every_member_plant_keeps_its_rows(monkeypatch):
+    """The fallback to the previous plan shifted checks its next sample on the nominal
+    plant and on every member vertex's (a battery motion that takes it: the softened QP
+    found no plan at 0.15 s)."""
+    from refgov.governor.stages import FallbackChain
+    from refgov.governor.verification import SampleCheck
+
+    simulated: list[object] = []
+    accepted: list[set[int]] = []
+    simulate, shift_is_safe = SampleCheck.simulate, FallbackChain._shift_is_safe
+
+    def spy_simulate(self, x, refs, steps):
+        simulated.append(self)
+        return simulate(self, x, refs, steps)
+
+    def spy_shift(self, prediction):
+        simulated.clear()
+        safe = shift_is_safe(self, prediction)
+        if safe:
+            expected = {id(self.sample_check), *(id(self.vertices[k].check) for k in self.members)}
+            assert {id(c) for c in simulated} == expected
+            accepted.append(expected)
+        return safe
+
+    monkeypatch.setattr(SampleCheck, "simulate", spy_simulate)
+    monkeypatch.setattr(FallbackChain, "_shift_is_safe", spy_shift)
+    result = run(
+        RunConfig(
+            "governor-constrained",
+            target_rad=(0.1302, -2.9649),
+            initial_rad=(0.9474, 2.5116),
+            duration_s=0.5,
+            robust=SET,
+            plant_inertia_scale=0.7969,
+            payload_kg=0.276,
+            noise_q_rad=5e-4,
+            seed=75,
+        )
+    )
+    assert result.metrics["governor"]["fallbacks"].get("shifted") == 1
+    assert accepted and all(len(checks) >= 2 for checks in accepted)  # members among them

@@ -2,7 +2,7 @@
 
 Applies a curated list of realistic mutants (one small change each, in
 ``src/refgov/governor/``, ``recording/``, ``metrics.py``, ``rundir.py``,
-``simulation.py`` and ``cli.py``), one at a time, to a private copy of the repository,
+``simulation.py``, ``arm.py`` and ``cli.py``), one at a time, to a private copy of the repository,
 and runs the suite's fast subset on each with ``-x``. A mutant is *killed* when a test
 fails (or the run times out), *survived* when every test passes. The working tree is
 never modified.
