@@ -21,7 +21,7 @@ changed; update the catalogue). ``--check`` only verifies, in about a second, th
 mutant applies and that the mutated module still compiles (exit 0, or 2 naming the stale
 ones): run it after editing a mutated module.
 
-Not run in CI: it takes about half an hour on 2 cores (each mutant runs up to the whole fast
+Not run in CI: it takes about an hour on 2 cores (each mutant runs up to the whole fast
 subset).
 """
 
