@@ -131,8 +131,10 @@ BATTERY = [
         0.3529892300478261,
         5e-4,
         195,
+        # not strict: at the edge of feasibility the outcome can turn on the last bits of
+        # a machine's floating point (rounding the start to 1e-4 rad made it pass)
         marks=pytest.mark.xfail(
-            strict=True,
+            strict=False,
             reason="measured: the elbow 1.07 mrad past its limit, 0.07 mrad over the bound "
             "(1 of the battery's 400 motions)",
         ),
