@@ -803,8 +803,8 @@ MUTANTS: list[Mutant] = [
     Mutant(
         "U17",
         "governor/robust.py",
-        "                if ahead and last > 1:",
-        "                if False:",
+        "                if ahead:\n                    for i in range(1, last):",
+        "                if False:\n                    for i in range(1, last):",
         "a vertex's later simulated samples never force a re-solve",
     ),
     Mutant(
@@ -817,8 +817,8 @@ MUTANTS: list[Mutant] = [
     Mutant(
         "U19",
         "governor/stages.py",
-        "if float(np.abs(z).max()) > self.increment.max_rad + FEASIBILITY_TOL:",
-        "if False:",
+        "                if self.increment.broken(z).size:",
+        "                if False:",
         "a capped plan past the increment box is applied",
     ),
     # ------------------------------------------------------------------------ cli.py

@@ -15,6 +15,7 @@ import numpy as np
 
 from refgov.errors import ConfigError
 from refgov.governor.prediction import Prediction
+from refgov.governor.solver import FEASIBILITY_TOL
 
 
 @dataclass(frozen=True)
@@ -161,3 +162,7 @@ class IncrementBound:
             h.setflags(write=False)
             cache[nz] = (G, h)
         return cache[nz]
+
+    def broken(self, z: np.ndarray) -> np.ndarray:
+        """Indices of the moves of ``z`` past the box (beyond FEASIBILITY_TOL)."""
+        return np.nonzero(np.abs(z) > self.max_rad + FEASIBILITY_TOL)[0]

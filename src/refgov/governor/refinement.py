@@ -280,7 +280,7 @@ class Refiner:
         Rows beyond :data:`MAX_ROWS` are not added (the worst ones are kept).
         """
         violated = added = 0
-        over = np.nonzero(np.abs(z) > self.increment.max_rad + FEASIBILITY_TOL)[0]
+        over = self.increment.broken(z)
         if over.size:  # the increment box, whose rows also join the QP when broken
             nz = z.size
             for k in over.tolist():
@@ -327,8 +327,8 @@ class Refiner:
                 name, col, k = self.channel_col[c]
                 new.setdefault(name, []).append((i, j, col + side * k))
                 excess.setdefault(name, []).append(e)
-        later = sum(1 for rows in new.values() for r in rows if r[0] > 0)
-        room = self._make_room(prediction, z, later)
+        needed = sum(1 for rows in new.values() for r in rows if r[0] > 0)
+        room = self._make_room(prediction, z, needed)
         for name, rows in new.items():
             violated += len(rows)
             # the applied sample's rows always join (at most one per channel and side:

@@ -160,7 +160,6 @@ class RobustModels:
     vertex_linear: list[Prediction] = field(init=False, default_factory=list)
     x_pred_models: np.ndarray | None = field(init=False, default=None)
     ahead_checks: int = field(init=False, default=0)
-    moving: bool = field(init=False, default=False)
 
     def __post_init__(self) -> None:
         self.members = tuple(range(len(self.vertices)))
@@ -257,7 +256,6 @@ class RobustModels:
             models.append(p_v)
         self.vertex_linear = models[1:]
         self.ahead_checks = 0
-        self.moving = not prediction.linear_enough
         return MultiPrediction([prediction, *(models[1 + k] for k in self.members)])
 
     def view(self, prediction: Prediction) -> Prediction | MultiPrediction:
@@ -291,8 +289,9 @@ class RobustModels:
         nx = 2 * n
         worst = -np.inf
         ahead = self.ahead_checks < AHEAD_CHECKS
-        # the arm moves, or the plan moves it: the later samples may be far from linear
-        moving = self.moving or float(np.abs(z).max()) > RELINEARIZE_Q_RAD
+        # the arm moves (the nominal's free response is not its linearisation's), or the
+        # plan moves it: the later samples may be far from linear
+        moving = not multi.models[0].linear_enough or float(np.abs(z).max()) > RELINEARIZE_Q_RAD
         members = [self.vertices[k] for k in self.members]
         for model, (vertex, p_v) in enumerate(zip(members, multi.models[1:], strict=True), start=1):
             xa = p_v.augmented(z)
@@ -316,7 +315,7 @@ class RobustModels:
             if hard is None or hard[model]:  # a soft model's rows may be passed
                 y = Y[:, :, :last] + correction
                 worst = max(worst, sample_excess(y[:, :, 0], skip_first))
-                if ahead and last > 1:
+                if ahead:
                     for i in range(1, last):
                         later = sample_excess(y[:, :, i], False, current=False, share=0.5)
                         worst = max(worst, later)

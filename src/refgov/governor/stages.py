@@ -42,7 +42,7 @@ from scipy.linalg.lapack import dposv
 
 from refgov.governor.prediction import Prediction
 from refgov.governor.qp import assemble
-from refgov.governor.solver import FEASIBILITY_TOL, QPResult, solve_qp
+from refgov.governor.solver import QPResult, solve_qp
 
 SEED_JUMP_ROWS = True
 """Start every QP with the torque rows at the reference jumps (see Refiner.seed_jump_rows)."""
@@ -261,7 +261,7 @@ class FallbackChain:
                 self._cost_stale = False
             build_ms += (time.perf_counter() - tb) * 1e3
             if added and refinement == MAX_REFINEMENTS:
-                if float(np.abs(z).max()) > self.increment.max_rad + FEASIBILITY_TOL:
+                if self.increment.broken(z).size:
                     # past the increment box (whose rows join when broken) it is no plan:
                     # the next stage (measured: a 1.32 rad move, 1,846 N m commanded)
                     return None, build_ms, solve_ms, result
