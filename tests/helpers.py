@@ -8,9 +8,34 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
+from hypothesis import strategies as st
 
 from refgov.cli import main
+from refgov.governor.constraints import JOINT_MARGIN_RAD
+
+PAPER_LO_RAD = np.array([-0.4363323129985824, -2.9670597283903604])  # the paper's Table 1
+PAPER_HI_RAD = np.array([1.0471975511965976, 2.9670597283903604])
+
+
+@st.composite
+def motions(draw):
+    """(initial, target) on the paper's arm: starts uniform over the ranges (inside the
+    governor's 1 mrad back-off), targets up to 0.3 rad beyond them; one in three an elbow
+    swing from one side of its range (|q2| in [2.5, 2.9]) to the other."""
+    lo, hi = PAPER_LO_RAD, PAPER_HI_RAD
+    inner_lo, inner_hi = lo + JOINT_MARGIN_RAD, hi - JOINT_MARGIN_RAD
+    q1 = draw(st.floats(inner_lo[0], inner_hi[0]))
+    t1 = draw(st.floats(lo[0] - 0.3, hi[0] + 0.3))
+    if draw(st.integers(0, 2)) == 0:
+        side = draw(st.sampled_from([-1.0, 1.0]))
+        q2 = side * draw(st.floats(2.5, 2.9))
+        t2 = -side * draw(st.floats(2.5, hi[1] + 0.3))
+    else:
+        q2 = draw(st.floats(inner_lo[1], inner_hi[1]))
+        t2 = draw(st.floats(lo[1] - 0.3, hi[1] + 0.3))
+    return (q1, q2), (t1, t2)
 
 
 def call(argv, capsys):

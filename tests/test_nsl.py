@@ -21,12 +21,11 @@ import numpy as np
 import pytest
 import scipy.sparse as sp
 from hypothesis import HealthCheck, given, settings
-from hypothesis import strategies as st
 
 import refgov.governor.stages as stages_module
+from helpers import PAPER_HI_RAD, PAPER_LO_RAD, motions
 from refgov.errors import ConfigError
 from refgov.governor import build_governor
-from refgov.governor.constraints import JOINT_MARGIN_RAD
 from refgov.governor.free_response import FreeResponse, nominal_plan
 from refgov.governor.linearization import Linearizer
 from refgov.governor.prediction import predict
@@ -57,27 +56,7 @@ def _check_nominal_run(result) -> None:
     assert m["governor"]["fallbacks"] == {}
 
 
-LO = np.array([-0.4363323129985824, -2.9670597283903604])  # the paper's Table 1
-HI = np.array([1.0471975511965976, 2.9670597283903604])
-
-
-@st.composite
-def motions(draw):
-    """(initial, target): starts uniform over the ranges (inside the governor's 1 mrad
-    back-off; a start on a limit is tested below), targets up to 0.3 rad beyond them;
-    one in three an elbow swing from one side of its range (|q2| in [2.5, 2.9]) to the
-    other."""
-    inner_lo, inner_hi = LO + JOINT_MARGIN_RAD, HI - JOINT_MARGIN_RAD
-    q1 = draw(st.floats(inner_lo[0], inner_hi[0]))
-    t1 = draw(st.floats(LO[0] - 0.3, HI[0] + 0.3))
-    if draw(st.integers(0, 2)) == 0:
-        side = draw(st.sampled_from([-1.0, 1.0]))
-        q2 = side * draw(st.floats(2.5, 2.9))
-        t2 = -side * draw(st.floats(2.5, HI[1] + 0.3))
-    else:
-        q2 = draw(st.floats(inner_lo[1], inner_hi[1]))
-        t2 = draw(st.floats(LO[1] - 0.3, HI[1] + 0.3))
-    return (q1, q2), (t1, t2)
+LO, HI = PAPER_LO_RAD, PAPER_HI_RAD
 
 
 @settings(

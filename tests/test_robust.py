@@ -21,15 +21,13 @@ import pytest
 from hypothesis import HealthCheck, example, given, settings
 from hypothesis import strategies as st
 
+from helpers import motions
 from refgov.cli import main
 from refgov.errors import ConfigError
-from refgov.governor.constraints import JOINT_MARGIN_RAD
 from refgov.governor.uncertainty import UncertaintySet
 from refgov.simulation import RunConfig, run
 
 SET = "inertia=0.7:1.3,payload=0:1,noise_q=5e-4"
-LO = np.array([-0.4363323129985824, -2.9670597283903604])  # the paper's Table 1
-HI = np.array([1.0471975511965976, 2.9670597283903604])
 SETTLED_RAD = math.radians(1.0)
 
 
@@ -49,21 +47,28 @@ def check_robust_run(result) -> None:
     assert not m["diverged"]
 
 
+def check_robust_motion(initial, target, **fields) -> None:
+    """A 4 s run of the constrained governor under the set from ``initial`` to
+    ``target`` (plant and seed in ``fields``), checked by :func:`check_robust_run`."""
+    result = run(
+        RunConfig(
+            "governor-constrained",
+            target_rad=target,
+            initial_rad=initial,
+            duration_s=4.0,
+            robust=SET,
+            **fields,
+        )
+    )
+    check_robust_run(result)
+
+
 @st.composite
 def cases(draw):
     """(initial, target, plant): starts inside the ranges, targets up to 0.3 rad beyond
     them, one in three an elbow swing across its range; the plant uniform over the set
     or one of its corners; encoder noise of the set's size on half of them."""
-    inner_lo, inner_hi = LO + JOINT_MARGIN_RAD, HI - JOINT_MARGIN_RAD
-    q1 = draw(st.floats(inner_lo[0], inner_hi[0]))
-    t1 = draw(st.floats(LO[0] - 0.3, HI[0] + 0.3))
-    if draw(st.integers(0, 2)) == 0:
-        side = draw(st.sampled_from([-1.0, 1.0]))
-        q2 = side * draw(st.floats(2.5, 2.9))
-        t2 = -side * draw(st.floats(2.5, HI[1] + 0.3))
-    else:
-        q2 = draw(st.floats(inner_lo[1], inner_hi[1]))
-        t2 = draw(st.floats(LO[1] - 0.3, HI[1] + 0.3))
+    initial, target = draw(motions())
     if draw(st.booleans()):
         inertia = draw(st.sampled_from([0.7, 1.3]))
         payload = draw(st.sampled_from([0.0, 1.0]))
@@ -72,7 +77,7 @@ def cases(draw):
         payload = draw(st.floats(0.0, 1.0))
     noise = draw(st.sampled_from([0.0, 5e-4]))
     plant = {"plant_inertia_scale": inertia, "payload_kg": payload, "noise_q_rad": noise}
-    return (q1, q2), (t1, t2), plant
+    return initial, target, plant
 
 
 CORNERS = [
@@ -96,18 +101,7 @@ CORNERS = [
 @example(((0.655, -2.601), (0.49, 3.248), CORNERS[3]))  # the elbow swing, heaviest corner
 def test_limits_hold_for_every_plant_of_the_set(case):
     initial, target, plant = case
-    result = run(
-        RunConfig(
-            "governor-constrained",
-            target_rad=target,
-            initial_rad=initial,
-            duration_s=4.0,
-            robust=SET,
-            seed=7,
-            **plant,
-        )
-    )
-    check_robust_run(result)
+    check_robust_motion(initial, target, seed=7, **plant)
 
 
 # motions of the random battery (``python tools/battery.py 200 SEED --robust SET``, seeds
@@ -144,20 +138,14 @@ BATTERY = [
 
 @pytest.mark.parametrize(("initial", "target", "inertia", "payload", "noise", "seed"), BATTERY)
 def test_the_battery_motions_that_once_failed(initial, target, inertia, payload, noise, seed):
-    result = run(
-        RunConfig(
-            "governor-constrained",
-            target_rad=target,
-            initial_rad=initial,
-            duration_s=4.0,
-            robust=SET,
-            plant_inertia_scale=inertia,
-            payload_kg=payload,
-            noise_q_rad=noise,
-            seed=seed,
-        )
+    check_robust_motion(
+        initial,
+        target,
+        plant_inertia_scale=inertia,
+        payload_kg=payload,
+        noise_q_rad=noise,
+        seed=seed,
     )
-    check_robust_run(result)
 
 
 def test_on_the_lightest_corner_the_cost_leaves_an_unmoved_joint_alone():
