@@ -14,6 +14,7 @@ from hypothesis import strategies as st
 
 from refgov.cli import main
 from refgov.governor.constraints import JOINT_MARGIN_RAD
+from refgov.supervisors import build_governor
 
 PAPER_LO_RAD = np.array([-0.4363323129985824, -2.9670597283903604])  # the paper's Table 1
 PAPER_HI_RAD = np.array([1.0471975511965976, 2.9670597283903604])
@@ -36,6 +37,21 @@ def motions(draw):
         q2 = draw(st.floats(inner_lo[1], inner_hi[1]))
         t2 = draw(st.floats(lo[1] - 0.3, hi[1] + 0.3))
     return (q1, q2), (t1, t2)
+
+
+def governor_with(solve=None, holder: dict | None = None):
+    """A supervisor factory: the scenario's governor, its QP solver replaced by ``solve``
+    (``solve(P, q, G, h, solver) -> QPResult``) when given, kept in ``holder["gov"]``."""
+
+    def factory(config, arm, reference):
+        gov = build_governor(config, arm, reference)
+        if solve is not None:
+            gov.chain.solve = solve
+        if holder is not None:
+            holder["gov"] = gov
+        return gov
+
+    return factory
 
 
 def call(argv, capsys):

@@ -6,9 +6,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from refgov.governor import build_governor
 from refgov.governor.solver import FEASIBILITY_TOL
 from refgov.simulation import RunConfig, run
+from refgov.supervisors import build_governor
 
 # With the single-point prediction the QP is one convex problem per step: measured max
 # |dq| 2e-6 rad (paper case) and 1e-6 rad (+30 % inertia) over 3 s, the QP backend's own

@@ -11,10 +11,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from refgov.governor import build_governor
 from refgov.governor.linearization import Linearizer
 from refgov.reference import Step
 from refgov.simulation import RunConfig, run
+from refgov.supervisors import build_governor
 
 DRIFT = np.array([2e-3, -1e-3, 2e-2, -1e-2])  # per sample: rad, rad, rad/s, rad/s
 STEPS = 12

@@ -20,10 +20,9 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-import refgov.governor.stages as stages_module
+from helpers import governor_with
 from refgov.arm import arm_from_model
 from refgov.errors import ConfigError
-from refgov.governor import build_governor
 from refgov.governor.constraints import joint_limits, torque_limits
 from refgov.governor.linearization import Linearizer
 from refgov.governor.prediction import predict
@@ -418,16 +417,16 @@ def _failed(solver: str = "clarabel") -> QPResult:
     return QPResult(False, "forced failure (test)", None, 0.0, solver)
 
 
-def test_every_solve_fails_holds_reference(monkeypatch):
+def test_every_solve_fails_holds_reference():
     calls = []
 
     def failing(P, q, G, h, solver):
         calls.append(solver)
         return _failed(solver)
 
-    monkeypatch.setattr(stages_module, "solve_qp", failing)
     initial = (0.3, -0.5)
-    result = run(RunConfig("governor-constrained", initial_rad=initial, duration_s=0.5))
+    config = RunConfig("governor-constrained", initial_rad=initial, duration_s=0.5)
+    result = run(config, supervisor=governor_with(failing))
     gov = result.supervisor
     steps = 10
     assert len(gov.t_log) == steps
@@ -448,15 +447,11 @@ def test_every_solve_fails_holds_reference(monkeypatch):
     assert mujoco.get_mjcb_control() is None
 
 
-def test_failures_after_k_calls_shift_previous_plan(monkeypatch, runs):
+def test_failures_after_k_calls_shift_previous_plan(runs):
     K = 30
     holder = {}
     calls: list[int] = []  # governor step of each call
     good: dict[int, np.ndarray] = {}  # step -> x of its last successful solve
-
-    def factory(config, arm, reference):
-        holder["gov"] = build_governor(config, arm, reference)
-        return holder["gov"]
 
     def flaky(P, q, G, h, solver):
         step = len(holder["gov"].t_log)
@@ -471,8 +466,7 @@ def test_failures_after_k_calls_shift_previous_plan(monkeypatch, runs):
     # every step must reach the solver: switch off the closed-form shortcut
     config = RunConfig("governor-constrained", duration_s=1.0, extra={"closed_form": False})
     reference = run(config)  # unpatched
-    monkeypatch.setattr(stages_module, "solve_qp", flaky)
-    result = run(config, supervisor=factory)
+    result = run(config, supervisor=governor_with(flaky, holder))
     gov = holder["gov"]
     n, Nu = 2, config.control_horizon
     first_bad = calls[K]  # the step during which the first forced failure happened
@@ -509,13 +503,12 @@ def test_failures_after_k_calls_shift_previous_plan(monkeypatch, runs):
         np.testing.assert_allclose(r[step] - r[step - 1], expected_dr, rtol=0, atol=1e-12)
 
 
-def test_callback_removed_when_governor_raises(monkeypatch):
+def test_callback_removed_when_governor_raises():
     def broken(P, q, G, h, solver):
         raise RuntimeError("solver exploded (test)")
 
-    monkeypatch.setattr(stages_module, "solve_qp", broken)
     with pytest.raises(RuntimeError, match="solver exploded"):
-        run(RunConfig("governor-constrained", duration_s=0.2))
+        run(RunConfig("governor-constrained", duration_s=0.2), supervisor=governor_with(broken))
     assert mujoco.get_mjcb_control() is None
 
 

@@ -18,11 +18,15 @@ import types
 import numpy as np
 import pytest
 
+import refgov.governor.fallback as fallback_module
 import refgov.governor.governor as governor_module
-import refgov.governor.stages as stages_module
-from refgov.governor import build_governor
+import refgov.governor.step as step_module
+from helpers import governor_with
+from refgov.governor.fallback import FallbackChain
 from refgov.governor.governor import Governor
 from refgov.governor.linearization import Linearizer
+from refgov.governor.solver import solve_qp
+from refgov.governor.verify import PlanVerifier
 from refgov.simulation import RunConfig, run
 
 # the elbow driven against its upper limit: many steps need 4 to 12 solves (measured)
@@ -35,36 +39,30 @@ def _counting_run(monkeypatch, config: RunConfig, solve_s: float | None = None):
     as that too)."""
     holder: dict[str, Governor] = {}
     per_step: dict[int, int] = {}
-    original = stages_module.solve_qp
     clock = [0.0]
 
     def counting(P, q, G, h, solver):
         step = len(holder["gov"].t_log)
         per_step[step] = per_step.get(step, 0) + 1
-        result = original(P, q, G, h, solver)
+        result = solve_qp(P, q, G, h, solver)
         if solve_s is None:
             return result
         clock[0] += solve_s
         return dataclasses.replace(result, solve_ms=solve_s * 1e3)
 
-    def factory(config, arm, reference):
-        holder["gov"] = build_governor(config, arm, reference)
-        return holder["gov"]
-
-    monkeypatch.setattr(stages_module, "solve_qp", counting)
     if solve_s is not None:
         # the step's start (governor) and the stages' deadline checks read the same clock
-        for module in (governor_module, stages_module):
+        for module in (governor_module, step_module, fallback_module):
             monkeypatch.setattr(
                 module, "time", types.SimpleNamespace(perf_counter=lambda: clock[0])
             )
-    result = run(config, supervisor=factory)
+    result = run(config, supervisor=governor_with(counting, holder))
     return result, per_step
 
 
 @pytest.mark.parametrize("cap", [3, 5])
 def test_no_step_makes_more_solves_than_the_cap(monkeypatch, cap):
-    monkeypatch.setattr(stages_module, "MAX_SOLVES", cap)
+    monkeypatch.setattr(fallback_module, "MAX_SOLVES", cap)
     config = RunConfig("governor-constrained", duration_s=1.0, **CASE)
     result, per_step = _counting_run(monkeypatch, config)
     assert max(per_step.values()) == cap  # the cap was reached, and never passed
@@ -98,24 +96,24 @@ def test_the_deadline_fallback_is_the_least_over_the_rows(monkeypatch):
     holding the reference) the applied one is the least over the rows in its next
     sample, and the choice matters: the candidates differ."""
     choices: list[tuple[list[float], float]] = []
-    excess = Governor._first_sample_excess
-    deadline_plan = Governor._deadline_plan
+    excess = PlanVerifier.first_sample_excess
+    deadline_plan = FallbackChain._deadline_plan
     seen: list[tuple[np.ndarray, float]] = []
 
-    def spy_excess(self, prediction, z):
-        value = excess(self, prediction, z)
+    def spy_excess(self, ctx, prediction, z):
+        value = excess(self, ctx, prediction, z)
         seen.append((z.copy(), value))
         return value
 
-    def spy_plan(self, t_s, prediction, stage):
+    def spy_plan(self, ctx, prediction, last, stage):
         seen.clear()
-        plan = deadline_plan(self, t_s, prediction, stage)
+        plan = deadline_plan(self, ctx, prediction, last, stage)
         applied = [value for z, value in seen if np.array_equal(z, plan.z)]
         choices.append(([value for _, value in seen], min(applied)))
         return plan
 
-    monkeypatch.setattr(Governor, "_first_sample_excess", spy_excess)
-    monkeypatch.setattr(Governor, "_deadline_plan", spy_plan)
+    monkeypatch.setattr(PlanVerifier, "first_sample_excess", spy_excess)
+    monkeypatch.setattr(FallbackChain, "_deadline_plan", spy_plan)
     config = RunConfig("governor-constrained", duration_s=1.0, deadline_ms=25.0, **CASE)
     _counting_run(monkeypatch, config, solve_s=0.010)
     assert choices

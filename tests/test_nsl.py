@@ -22,14 +22,16 @@ import pytest
 import scipy.sparse as sp
 from hypothesis import HealthCheck, given, settings
 
-import refgov.governor.stages as stages_module
-from helpers import PAPER_HI_RAD, PAPER_LO_RAD, motions
+import refgov.governor.fallback as fallback_module
+import refgov.supervisors as supervisors_module
+from helpers import PAPER_HI_RAD, PAPER_LO_RAD, governor_with, motions
 from refgov.errors import ConfigError
-from refgov.governor import build_governor
 from refgov.governor.free_response import FreeResponse, nominal_plan
 from refgov.governor.linearization import Linearizer
 from refgov.governor.prediction import predict
 from refgov.governor.refinement import MAX_ROWS
+from refgov.governor.solver import solve_qp
+from refgov.recording.traces import governor_trace
 from refgov.simulation import RunConfig, run
 
 TORQUE_TOL_NM = 1e-6
@@ -173,7 +175,7 @@ def test_verification_makes_the_applied_sample_the_plants(arm):
         coulomb = arm.coulomb_nm * np.where(np.abs(qd) > 0.01, np.sign(qd), 0.0)
         gap_tau = np.abs(result.tau_cmd[k:] - coulomb - y[:, 2:]).max()
         gap_q = np.abs(result.q[k:] - y[:, :2]).max()
-        assert gov.sample_check.calls > 0
+        assert gov.simulator.calls > 0
         # bit for bit but for the constraint solver's warm start (measured 6e-17 N m)
         assert gap_tau <= 1e-9, (duration, gap_tau)
         assert gap_q <= 1e-12, (duration, gap_q)
@@ -192,8 +194,9 @@ def test_verification_leaves_a_sample_far_from_the_bounds_to_the_model(arm):
     qd = result.qd[k:]
     coulomb = arm.coulomb_nm * np.where(np.abs(qd) > 0.01, np.sign(qd), 0.0)
     gap = np.abs(result.tau_cmd[k:] - coulomb - y[:, 2:]).max(axis=0)
-    dq, dtau = gov._friction
-    assert not gov._near_bounds(y)
+    ctx = gov.last_step
+    assert not gov.verifier.near_bounds(ctx, y)
+    dq, dtau = ctx.friction_by[1][:2]
     assert np.all(gap <= dtau), (gap, dtau)
     assert np.all(np.abs(result.q[k:] - y[:, :2]).max(axis=0) <= dq)
     assert np.any(gap > 1e-3)  # the model really is off there (no simulation)
@@ -212,23 +215,17 @@ def test_same_config_same_run(arm):
 # ------------------------------------------------------------------ bounded work
 
 
-def test_work_per_step_is_bounded(monkeypatch):
+def test_work_per_step_is_bounded():
     """The issue's 1.1 s step: a soft-QP fallback with 182 slacks, dense, 245 ms per
     clarabel solve. Now every QP is within the row cap, a step never exceeds the solve
     cap, and the soft QP is sparse."""
     sizes: list[tuple[int, int, bool]] = []
     holder = {}
-    original = stages_module.solve_qp
 
     def counting(P, q, G, h, solver):
         sizes.append((len(holder["gov"].t_log), G.shape[0], sp.issparse(G)))
-        return original(P, q, G, h, solver)
+        return solve_qp(P, q, G, h, solver)
 
-    def factory(config, arm, reference):
-        holder["gov"] = build_governor(config, arm, reference)
-        return holder["gov"]
-
-    monkeypatch.setattr(stages_module, "solve_qp", counting)
     config = RunConfig(
         "governor-constrained",
         target_rad=(-0.64, 2.822),
@@ -236,14 +233,14 @@ def test_work_per_step_is_bounded(monkeypatch):
         duration_s=1.0,
         prediction="point",  # the prediction that needed the soft fallback
     )
-    result = run(config, supervisor=factory)
+    result = run(config, supervisor=governor_with(counting, holder))
     gov = holder["gov"]
     assert gov.summary()["fallbacks"].get("soft", 0) >= 1  # the fallback was exercised
     per_step: dict[int, int] = {}
     for step, rows, _ in sizes:
         per_step[step] = per_step.get(step, 0) + 1
         assert rows <= MAX_ROWS * 2 + 2 * 8  # output rows (+ their slacks) and the box
-    assert max(per_step.values()) <= stages_module.MAX_SOLVES
+    assert max(per_step.values()) <= fallback_module.MAX_SOLVES
     soft = [sparse for _, rows, sparse in sizes if sparse]
     assert soft, "the soft stage's QP is built sparse"
     assert result.metrics["governor"]["steps"] == 20
@@ -343,7 +340,7 @@ def test_cli_warns_of_fallbacks(tmp_path, capsys, monkeypatch):
     def failing(P, q, G, h, solver):
         return QPResult(False, "forced failure (test)", None, 0.0, solver)
 
-    monkeypatch.setattr(stages_module, "solve_qp", failing)
+    monkeypatch.setattr(supervisors_module, "build_governor", governor_with(failing))
     out = tmp_path / "held"
     code, _, err = call(
         ["run", "governor-constrained", "--duration", "0.5", "--no-recording", "--out", out],
@@ -381,7 +378,7 @@ def test_recording_shows_what_mpc_nsl_added(tmp_path, arm):
         assert rows[f"/governor/nsl/{joint}/correction"] == steps
         assert rows[f"/governor/prediction/{joint}/relinearized"] == steps
     assert rows["/governor/nsl/segments"] == rows["/governor/nsl/simulated"] == steps
-    trace = result.supervisor.trace()
+    trace = governor_trace(result.supervisor)
     # the swing is relinearised along its way, and its near-limit samples simulated
     assert trace.nsl.relinearized.any() and trace.nsl.simulated.any()
     assert trace.nsl.point_gap_nm.max() > 10.0  # what the single point missed, N m

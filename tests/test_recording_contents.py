@@ -18,6 +18,7 @@ from helpers import (
     rrd_scalars,
 )
 from refgov.recording import write_recording
+from refgov.recording.traces import governor_trace
 from refgov.rundir import save
 from refgov.simulation import RunConfig, run
 from test_recording import JOINT_NAMES, _data
@@ -192,7 +193,7 @@ def test_relinearisation_markers_are_at_the_segment_starts(written_runs) -> None
     time t + s Ts of each segment's first sample s."""
     result, _ = written_runs["governor"]
     gov = result.supervisor
-    trace = gov.trace()
+    trace = governor_trace(gov)
     ts = gov.settings.sample_time_s
     marked = 0
     for k, info in enumerate(gov.nsl_log):

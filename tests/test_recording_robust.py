@@ -18,6 +18,7 @@ from helpers import check_documented_recording, rrd_entities, rrd_scalars
 from refgov.recording import GovernorTrace, RecordingError, RobustTrace, write_recording
 from refgov.recording.blueprint import build_blueprint
 from refgov.recording.data import ROBUST_ENVELOPE
+from refgov.recording.traces import governor_trace
 from refgov.recording.validation import validate
 from refgov.rundir import save
 from refgov.simulation import RunConfig, run
@@ -82,7 +83,7 @@ def test_set_torques_bracket_the_nominal(runs) -> None:
     """lowest of the set <= the nominal's lowest <= its highest <= highest of the set,
     for every predicted sample of the trace and for the recorded applied sample."""
     result, rrd = runs["robust"]
-    trace = result.supervisor.trace()
+    trace = governor_trace(result.supervisor)
     robust = trace.robust
     assert robust is not None
     chain = [
@@ -113,7 +114,7 @@ def test_angle_envelope_strips_are_the_sets_bounds(runs) -> None:
     """Each update's set_lo / set_hi strip holds each predicted sample's bound as a step
     (two points at y = -q) over the sample; the lower bound is drawn below the upper."""
     result, rrd = runs["robust"]
-    robust = result.supervisor.trace().robust
+    robust = governor_trace(result.supervisor).robust
     n_pred = result.supervisor.settings.horizon
     for j, name in enumerate(result.arm.joint_names):
         lo = _strips(rrd, f"/governor/prediction/{name}/set_lo")

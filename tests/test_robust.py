@@ -24,8 +24,8 @@ from hypothesis import strategies as st
 from helpers import motions
 from refgov.cli import main
 from refgov.errors import ConfigError
-from refgov.governor.uncertainty import UncertaintySet
 from refgov.simulation import RunConfig, run
+from refgov.uncertainty import UncertaintySet
 
 SET = "inertia=0.7:1.3,payload=0:1,noise_q=5e-4"
 SETTLED_RAD = math.radians(1.0)
@@ -282,28 +282,30 @@ def test_a_shifted_plan_is_taken_only_once_every_member_plant_keeps_its_rows(mon
     """The fallback to the previous plan shifted checks its next sample on the nominal
     plant and on every member vertex's (a battery motion that takes it: the softened QP
     found no plan at 0.15 s)."""
-    from refgov.governor.stages import FallbackChain
-    from refgov.governor.verification import SampleCheck
+    from refgov.governor.fallback import FallbackChain
+    from refgov.governor.simulate import SampleSimulator
 
     simulated: list[object] = []
     accepted: list[set[int]] = []
-    simulate, shift_is_safe = SampleCheck.simulate, FallbackChain._shift_is_safe
+    simulate, safe_shift = SampleSimulator.simulate, FallbackChain.safe_shift
 
     def spy_simulate(self, x, refs, steps):
         simulated.append(self)
         return simulate(self, x, refs, steps)
 
-    def spy_shift(self, prediction):
+    def spy_shift(self, ctx, prediction, last):
         simulated.clear()
-        safe = shift_is_safe(self, prediction)
-        if safe:
-            expected = {id(self.sample_check), *(id(self.vertices[k].check) for k in self.members)}
+        safe = safe_shift(self, ctx, prediction, last)
+        if safe is not None:
+            robust = self.robust
+            vertices = [id(robust.vertices[k].check) for k in robust.members]
+            expected = {id(self.verifier.simulator), *vertices}
             assert {id(c) for c in simulated} == expected
             accepted.append(expected)
         return safe
 
-    monkeypatch.setattr(SampleCheck, "simulate", spy_simulate)
-    monkeypatch.setattr(FallbackChain, "_shift_is_safe", spy_shift)
+    monkeypatch.setattr(SampleSimulator, "simulate", spy_simulate)
+    monkeypatch.setattr(FallbackChain, "safe_shift", spy_shift)
     result = run(
         RunConfig(
             "governor-constrained",

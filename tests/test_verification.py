@@ -1,5 +1,5 @@
-"""The pieces of MPC-NSL's verification of the applied sample (refgov.governor.verification
-and Governor._near_bounds / _sample_excess):
+"""The pieces of MPC-NSL's verification of the applied sample (refgov.governor.simulate
+and PlanVerifier.near_bounds / sample_excess):
 
 * the friction bounds cover, with their safety factor, how far the model's one
   unmodelled force (MuJoCo's frictionloss fs plus the PD's compensation fs, at most 2 fs
@@ -21,10 +21,10 @@ import numpy as np
 import pytest
 
 from refgov.governor.constraints import JOINT_MARGIN_RAD, TORQUE_MARGIN
-from refgov.governor.governor import Governor
 from refgov.governor.linearization import Linearizer
 from refgov.governor.refinement import VERIFIED_SLACK
-from refgov.governor.verification import SAFETY, friction_bounds
+from refgov.governor.simulate import SAFETY, friction_bounds
+from refgov.governor.verify import PlanVerifier
 from refgov.simulation import RunConfig, run
 
 KP = np.array([450.0, 60.0])
@@ -90,9 +90,10 @@ def test_near_is_within_each_channels_own_friction_bound_on_either_side(gov):
     n = gov.arm.n
     gov.refiner.start_step(gov.arm.joint_limits_rad.mean(axis=1))  # the base bounds
     dq, dtau = np.array([2e-4, 1e-4]), np.array([5.0, 1.0])
-    gov._friction_by = {1: (dq, dtau, np.concatenate((dq, dtau)))}
+    ctx = gov.last_step
+    ctx.friction_by = {1: (dq, dtau, np.concatenate((dq, dtau)))}
     joint, torque = gov.refiner.bounds
-    assert not gov._near_bounds(_inside(gov))
+    assert not gov.verifier.near_bounds(ctx, _inside(gov))
     for c in range(n):
         for side, bound, slack, channel in (
             ("hi", joint.hi, dq, c),
@@ -104,7 +105,7 @@ def test_near_is_within_each_channels_own_friction_bound_on_either_side(gov):
             for fraction, near in ((0.5, True), (2.0, False)):
                 y = _inside(gov)
                 y[7, channel] = bound[c] + inward * fraction * slack[c]
-                assert gov._near_bounds(y) is near, (side, channel, fraction)
+                assert gov.verifier.near_bounds(ctx, y) is near, (side, channel, fraction)
 
 
 def test_near_uses_the_friction_bounds_it_computes_channel_by_channel(gov):
@@ -112,9 +113,10 @@ def test_near_uses_the_friction_bounds_it_computes_channel_by_channel(gov):
     (friction_bounds): the torque channels are near within dtau (N m), not dq (rad)."""
     n = gov.arm.n
     gov.refiner.start_step(gov.arm.joint_limits_rad.mean(axis=1))  # the base bounds
-    gov._friction_by = {}
-    assert not gov._near_bounds(_inside(gov))  # computes this step's bounds
-    dq, dtau = gov._friction_by[1][:2]
+    ctx = gov.last_step
+    ctx.friction_by = {}
+    assert not gov.verifier.near_bounds(ctx, _inside(gov))  # computes this step's bounds
+    dq, dtau = ctx.friction_by[1][:2]
     assert np.all(dtau > 10 * dq)  # N m against rad: the test tells them apart
     joint, torque = gov.refiner.bounds
     for c in range(n):
@@ -122,7 +124,7 @@ def test_near_uses_the_friction_bounds_it_computes_channel_by_channel(gov):
             for fraction, near in ((0.5, True), (2.0, False)):
                 y = _inside(gov)
                 y[7, channel] = bound.hi[c] - fraction * slack[c]
-                assert gov._near_bounds(y) is near, (channel, fraction)
+                assert gov.verifier.near_bounds(ctx, y) is near, (channel, fraction)
 
 
 def test_the_verified_slack_never_passes_the_real_limit(gov):
@@ -139,7 +141,10 @@ def test_the_verified_slack_never_passes_the_real_limit(gov):
         for fraction, passes in ((0.5, True), (1.5, False)):
             y = _inside(gov)
             y[1:, channel] = edge + fraction * room
-            assert (gov._sample_excess(y) <= 0.0) is passes, (channel, fraction)
+            assert (gov.verifier.sample_excess(gov.refiner, y) <= 0.0) is passes, (
+                channel,
+                fraction,
+            )
     # an arm resting on the elbow's upper limit: its bound is relaxed onto the limit,
     # and no verified sample may pass that
     gov.refiner.start_step(np.array([lim[0].mean(), lim[1, 1]]))
@@ -147,9 +152,9 @@ def test_the_verified_slack_never_passes_the_real_limit(gov):
     assert relaxed.hi[1] == lim[1, 1]
     y = _inside(gov)
     y[1:, 1] = lim[1, 1] + 0.5 * room_q
-    assert gov._sample_excess(y) > 0.0
+    assert gov.verifier.sample_excess(gov.refiner, y) > 0.0
     y[1:, 1] = lim[1, 1]
-    assert gov._sample_excess(y) <= 0.0
+    assert gov.verifier.sample_excess(gov.refiner, y) <= 0.0
 
 
 def test_after_verification_the_sample_end_is_the_nonlinear_models(monkeypatch):
@@ -157,7 +162,7 @@ def test_after_verification_the_sample_end_is_the_nonlinear_models(monkeypatch):
     the free response already checked): at the sample's end, its farthest state from
     the linearisation's, the model's torque is within the tolerance of the nonlinear
     torque after verification, whichever side the model was off on before."""
-    verify = Governor._verify
+    verify = PlanVerifier.verify
     gaps: list[float] = []
     corrected = []  # samples whose end was off beyond the tolerance before
 
@@ -167,24 +172,24 @@ def test_after_verification_the_sample_end_is_the_nonlinear_models(monkeypatch):
         states, y = prediction.first_sample(xa)
         r0 = xa[2 * n : 3 * n, 0]
         exact = self.linearizer.torques(states[-1:], r0[None, :])[0]
-        return (y[-1, n:] - exact) / self._verify_tol_nm
+        return (y[-1, n:] - exact) / self.tol_nm
 
-    def spy(self, prediction, xa, skip_first=False, z=None):
-        simulations = self.sample_check.calls
+    def spy(self, ctx, prediction, xa, skip_first=False, z=None):
+        simulations = self.simulator.calls
         n = self.arm.n
         nominal = prediction.linear_enough and bool(
-            np.abs(xa[2 * n : 3 * n, 0] - self._nominal_r0).max() <= 1e-3
+            np.abs(xa[2 * n : 3 * n, 0] - ctx.nominal_r0).max() <= 1e-3
         )
         before = end_gap(self, prediction, xa)
-        out = verify(self, prediction, xa, skip_first, z)
-        if self.sample_check.calls != simulations or nominal:
+        out = verify(self, ctx, prediction, xa, skip_first, z)
+        if self.simulator.calls != simulations or nominal:
             return out  # simulated (the plant's torques), or checked by the free response
         # the model changed only within the sample: its end state is the same
         gaps.append(float(np.abs(end_gap(self, prediction, xa)).max()))
         corrected.append(bool(np.abs(before).max() > 1.0))
         return out
 
-    monkeypatch.setattr(Governor, "_verify", spy)
+    monkeypatch.setattr(PlanVerifier, "verify", spy)
     run(RunConfig("governor-constrained", duration_s=2.0, **SWING))
     assert gaps and max(gaps) <= 1.0 + 1e-9, max(gaps)
     assert sum(corrected) >= 2, corrected  # the case exercises the correction

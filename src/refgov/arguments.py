@@ -245,7 +245,7 @@ def parse_seed(text: str) -> int:
 
 
 def parse_robust(text: str | None) -> object:
-    from refgov.governor.uncertainty import UncertaintySet
+    from refgov.uncertainty import UncertaintySet
 
     if text is None:
         return None

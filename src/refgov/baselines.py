@@ -34,14 +34,13 @@ import mujoco
 import numpy as np
 
 from refgov.arm import Arm
-from refgov.governor import increment_bound
+from refgov.config import RunConfig, increment_bound
 from refgov.governor.constraints import IncrementBound, joint_limits, torque_limits
 from refgov.governor.linearization import Linearizer
 from refgov.governor.prediction import move_matrix, predict
 from refgov.governor.solver import check_solver, solve_qp
 from refgov.metrics import percentiles
 from refgov.reference import Reference
-from refgov.simulation import RunConfig
 
 
 @dataclass

@@ -23,8 +23,10 @@ import mujoco
 import numpy as np
 
 from refgov.arm import DEFAULT_MODEL, Arm, load_arm
+from refgov.config import RunConfig
 from refgov.metrics import percentiles
-from refgov.simulation import RunConfig, SupervisorFactory, run
+from refgov.simulation import run
+from refgov.supervisors import SupervisorFactory
 
 
 @dataclass

@@ -44,9 +44,11 @@ from typing import Any
 import numpy as np
 
 from refgov.arm import Arm, load_arm
+from refgov.config import RunConfig
 from refgov.errors import OutputError
 from refgov.rundir import METRICS_FILE, TRAJECTORY_FILE, save
-from refgov.simulation import RunConfig, SupervisorFactory, run
+from refgov.simulation import run
+from refgov.supervisors import SupervisorFactory
 
 
 @dataclass(frozen=True)

@@ -1,8 +1,8 @@
 """An arm's defaults: the settings a run takes when the user gives none.
 
-A :class:`refgov.simulation.RunConfig` field left at ``None`` (``target_rad``,
+A :class:`refgov.config.RunConfig` field left at ``None`` (``target_rad``,
 ``initial_rad``, ``kp``, ``kd``, ``psi``, ``lam``) means "the arm's default", resolved by
-:func:`resolve` against the compiled arm, in this order:
+:func:`refgov.config.resolve` against the compiled arm, in this order:
 
 1. the value given (one number is used for every joint);
 2. the model's own ``<custom><numeric name="refgov_kp" data="..."/></custom>`` (likewise
@@ -24,21 +24,15 @@ A :class:`refgov.simulation.RunConfig` field left at ``None`` (``target_rad``,
    * governor weights psi = :data:`DEFAULT_PSI`, lambda = :data:`DEFAULT_LAM` per joint.
 
 The default model's defaults are the paper's (:data:`PAPER_DEFAULTS`); a ``RunConfig`` on
-it has them filled in at construction, so ``RunConfig().kp == (450.0, 60.0)`` as before.
+it has them filled in at construction, so ``RunConfig().kp == (450.0, 60.0)``.
 """
 
 from __future__ import annotations
-
-from dataclasses import replace
-from typing import TYPE_CHECKING
 
 import numpy as np
 
 from refgov.arm import Arm
 from refgov.errors import ConfigError, ModelError
-
-if TYPE_CHECKING:
-    from refgov.simulation import RunConfig
 
 PAPER_TARGET_RAD = (1.0, 1.0)
 PAPER_INITIAL_RAD = (0.0, 0.0)
@@ -112,7 +106,12 @@ def per_joint(name: str, values: tuple[float, ...], arm: Arm) -> tuple[float, ..
     )
 
 
-def _numeric(arm: Arm, field: str) -> tuple[float, ...] | None:
+def numeric_default(arm: Arm, field: str) -> tuple[float, ...] | None:
+    """The model's ``refgov_*`` custom numeric of ``field``, per joint; None without one.
+
+    Raises:
+        ModelError: the numeric has neither one value nor one per joint, or is not finite.
+    """
     data = arm.numeric(NUMERIC[field])
     if data is None:
         return None
@@ -128,7 +127,7 @@ def initial_pose(arm: Arm, keyframe: str | None = None) -> tuple[float, ...]:
     """The arm's default initial pose (see the module docstring), rad."""
     if keyframe is not None:
         return tuple(float(v) for v in arm.keyframe_q(keyframe))
-    given = _numeric(arm, "initial_rad")
+    given = numeric_default(arm, "initial_rad")
     if given is not None:
         return given
     if HOME_KEYFRAME in arm.keyframe_names:
@@ -155,41 +154,3 @@ def generic(field: str, arm: Arm) -> tuple[float, ...]:
         "lam": DEFAULT_LAM,
     }[field]
     return (value,) * arm.n
-
-
-def resolve(config: RunConfig, arm: Arm) -> RunConfig:
-    """``config`` with every "arm's default" (None) filled in for ``arm``, and every
-    per-joint vector given one value per joint. Resolving twice changes nothing.
-
-    Raises:
-        ConfigError: a vector has neither one value nor one per joint, the keyframe is
-            unknown, or ``initial_rad`` and ``keyframe`` disagree.
-        ModelError: a ``refgov_*`` custom numeric of the model has the wrong size.
-    """
-    values: dict[str, tuple[float, ...]] = {}
-    initial = config.initial_rad
-    if initial is None:
-        initial = initial_pose(arm, config.keyframe)
-    else:
-        initial = per_joint("initial_rad", initial, arm)
-        if config.keyframe is not None:
-            key = arm.keyframe_q(config.keyframe)
-            if not np.allclose(initial, key, rtol=0, atol=1e-12):
-                raise ConfigError(
-                    f"initial_rad={list(initial)} and keyframe {config.keyframe!r} "
-                    f"({key.tolist()}) disagree: give one of them"
-                )
-    values["initial_rad"] = initial
-    for field in ("target_rad", "kp", "kd", "psi", "lam"):
-        given = getattr(config, field)
-        if given is not None:
-            values[field] = per_joint(field, given, arm)
-            continue
-        from_model = _numeric(arm, field)
-        if from_model is not None:
-            values[field] = from_model
-        elif field == "target_rad":
-            values[field] = default_move(arm, np.asarray(initial))
-        else:
-            values[field] = generic(field, arm)
-    return replace(config, **values)

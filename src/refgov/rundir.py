@@ -109,8 +109,8 @@ def recording_data(result: RunResult) -> Any:
 
     from refgov.geometry import geom_frames
     from refgov.recording import ArmGeoms, RecordingData
+    from refgov.recording.traces import trace_of
 
-    trace_fn = getattr(result.supervisor, "trace", None)
     geoms = geom_frames(result.arm, result.t, result.q)
     return RecordingData(
         scenario=result.config.scenario,
@@ -125,7 +125,7 @@ def recording_data(result: RunResult) -> Any:
         torque_limits_nm=result.arm.torque_limits_nm,
         saturated=result.config.scenario_spec.saturate,
         arm_points_m=result.arm.chain_points(result.q),
-        governor=trace_fn() if trace_fn is not None else None,
+        governor=trace_of(result.supervisor),
         geoms=ArmGeoms(**asdict(geoms)) if geoms.kinds else None,
     )
 

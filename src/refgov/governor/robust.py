@@ -29,7 +29,6 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -38,16 +37,14 @@ from refgov.governor.constraints import JOINT_MARGIN_RAD
 from refgov.governor.free_response import RELINEARIZE_Q_RAD
 from refgov.governor.linearization import Linearization, Linearizer
 from refgov.governor.prediction import Prediction, predict
+from refgov.governor.settings import GovernorSettings
+from refgov.governor.simulate import SampleSimulator
 from refgov.governor.uncertainty import SIGMAS, MultiPrediction, PlantEstimate
-from refgov.governor.verification import SampleCheck
 from refgov.pd import PDGains, PDMode
-
-if TYPE_CHECKING:  # governor.py imports this module
-    from refgov.governor.governor import GovernorSettings
 
 LIKELY_SHARE = 0.2
 """The "likely" stage keeps hard the rows of the models the estimate weighs at least this
-share of its heaviest weight (:data:`refgov.governor.stages.ROBUST_STAGES`)."""
+share of its heaviest weight (:data:`refgov.governor.fallback.ROBUST_STAGES`)."""
 
 PLAN_CONTINUITY = 20.0
 """While vertices keep rows, the cost also weighs the change from the previous plan (one
@@ -84,7 +81,7 @@ class Vertex:
     inertia: float
     payload_kg: float
     linearizer: Linearizer
-    check: SampleCheck
+    check: SampleSimulator
     simulations: int = 0
 
 
@@ -104,7 +101,7 @@ def build_vertices(
                 inertia=inertia,
                 payload_kg=payload,
                 linearizer=Linearizer(arm, kp, kd, plant=plant),
-                check=SampleCheck(
+                check=SampleSimulator(
                     arm, gains, PDMode(s.pd_mode), s.coulomb_deadband_rad_s, plant=plant
                 ),
             )
@@ -281,7 +278,7 @@ class RobustModels:
         need not converge over re-solves).
 
         ``near_bounds`` and ``sample_excess`` are the governor's
-        (:meth:`refgov.governor.checks.PlanChecks._near_bounds`, ``._sample_excess``)."""
+        (:meth:`refgov.governor.verify.PlanVerifier.near_bounds`, ``.sample_excess``)."""
         multi = self.multi
         if multi is None:
             return -np.inf
@@ -414,3 +411,9 @@ class RobustModels:
             nom_hi[:, n:],
             len(self.members),
         )
+
+
+def model_view(robust: RobustModels | None, prediction: Prediction) -> Prediction | MultiPrediction:
+    """What the working set and the screening see: with an uncertainty set the nominal
+    and member vertex models as one (:meth:`RobustModels.view`), else ``prediction``."""
+    return prediction if robust is None else robust.view(prediction)

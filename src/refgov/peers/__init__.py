@@ -28,10 +28,10 @@ from refgov.errors import ConfigError
 
 if TYPE_CHECKING:
     from refgov.arm import Arm
+    from refgov.config import RunConfig
     from refgov.peers.nmpc import CasadiNMPC
     from refgov.peers.slsqp import SlsqpNMPC
     from refgov.reference import Reference
-    from refgov.simulation import RunConfig
 
 __all__ = ["casadi_nmpc", "slsqp_nmpc"]
 

@@ -38,8 +38,8 @@ import mujoco
 import numpy as np
 
 from refgov.arm import Arm
+from refgov.config import RunConfig, increment_bound, resolve, substeps_per_sample
 from refgov.errors import ConfigError, ModelError
-from refgov.governor import increment_bound
 from refgov.governor.qp import check_weights
 
 TORQUE_MARGIN = 1e-3
@@ -191,11 +191,10 @@ class PeerSettings:
             )
 
     @classmethod
-    def from_config(cls, config: Any, arm: Arm) -> PeerSettings:
-        from refgov.simulation import validate
-
+    def from_config(cls, config: RunConfig, arm: Arm) -> PeerSettings:
         # the same checks as refgov's own runs: joint counts, Ts a whole number of steps
-        _, substeps, _ = validate(config, arm)
+        config = resolve(config, arm)
+        substeps = substeps_per_sample(config, arm)
         check_weights(config.psi, config.lam)
         extra = dict(config.extra or {})
         return cls(

@@ -16,11 +16,10 @@ still in the rows). Updates without a prediction (NaN) are left out.
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING
-
 import numpy as np
 import rerun as rr
 
+from refgov.recording.frames import PredictionFrame
 from refgov.recording.style import (
     COLOR_AXES,
     COLOR_GOV_REF,
@@ -32,9 +31,6 @@ from refgov.recording.style import (
     send_strips,
 )
 from refgov.recording.validation import FloatArray, Validated, ValidatedGovernor, ValidatedRobust
-
-if TYPE_CHECKING:  # governor.py imports this module
-    from refgov.recording.governor import PredictionFrame
 
 _STEP = rr.components.InterpolationMode.StepAfter
 

@@ -62,7 +62,7 @@ def _number(value: Any) -> str:
 
 def _flag_value(value: Any) -> str:
     if isinstance(value, dict):  # an uncertainty set's fields: its --robust text
-        from refgov.governor.uncertainty import UncertaintySet
+        from refgov.uncertainty import UncertaintySet
 
         robust = UncertaintySet.coerce(value)
         return robust.text() if robust is not None else ""

@@ -1,4 +1,6 @@
-"""The governor's check of the sample it is about to apply, on the nonlinear closed loop.
+"""The closed loop simulated exactly (the arm's own model under the PD law):
+:class:`SampleSimulator`, and the friction bounds that say when the governor must simulate
+rather than trust its model.
 
 The prediction model is the arm without Coulomb friction under the PD law without its
 Coulomb term (:mod:`refgov.governor.linearization`). On the plant both are there: MuJoCo's
@@ -11,7 +13,7 @@ unmodelled force; over one sample T it moves the arm by at most
 and the PD torque (Coulomb term aside) by at most |M| (Kp dq + Kd dqd), from the open-loop
 growth of a bounded force (the PD's feedback only slows it). :func:`friction_bounds`
 gives these per joint, times a safety factor. When the predicted sample keeps that far
-from every bound, the friction cannot carry it over; otherwise :class:`SampleCheck`
+from every bound, the friction cannot carry it over; otherwise :class:`SampleSimulator`
 simulates the sample: the arm's own MuJoCo model (friction, limits and all) under the
 PD layer's own law, stepped as the plant steps (``mj_step1``, the law, ``mj_step2``):
 the joint angles and torques the plant will see, to the constraint solver's tolerance.
@@ -51,7 +53,7 @@ def friction_bounds(
     return dq, np.dot(np.abs(mass), kp * dq + kd * (accel * span))
 
 
-class SampleCheck:
+class SampleSimulator:
     """Simulates samples of the closed loop (arm, or another plant, + PD law) exactly.
 
     Args:

@@ -1,0 +1,107 @@
+"""The layer above the PD: the :class:`Supervisor` protocol, and the factories that map a
+:class:`~refgov.config.RunConfig` onto one (the scenario's governor, or the desired
+trajectory itself).
+
+A supervisor is called every Ts with the measured state and returns the PD's reference;
+:func:`refgov.simulation.run` takes any :data:`SupervisorFactory` as ``supervisor=``.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any, Protocol
+
+import numpy as np
+
+from refgov.arm import Arm
+from refgov.config import RunConfig, increment_bound
+from refgov.governor import Governor, GovernorSettings
+from refgov.pd import COULOMB_DEADBAND_RAD_S
+from refgov.reference import Reference
+
+__all__ = [
+    "Supervisor",
+    "SupervisorFactory",
+    "TrajectorySupervisor",
+    "build_governor",
+    "build_supervisor",
+    "governor_settings",
+]
+
+
+class Supervisor(Protocol):
+    """The layer above the PD: called every Ts with the measured state."""
+
+    def update(
+        self, t_s: float, q: np.ndarray, qd: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Return the PD reference (q_ref rad, qd_ref rad/s, qdd_ref rad/s^2)."""
+        ...
+
+    def summary(self) -> dict[str, Any] | None:
+        """The ``governor`` entry of ``metrics.json`` (None for no governor)."""
+        ...
+
+
+SupervisorFactory = Callable[[RunConfig, Arm, Reference], Supervisor]
+"""Builds a supervisor for a run: ``factory(config, arm, reference)``."""
+
+
+@dataclass
+class TrajectorySupervisor:
+    """No governor: the PD is handed the desired trajectory itself, sampled every Ts."""
+
+    reference: Reference
+
+    def update(
+        self, t_s: float, q: np.ndarray, qd: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        return self.reference.sample(t_s)
+
+    def summary(self) -> dict[str, Any] | None:
+        return None
+
+
+def governor_settings(config: RunConfig) -> GovernorSettings:
+    """The :class:`GovernorSettings` of ``config``'s scenario."""
+    spec = config.scenario_spec
+    return GovernorSettings(
+        sample_time_s=config.sample_time_s,
+        horizon=int(config.horizon),
+        control_horizon=int(config.control_horizon),
+        psi=tuple(config.psi or ()),
+        lam=tuple(config.lam or ()),
+        max_increment_rad=increment_bound(config),
+        constrained=spec.governor == "constrained",
+        solver=config.solver,
+        disturbance_gain=float(config.extra.get("disturbance_gain", 0.0)),
+        closed_form=bool(config.extra.get("closed_form", True)),
+        prediction=config.prediction,
+        deadline_ms=config.deadline_ms,
+        pd_mode=config.pd_mode,
+        coulomb_deadband_rad_s=float(
+            config.extra.get("coulomb_deadband_rad_s", COULOMB_DEADBAND_RAD_S)
+        ),
+        robust=config.robust,
+    )
+
+
+def build_governor(config: RunConfig, arm: Arm, reference: Reference) -> Governor:
+    """The governor of ``config``'s scenario, on ``arm`` (the governor's nominal model)."""
+    substeps = round(config.sample_time_s / arm.timestep_s)
+    return Governor(
+        arm=arm,
+        reference=reference,
+        settings=governor_settings(config),
+        kp=np.asarray(config.kp, dtype=float),
+        kd=np.asarray(config.kd, dtype=float),
+        substeps=substeps,
+    )
+
+
+def build_supervisor(config: RunConfig, arm: Arm, reference: Reference) -> Supervisor:
+    """The layer above the PD for this scenario."""
+    if config.scenario_spec.governor is None:
+        return TrajectorySupervisor(reference)
+    return build_governor(config, arm, reference)
