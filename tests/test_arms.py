@@ -13,8 +13,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from refgov.arm import load_arm
-from refgov.config import resolve
-from refgov.defaults import DEFAULT_MOVE_RAD, PAPER_DEFAULTS
+from refgov.defaults import DEFAULT_MOVE_RAD, PAPER_DEFAULTS, resolve
 from refgov.errors import ConfigError, ModelError
 from refgov.rundir import save
 from refgov.simulation import RunConfig, run

@@ -150,7 +150,7 @@ def _cmd_bench(args: argparse.Namespace) -> int:
         run_methods,
         solver_methods,
     )
-    from refgov.config import resolve
+    from refgov.defaults import resolve
     from refgov.governor.solver import available_solvers
     from refgov.simulation import validate
 

@@ -7,21 +7,13 @@ the same class, re-exported.
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass, field, replace
+from dataclasses import asdict, dataclass, field
 from typing import Any
 
 import numpy as np
 
 from refgov.arm import DEFAULT_MODEL, Arm
-from refgov.defaults import (
-    PAPER_DEFAULTS,
-    VECTOR_FIELDS,
-    default_move,
-    generic,
-    initial_pose,
-    numeric_default,
-    per_joint,
-)
+from refgov.defaults import PAPER_DEFAULTS, VECTOR_FIELDS, resolve
 from refgov.errors import ConfigError
 from refgov.pd import PDMode
 from refgov.scenarios import Scenario, get_scenario
@@ -276,44 +268,6 @@ class RunConfig:
         d = asdict(self)
         d["robust"] = None if self.robust is None else self.robust.to_dict()
         return {k: (list(v) if isinstance(v, tuple) else v) for k, v in d.items()}
-
-
-def resolve(config: RunConfig, arm: Arm) -> RunConfig:
-    """``config`` with every "arm's default" (None) filled in for ``arm``, and every
-    per-joint vector given one value per joint. Resolving twice changes nothing.
-
-    Raises:
-        ConfigError: a vector has neither one value nor one per joint, the keyframe is
-            unknown, or ``initial_rad`` and ``keyframe`` disagree.
-        ModelError: a ``refgov_*`` custom numeric of the model has the wrong size.
-    """
-    values: dict[str, tuple[float, ...]] = {}
-    initial = config.initial_rad
-    if initial is None:
-        initial = initial_pose(arm, config.keyframe)
-    else:
-        initial = per_joint("initial_rad", initial, arm)
-        if config.keyframe is not None:
-            key = arm.keyframe_q(config.keyframe)
-            if not np.allclose(initial, key, rtol=0, atol=1e-12):
-                raise ConfigError(
-                    f"initial_rad={list(initial)} and keyframe {config.keyframe!r} "
-                    f"({key.tolist()}) disagree: give one of them"
-                )
-    values["initial_rad"] = initial
-    for name in ("target_rad", "kp", "kd", "psi", "lam"):
-        given = getattr(config, name)
-        if given is not None:
-            values[name] = per_joint(name, given, arm)
-            continue
-        from_model = numeric_default(arm, name)
-        if from_model is not None:
-            values[name] = from_model
-        elif name == "target_rad":
-            values[name] = default_move(arm, np.asarray(initial))
-        else:
-            values[name] = generic(name, arm)
-    return replace(config, **values)
 
 
 def increment_bound(config: RunConfig) -> float:

@@ -2,7 +2,7 @@
 
 A :class:`refgov.config.RunConfig` field left at ``None`` (``target_rad``,
 ``initial_rad``, ``kp``, ``kd``, ``psi``, ``lam``) means "the arm's default", resolved by
-:func:`refgov.config.resolve` against the compiled arm, in this order:
+:func:`resolve` against the compiled arm, in this order:
 
 1. the value given (one number is used for every joint);
 2. the model's own ``<custom><numeric name="refgov_kp" data="..."/></custom>`` (likewise
@@ -29,10 +29,29 @@ it has them filled in at construction, so ``RunConfig().kp == (450.0, 60.0)``.
 
 from __future__ import annotations
 
+from dataclasses import replace
+from typing import Any, Protocol, TypeVar
+
 import numpy as np
 
 from refgov.arm import Arm
 from refgov.errors import ConfigError, ModelError
+
+
+class Resolvable(Protocol):
+    """What :func:`resolve` reads of a run's configuration (a RunConfig dataclass)."""
+
+    initial_rad: tuple[float, ...] | None
+    target_rad: tuple[float, ...] | None
+    kp: tuple[float, ...] | None
+    kd: tuple[float, ...] | None
+    psi: tuple[float, ...] | None
+    lam: tuple[float, ...] | None
+    keyframe: str | None
+    __dataclass_fields__: dict[str, Any]
+
+
+C = TypeVar("C", bound=Resolvable)
 
 PAPER_TARGET_RAD = (1.0, 1.0)
 PAPER_INITIAL_RAD = (0.0, 0.0)
@@ -154,3 +173,42 @@ def generic(field: str, arm: Arm) -> tuple[float, ...]:
         "lam": DEFAULT_LAM,
     }[field]
     return (value,) * arm.n
+
+
+def resolve(config: C, arm: Arm) -> C:
+    """``config`` (a :class:`refgov.config.RunConfig`) with every "arm's default" (None)
+    filled in for ``arm``, and every per-joint vector given one value per joint.
+    Resolving twice changes nothing.
+
+    Raises:
+        ConfigError: a vector has neither one value nor one per joint, the keyframe is
+            unknown, or ``initial_rad`` and ``keyframe`` disagree.
+        ModelError: a ``refgov_*`` custom numeric of the model has the wrong size.
+    """
+    values: dict[str, tuple[float, ...]] = {}
+    initial = config.initial_rad
+    if initial is None:
+        initial = initial_pose(arm, config.keyframe)
+    else:
+        initial = per_joint("initial_rad", initial, arm)
+        if config.keyframe is not None:
+            key = arm.keyframe_q(config.keyframe)
+            if not np.allclose(initial, key, rtol=0, atol=1e-12):
+                raise ConfigError(
+                    f"initial_rad={list(initial)} and keyframe {config.keyframe!r} "
+                    f"({key.tolist()}) disagree: give one of them"
+                )
+    values["initial_rad"] = initial
+    for name in ("target_rad", "kp", "kd", "psi", "lam"):
+        given = getattr(config, name)
+        if given is not None:
+            values[name] = per_joint(name, given, arm)
+            continue
+        from_model = numeric_default(arm, name)
+        if from_model is not None:
+            values[name] = from_model
+        elif name == "target_rad":
+            values[name] = default_move(arm, np.asarray(initial))
+        else:
+            values[name] = generic(name, arm)
+    return replace(config, **values)
