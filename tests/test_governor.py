@@ -261,11 +261,20 @@ def test_constrained_governor_summary(runs, case):
     assert summary["qp_failures"] == 0
     assert summary["fallbacks"] == {}
     counts = _event_counts(gov.events)
-    assert summary["fallbacks"] == {k: v for k, v in counts.items() if k != "qp_failed"}
-    # every fallback follows a failed hard QP of the same step, logged as "qp_failed"
+    # the fallbacks of the QP stages; the certification's events are counted apart
+    certification = ("certified", "uncertified")
+    stages = {k: v for k, v in counts.items() if k != "qp_failed" and k not in certification}
+    assert summary["fallbacks"] == stages
+    # every fallback of the QP stages follows a failed hard QP of the same step
     failed_at = [t for t, kind, _ in gov.events if kind == "qp_failed"]
     assert len(failed_at) == len(set(failed_at))
-    assert sorted(t for t, kind, _ in gov.events if kind != "qp_failed") == failed_at
+    fallback_at = [
+        t for t, kind, _ in gov.events if kind != "qp_failed" and kind not in certification
+    ]
+    assert sorted(fallback_at) == failed_at
+    # a step whose plan the certification rejects applies the certified plan (counted)
+    assert summary["certified_fallback_steps"] == counts.get("certified", 0)
+    assert summary["uncertified_steps"] == counts.get("uncertified", 0) == 0
     # each failed step counts (at least) its failed hard QP; no failure, no count
     assert summary["qp_failures"] >= len(failed_at)
     assert (summary["qp_failures"] == 0) == (not failed_at)

@@ -221,6 +221,24 @@ class FallbackChain:
         log.event(t_s, EventKind.HOLD, f"{reason}, no plan to shift")
         return Plan(np.zeros(nz), prediction, PlanSource.HOLD, 0, 0), build_ms, solve_ms
 
+    def resolve(
+        self,
+        ctx: StepContext,
+        prediction: Prediction,
+        P: np.ndarray,
+        qv: np.ndarray,
+        box: tuple[np.ndarray, np.ndarray],
+        last: Plan | None,
+    ) -> Plan | None:
+        """The hard QP again, on a prediction whose model was corrected (the
+        certification's rounds): its plan, or None when it fails or the step's solves
+        are spent (no fallback stage, no event)."""
+        try:
+            plan, _, _, _ = self._refine(ctx, prediction, P, qv, box, last, STAGES[0])
+        except DeadlineReached:
+            return None
+        return plan
+
     def screen(
         self,
         ctx: StepContext,

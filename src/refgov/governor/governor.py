@@ -32,6 +32,8 @@ import numpy as np
 
 from refgov.arm import Arm
 from refgov.errors import ConfigError
+from refgov.governor.certified import CertifiedPlans
+from refgov.governor.certify import Certifier
 from refgov.governor.constraints import (
     TORQUE_MARGIN,
     IncrementBound,
@@ -54,6 +56,7 @@ from refgov.governor.simulate import SampleSimulator
 from refgov.governor.solver import check_solver
 from refgov.governor.step import StepContext
 from refgov.governor.summary import governor_summary, linearization_drift
+from refgov.governor.terminal import TerminalSet
 from refgov.governor.uncertainty import SIGMAS
 from refgov.governor.verify import VERIFY_FRACTION, PlanVerifier
 from refgov.pd import PDGains, PDMode
@@ -78,8 +81,11 @@ class Governor:
             ``prediction="point"``, ``robust_models`` None for the nominal governor).
         noise_sigmas: (nx,) SIGMAS standard deviations of the measurement noise on
             [q; qdot], by which the rows are tightened.
-        refiner, r_prev, v, x_pred, last_plan: the state between steps (the working
-            set, the reference, the disturbance estimate, the one-sample prediction, the
+        certified: the certified plan and the certification of new ones on the nonlinear
+            closed loop (None for the unconstrained governor, the single-point
+            prediction and the zero-order-hold PD).
+        refiner, r_prev, v, x_pred, last_plan: the state between steps (the working set,
+            the reference, the disturbance estimate, the one-sample prediction, the
             applied plan).
         log: the run's records.
     """
@@ -104,6 +110,7 @@ class Governor:
     v: np.ndarray = field(init=False)
     x_pred: np.ndarray | None = field(init=False, default=None)
     last_plan: Plan | None = field(init=False, default=None)
+    certified: CertifiedPlans | None = field(init=False, default=None)
     log: GovernorLog = field(init=False, default_factory=GovernorLog)
     last_step: StepContext | None = field(init=False, default=None, repr=False)
 
@@ -155,6 +162,22 @@ class Governor:
             log=self.log,
         )
         self.v = np.zeros(2 * n)
+        if s.constrained and s.prediction == "nsl" and PDMode(s.pd_mode) is PDMode.PHYSICS:
+            terminal = TerminalSet(self.arm, self.kp, self.kd)
+            certifier = Certifier(
+                arm=self.arm,
+                gains=PDGains(self.kp, self.kd),
+                mode=PDMode(s.pd_mode),
+                coulomb_deadband=s.coulomb_deadband_rad_s,
+                terminal=terminal,
+                substeps=self.substeps,
+                horizon=s.horizon,
+                plants=[v.plant for v in self.vertices],
+                noise=self.noise_sigmas,
+            )
+            self.certified = CertifiedPlans(
+                certifier, self.chain, self.robust_models, self.log, s.control_horizon
+            )
 
     @property
     def horizon_t(self) -> np.ndarray:
@@ -252,6 +275,8 @@ class Governor:
             log.event(t_s, EventKind.HOLD, detail)
             plan = Plan(np.zeros(prediction.nz), prediction, PlanSource.HOLD, 0, 0)
             build_extra, solve_ms = 0.0, 0.0
+        if self.certified is not None and finite:
+            plan = self.certified.admit(ctx, x, plan, P, qv, box, self.last_plan, self.members)
         z = plan.z
         dr0 = z[:n]
         at_bound = s.max_increment_rad * (1 - 1e-6)

@@ -11,7 +11,7 @@ import numpy as np
 
 from refgov.governor.free_response import FreeResponseInfo
 
-__all__ = ["Event", "EventKind", "GovernorLog"]
+__all__ = ["CERTIFICATION", "Event", "EventKind", "GovernorLog"]
 
 
 class EventKind(StrEnum):
@@ -26,6 +26,13 @@ class EventKind(StrEnum):
     SHIFTED = "shifted"
     HOLD = "hold"
     DEADLINE = "deadline"
+    CERTIFIED = "certified"  # the step's plan was not certified: the certified one applied
+    UNCERTIFIED = "uncertified"  # no certified plan to apply: the step's own, unchecked
+    SCALED = "scaled"  # the step's plan scaled back toward the certified one, certified
+
+
+CERTIFICATION = frozenset({EventKind.CERTIFIED, EventKind.UNCERTIFIED, EventKind.SCALED})
+"""The certification's event kinds (:mod:`refgov.governor.certify`)."""
 
 
 class Event(NamedTuple):
@@ -53,7 +60,10 @@ class GovernorLog:
     largest torque correction, N m), ``solve_calls_ms``, ``events``. Counters: the
     steps whose hard QP failed (``qp_failures``), that had the increment box active
     in the plan / in the applied move, that took the closed form, that reached the
-    re-solve cap, and that hit the deadline.
+    re-solve cap, and that hit the deadline; and the certification's: the steps that
+    applied the certified plan in place of their own, that had no certified plan, that
+    certified a new plan (by simulation, or by the terminal sets alone), and the physics
+    steps simulated to certify.
     """
 
     t_log: list[float] = field(default_factory=list)
@@ -74,15 +84,22 @@ class GovernorLog:
     closed_form_steps: int = 0
     refinement_cap_steps: int = 0
     deadline_steps: int = 0
+    certified_fallback_steps: int = 0
+    uncertified_steps: int = 0
+    scaled_steps: int = 0
+    certified_steps: int = 0
+    chain_certified_steps: int = 0
+    certified_physics_steps: int = 0
 
     def event(self, t_s: float, kind: EventKind, detail: str) -> None:
         """Record an event."""
         self.events.append(Event(t_s, EventKind(kind), detail))
 
     def fallback_counts(self) -> dict[str, int]:
-        """How many times each fallback was taken (failed hard solves left out)."""
+        """How many times each fallback of the QP stages was taken (failed hard solves
+        and the certification's events left out: :data:`CERTIFICATION` counts those)."""
         counts: dict[str, int] = {}
         for _, kind, _ in self.events:
-            if kind is not EventKind.QP_FAILED:
+            if kind is not EventKind.QP_FAILED and kind not in CERTIFICATION:
                 counts[kind.value] = counts.get(kind.value, 0) + 1
         return counts

@@ -24,6 +24,8 @@ class PlanSource(StrEnum):
     SHIFTED = "shifted"
     HOLD = "hold"
     DEADLINE = "deadline"
+    CERTIFIED = "certified"  # the certified plan one sample on, in place of the step's own
+    SCALED = "scaled"  # the step's plan scaled back toward the certified one
 
 
 @dataclass(frozen=True)

@@ -80,6 +80,7 @@ class Vertex:
 
     inertia: float
     payload_kg: float
+    plant: Arm
     linearizer: Linearizer
     check: SampleSimulator
     simulations: int = 0
@@ -100,6 +101,7 @@ def build_vertices(
             Vertex(
                 inertia=inertia,
                 payload_kg=payload,
+                plant=plant,
                 linearizer=Linearizer(arm, kp, kd, plant=plant),
                 check=SampleSimulator(
                     arm, gains, PDMode(s.pd_mode), s.coulomb_deadband_rad_s, plant=plant

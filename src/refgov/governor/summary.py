@@ -110,6 +110,16 @@ def governor_summary(
         "prediction": settings.prediction,
         "deadline_ms": settings.deadline_ms,
         "deadline_steps": log.deadline_steps,
+        "certified_fallback_steps": log.certified_fallback_steps,
+        "uncertified_steps": log.uncertified_steps,
+        "certification": {
+            "certified_steps": log.certified_steps,
+            "by_terminal_sets_steps": log.chain_certified_steps,
+            "fallback_steps": log.certified_fallback_steps,
+            "scaled_steps": log.scaled_steps,
+            "uncertified_steps": log.uncertified_steps,
+            "physics_steps_simulated": log.certified_physics_steps,
+        },
         "nsl": _nsl_summary(log, settings, n),
         "robust": robust_summary(settings, robust),
         "events": [
