@@ -118,20 +118,13 @@ BATTERY = [
     ((0.2686, -2.644), (1.2394, 3.1286), 0.9288, 0.4664, 5e-4, 43),
     ((-0.4296, -2.0119), (-0.209, -0.5749), 0.8812, 0.0674, 0.0, 150),
     ((0.1416, -2.8401), (-0.6738, 3.053), 1.3, 1.0, 5e-4, 179),
-    pytest.param(  # full precision: the failure is this motion's, not a neighbour's
+    (
         (-0.009054816626373696, -2.8724785632300067),
         (-0.38841312084232865, 2.870037621781609),
         0.8591851699051534,
         0.3529892300478261,
         5e-4,
         195,
-        # not strict: at the edge of feasibility the outcome can turn on the last bits of
-        # a machine's floating point (rounding the start to 1e-4 rad made it pass)
-        marks=pytest.mark.xfail(
-            strict=False,
-            reason="measured: the elbow 1.07 mrad past its limit, 0.07 mrad over the bound "
-            "(1 of the battery's 400 motions)",
-        ),
     ),
 ]
 
@@ -278,40 +271,28 @@ def test_cli_robust_run_writes_the_set_and_the_plant(tmp_path, capsys):
     assert max(metrics["torque_violation_nm"]) == 0.0
 
 
-def test_a_shifted_plan_is_taken_only_once_every_member_plant_keeps_its_rows(monkeypatch):
-    """The fallback to the previous plan shifted checks its next sample on the nominal
-    plant and on every member vertex's (a battery motion that takes it: the softened QP
-    found no plan at 0.15 s)."""
-    from refgov.governor.fallback import FallbackChain
-    from refgov.governor.simulate import SampleSimulator
+def test_every_certificate_covers_the_nominal_and_every_member_plant(monkeypatch):
+    """The robust governor certifies each plan it applies on the nominal plant and on
+    every member vertex's: each simulated certificate holds the states of 1 + members
+    plants (a battery motion whose members change as the estimate learns the plant)."""
+    from refgov.governor.certify import Certifier
 
-    simulated: list[object] = []
-    accepted: list[set[int]] = []
-    simulate, safe_shift = SampleSimulator.simulate, FallbackChain.safe_shift
+    seen: list[tuple[int, int]] = []
+    certify = Certifier.certify
 
-    def spy_simulate(self, x, refs, steps):
-        simulated.append(self)
-        return simulate(self, x, refs, steps)
+    def spy(self, x0, refs, members=None, collect=False):
+        result = yield from certify(self, x0, refs, members, collect)
+        if result.certificate is not None and result.certificate.states is not None:
+            seen.append((result.certificate.states.shape[0], len(members)))
+        return result
 
-    def spy_shift(self, ctx, prediction, last):
-        simulated.clear()
-        safe = safe_shift(self, ctx, prediction, last)
-        if safe is not None:
-            robust = self.robust
-            vertices = [id(robust.vertices[k].check) for k in robust.members]
-            expected = {id(self.verifier.simulator), *vertices}
-            assert {id(c) for c in simulated} == expected
-            accepted.append(expected)
-        return safe
-
-    monkeypatch.setattr(SampleSimulator, "simulate", spy_simulate)
-    monkeypatch.setattr(FallbackChain, "safe_shift", spy_shift)
+    monkeypatch.setattr(Certifier, "certify", spy)
     result = run(
         RunConfig(
             "governor-constrained",
             target_rad=(0.1302, -2.9649),
             initial_rad=(0.9474, 2.5116),
-            duration_s=0.5,
+            duration_s=1.0,
             robust=SET,
             plant_inertia_scale=0.7969,
             payload_kg=0.276,
@@ -319,5 +300,7 @@ def test_a_shifted_plan_is_taken_only_once_every_member_plant_keeps_its_rows(mon
             seed=75,
         )
     )
-    assert result.metrics["governor"]["fallbacks"].get("shifted") == 1
-    assert accepted and all(len(checks) >= 2 for checks in accepted)  # members among them
+    gov = result.supervisor
+    assert seen and all(plants == members for plants, members in seen)
+    assert max(members for _, members in seen) == 1 + len(gov.vertices)  # all at first
+    assert gov.summary()["uncertified_steps"] == 0

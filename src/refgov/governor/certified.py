@@ -8,7 +8,8 @@ move followed by the braking tail; else its moves scaled back toward the certifi
 simulated plants and the hard QP solved again, at most :data:`CERTIFY_ROUNDS` times. When
 none is certified the step applies the certified plan one sample on (``certified`` event,
 ``certified_fallback_steps``); when there is none (an arm that started past a limit, or
-whose state left the certificate), it applies its own plan unchecked (``uncertified``
+whose state left the certificate), the braking tail from the measured state, once
+certified (also a ``certified`` event); else its own plan unchecked (``uncertified``
 event, ``uncertified_steps``). At the start, the certified plan is holding the initial
 pose, when the arm rests inside its limits.
 """
@@ -138,6 +139,19 @@ class CertifiedPlans:
             )
             self.certificate = held
             return Plan(held.moves(r_prev, nu), plan.prediction, PlanSource.CERTIFIED, 0, 0)
+        stop = _finish(self.certifier.certify(x, np.zeros((0, n)), plants))
+        log.certified_physics_steps += stop.simulated
+        if stop.certificate is not None:  # no certified plan left: brake where it is
+            log.certified_fallback_steps += 1
+            log.event(
+                ctx.t_s,
+                EventKind.CERTIFIED,
+                f"the {plan.how} plan is not certified ({reason}) and no certified plan "
+                "covers the state: braking",
+            )
+            self.certificate = stop.certificate
+            moves = stop.certificate.moves(r_prev, nu)
+            return Plan(moves, plan.prediction, PlanSource.CERTIFIED, 0, 0)
         log.uncertified_steps += 1
         log.event(ctx.t_s, EventKind.UNCERTIFIED, f"no certified plan ({reason})")
         self.certificate = None

@@ -216,7 +216,8 @@ class Certifier:
         sample at a time (yielding after each); the :class:`Certification` is the
         generator's return value. With ``collect``, a plan that breaks a limit is
         simulated on along itself (its last reference held, to the horizon), so that its
-        outputs cover the samples after the first broken one too.
+        outputs cover the samples after the first broken one too. No references (L = 0):
+        the braking tail from the start.
 
         After the plan's L samples it holds the plan's last reference, as the plan does,
         until every plant's state is in that reference's terminal set; at the horizon
@@ -225,12 +226,12 @@ class Certifier:
         until the states are in the terminal set of the braking reference."""
         arm = self.arm
         n, m = arm.n, self.substeps
-        refs = np.atleast_2d(np.asarray(refs, dtype=float))
+        refs = np.asarray(refs, dtype=float).reshape(-1, n)
         plants = self._plants if members is None else [self._plants[p] for p in members]
         noise = self.noise_sigmas
         outputs: list[list[np.ndarray]] = [[] for _ in plants]
         simulated = 0
-        if len(plants) == 1 and self.terminal.chain(x0, refs):  # no simulation needed
+        if len(refs) and len(plants) == 1 and self.terminal.chain(x0, refs):  # no simulation
             return Certification(
                 Certificate(refs.copy(), None, 0, noise), "", None, _stack(outputs, m, n), 0
             )
@@ -244,7 +245,7 @@ class Certifier:
             self._q_hi = np.fmax(lim[:, 1] - JOINT_MARGIN_RAD, x0[:n])
             self._q_lo = np.fmin(lim[:, 0] + JOINT_MARGIN_RAD, x0[:n])
         used: list[np.ndarray] = []
-        braking = False
+        braking = not len(refs)  # no plan: brake from the start
         failure: tuple[str, int] | None = None  # the first broken limit, when collecting
         end = self.horizon + BRAKE_SAMPLES
         for i in range(end + 1):
@@ -252,10 +253,10 @@ class Certifier:
                 break
             if i >= len(refs) and failure is None:  # past the plan: hold for ever if safe
                 now = states[:, i]
-                if not braking and all(self.terminal.contains(xp, used[-1]) for xp in now):
+                if used and not braking and all(self.terminal.contains(xp, used[-1]) for xp in now):
                     return self._issue(used, states, i, noise, outputs, simulated)
                 braking = braking or i >= self.horizon
-                ref = used[-1]
+                ref = used[-1] if used else x0[:n]
                 if braking:
                     ref = self.brake(plants[0], now[0])
                     if all(self.terminal.contains(xp, ref) for xp in now):

@@ -20,10 +20,12 @@ Failures are events, never crashes: a failed hard solve falls back, stage by sta
 QP (the same hard QP without the joint rows of the first sample, which the reference can
 barely move: typically the arm creeping over the margin at rest), then to the soft QP
 (one penalised slack per output row), then to the previous plan shifted by one sample,
-then to holding the reference. Each is counted and logged with its time. The work of a
-step is bounded: at most ``MAX_SOLVES`` QP solves, at most ``MAX_ROWS`` output rows per QP,
-and, with ``deadline_ms`` set, the step stops solving when its budget is spent and applies
-the best fallback (counted in ``deadline_steps``).
+then to holding the reference. Each is counted and logged with its time, and whichever
+it is, the plan applied is certified on the nonlinear closed loop first
+(:mod:`refgov.governor.certified`). The work of a step is bounded: at most
+``MAX_SOLVES`` QP solves, at most ``MAX_ROWS`` output rows per QP, and, with
+``deadline_ms`` set, the step stops solving when its budget is spent and applies the best
+fallback (counted in ``deadline_steps``).
 
 The chain's collaborators are explicit: the verifier, the cost, the set's models, the
 log, and the QP solver (``solve``, :func:`refgov.governor.solver.solve_qp` by default: a
@@ -200,16 +202,6 @@ class FallbackChain:
             if stage.source is PlanSource.QP:
                 log.qp_failures += 1
                 log.event(t_s, EventKind.QP_FAILED, status)
-            safe = (
-                self.safe_shift(ctx, prediction, last)
-                if stage.source is PlanSource.SOFTENED
-                else None
-            )
-            if safe is not None:
-                # the previous plan's next sample keeps every row on the nonlinear model,
-                # where the linearised QP found none: a safer move than relaxing a row
-                log.event(t_s, EventKind.SHIFTED, "its next sample verified")
-                return Plan(safe, prediction, PlanSource.SHIFTED, 0, 0), build_ms, solve_ms
             if ctx.solves >= MAX_SOLVES:
                 reason = f"{MAX_SOLVES} QP solves in this step"
                 break
@@ -375,29 +367,6 @@ class FallbackChain:
         expected = min(calls[-20:]) if calls else 0.0
         if ctx.elapsed_ms() + expected >= deadline:
             raise DeadlineReached(build_ms, solve_ms)
-
-    def safe_shift(
-        self, ctx: StepContext, prediction: Prediction, last: Plan | None
-    ) -> np.ndarray | None:
-        """The previous plan, shifted, if it keeps every row over the sample it would
-        apply, simulated on the nonlinear closed loop (MPC-NSL only), of the nominal and
-        of every member vertex; else None."""
-        z = shifted_moves(last, self.arm.n, prediction.nz)
-        simulator = self.verifier.simulator
-        if z is None or simulator is None or not ctx.refiner.bounds:
-            return None
-        n = self.arm.n
-        xa = prediction.augmented(z)
-        x0, r0 = xa[: 2 * n, 0], xa[2 * n : 3 * n, 0][None, :]
-        # with an uncertainty set, on every plant that keeps rows (the member vertices)
-        robust = self.robust
-        members = [] if robust is None else [robust.vertices[k].check for k in robust.members]
-        for check in [simulator, *members]:
-            q_sim, _, tau_sim, _ = check.simulate(x0, r0, prediction.substeps)
-            y = np.concatenate((q_sim, tau_sim), axis=1)
-            if self.verifier.sample_excess(ctx.refiner, y) > 0.0:
-                return None
-        return z
 
     def _deadline_plan(
         self, ctx: StepContext, prediction: Prediction, last: Plan | None, stage: str
