@@ -24,7 +24,7 @@ A :class:`refgov.simulation.RunConfig` field left at ``None`` (``target_rad``,
    * governor weights psi = :data:`DEFAULT_PSI`, lambda = :data:`DEFAULT_LAM` per joint.
 
 The default model's defaults are the paper's (:data:`PAPER_DEFAULTS`); a ``RunConfig`` on
-it has them filled in at construction, so ``RunConfig().kp == (450.0, 60.0)`` as before.
+it has them filled in at construction, so ``RunConfig().kp == (450.0, 60.0)``.
 """
 
 from __future__ import annotations
@@ -77,11 +77,9 @@ DEFAULT_PSI = 10.0
 """Generic tracking weight per joint and sample, 1/rad^2."""
 
 DEFAULT_LAM = 1.0
-"""Generic increment weight per joint and move, 1/rad^2. Measured on both shipped arms
-(governor-constrained, 3 s, the default move and 5 random targets within 1 rad of home
-each): lambda = 0.01 overshot by up to 8.6 deg and the 7-DOF arm's commanded torque
-passed its limit by up to 14.7 N m on one target; lambda = 1 overshot by at most 4.4 deg,
-with no violation, settling 0.02-0.12 s later."""
+"""Generic increment weight per joint and move, 1/rad^2. The paper's psi/lambda ratio
+(lambda = 0.01 here) overshoots more on the shipped 6- and 7-DOF arms and can pass a
+torque limit; lambda = 1 keeps them inside at a slightly later settling (see M-080)."""
 
 DEFAULT_MOVE_RAD = 0.5
 """Generic default move of every joint from the initial pose, rad."""

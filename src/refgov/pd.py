@@ -8,8 +8,8 @@ M is MuJoCo's joint-space inertia (``mj_fullM``, armature included), N is
 ``qfrc_bias`` (Coriolis/centrifugal, and gravity G(q) for arms where gravity acts), and
 fd, fs are ``dof_damping`` and ``dof_frictionloss``. With an exact model the closed loop
 is qdd = qdd_ref + Kp e + Kd edot, joint by joint, in continuous time (MuJoCo's Euler
-integrates the joint damping implicitly, so one 1 ms step differs from explicit Euler of
-that law by h D / M, 0.46 % of the velocity update on joint 2).
+integrates the joint damping implicitly, so one physics step differs from explicit Euler
+of that law by h D / M of the velocity update; see M-020).
 
 :func:`computed_torque` and :func:`friction_torque` are pure; :class:`PDLayer` evaluates
 them on a live ``MjData`` and holds the reference between updates of the layer above.
@@ -34,7 +34,8 @@ class PDMode(StrEnum):
     ``physics``: at every physics step (default). ``zoh``: once per reference update
     (every Ts) and held constant in between, one reading of the paper's "same sampling
     time"; with Kp = diag(450, 60), Kd = diag(10, 0.7) and Ts = 0.05 s that loop is
-    unstable (discrete eigenvalue magnitudes about 1.03 and 1.02), see the README.
+    unstable: its discrete eigenvalues lie outside the unit circle (see M-039 and
+    ``src/refgov/governor/README.md``).
     """
 
     PHYSICS = "physics"
@@ -73,9 +74,9 @@ COULOMB_DEADBAND_RAD_S = 0.01
 
 The paper writes sign(qdot). On MuJoCo's soft ``frictionloss`` a compensation that is
 on at any velocity keeps pushing a resting joint in the direction of its last tiny
-motion, so the arm creeps (measured: up to 5 mrad past a joint limit that the governor
-holds, and stick-slip hunting). A velocity deadband, as any real drive has, removes the
-creep. 0 restores the paper's law exactly (``RunConfig(extra={"coulomb_deadband_rad_s": 0})``).
+motion, so the arm creeps, past a joint limit that the governor holds (see M-026). A
+velocity deadband, as any real drive has, removes the creep. 0 restores the paper's law
+exactly (``RunConfig(extra={"coulomb_deadband_rad_s": 0})``).
 """
 
 

@@ -13,8 +13,8 @@ START_TOLERANCE_RAD = 1e-6
 
 GOVERNOR_INTEGRATORS = ("Euler", "implicit", "implicitfast")
 """Integrators whose step MuJoCo 4.0.1 differentiates: ``mjd_transitionFD`` and
-``mjd_inverseFD`` raise "RK4 integrator is not supported" (measured), and the governor's
-prediction model linearises with both."""
+``mjd_inverseFD`` raise "RK4 integrator is not supported" (see M-099), and the
+governor's prediction model linearises with both."""
 
 
 def check_start(arm: Arm, initial: tuple[float, ...]) -> None:

@@ -95,8 +95,8 @@ class OutputBound:
 
 JOINT_MARGIN_RAD = 1e-3
 """Back-off from each joint limit, rad. Near rest MuJoCo's soft ``frictionloss`` lets the
-arm creep while the PD's Coulomb compensation fs sign(qdot) pushes it along; measured
-creep past an unguarded limit was up to 3.5e-4 rad. The margin keeps the real limit."""
+arm creep while the PD's Coulomb compensation fs sign(qdot) pushes it along, past an
+unguarded limit (see M-025). The margin keeps the real limit."""
 
 
 def joint_limits(

@@ -13,8 +13,8 @@ zero; z° = 0, the reference held, when there is none), and
   the nominal state has moved far from the last linearisation point (a new *segment*).
 
 With the current linearisation's state model Z (the nominal computed-torque loop is
-nearly linear and time-invariant: its A_h, B_h change by 0.014 % and 0.03 % along the
-paper's run), the outputs are
+nearly linear and time-invariant: its A_h and B_h barely change along a motion, while the
+torque map does; see M-014 in tools/MEASUREMENTS.md), the outputs are
 
     y(i, j) = H_s Z^j xa_i + d(i, j),    s = seg(i),
 
@@ -23,8 +23,8 @@ step, d = tau_nonlinear(x°(i, j), r°_i) - H_s xa°(i, j) on the torque channel
 the angles), interpolated linearly in j between them. So along z° the prediction is the
 nonlinear model's at the evaluation steps; off it, the error is second order in the
 distance from the segment's point. What remains inside the next sample is removed by the
-governor's exact check (:meth:`Governor._verify`), which evaluates the nonlinear torque at
-every physics step of the sample it is about to apply.
+governor's exact check (:meth:`refgov.governor.verify.PlanVerifier.verify`), which
+evaluates the nonlinear torque at every physics step of the sample it is about to apply.
 """
 
 from __future__ import annotations
@@ -50,13 +50,13 @@ the paper's arm) are left out of the horizon. Before evaluating a set of states 
 free response evaluates the few farthest from their linearisation point (in angle, in
 velocity, in both); when their corrections are all below it, so are the others' (the
 error of an affine model is second order in that distance), and the set is skipped. The
-applied sample is verified to a far smaller tolerance (:meth:`Governor._verify`)."""
+applied sample is verified to a far smaller tolerance
+(:meth:`refgov.governor.verify.PlanVerifier.verify`)."""
 
 MAX_SEGMENTS = 6
 """Most torque linearisations per step (bounded work); later samples share the last.
-Measured over 60 random motions: 1, 4, 6, 8 or 16 segments give the same violations
-(none) and solves within 1.3 %; with the reference-held free response instead of the
-shifted plan, 1 segment let one case pass its torque limit by 8.7 N m and 16 did not."""
+Along the shifted plan more segments change neither the violations nor the solves
+(see M-012); the reference-held free response would need many more (see M-011)."""
 
 NEAR_SAMPLES = 8
 """Samples from the start (at least the moves') evaluated at every stride; later ones at
@@ -65,7 +65,7 @@ their start only (the correction is interpolated across them)."""
 STRIDE = 25
 """Physics steps between two nonlinear evaluations inside a sample (0, 25, 50 with the
 paper's m = 50). The sample about to be applied is verified at every physics step
-instead (:meth:`Governor._verify`)."""
+instead (:meth:`refgov.governor.verify.PlanVerifier.verify`)."""
 
 
 @dataclass

@@ -302,9 +302,8 @@ def prediction_model(arm: Arm) -> mujoco.MjModel:
     is left for them.
 
     No joint-limit constraint: the governor's rows keep the arm inside its range, where
-    MuJoCo's limit force is zero; an arm resting on a limit made it active, and its
-    stiffness (about 1e4 times the PD's) overflowed the 3000-step prediction (measured on
-    the Panda started on its joint-4 limit: every step fell back to holding the reference).
+    MuJoCo's limit force is zero. On an arm resting on a limit that force is active, and
+    its stiffness, far above the PD's, overflows the 3000-step prediction (see M-022).
     """
     model = arm.new_model()
     model.dof_frictionloss[:] = 0.0
@@ -319,8 +318,8 @@ def _skip_empty_constraint_stages(model: mujoco.MjModel) -> None:
     """Switch off the collision and constraint stages when the scratch model has nothing
     for them: no geom that can collide, no equality, no limited joint, no friction loss.
 
-    Exact (the stages would produce no constraint), and it saves about 5 us of the four
-    MuJoCo calls per linearisation on the paper's arm.
+    Exact (the stages would produce no constraint), and it saves time in the four MuJoCo
+    calls of every linearisation (see M-023).
     """
     nothing = (
         not np.any(model.geom_contype | model.geom_conaffinity)

@@ -158,8 +158,8 @@ def assemble(
         return P, q, np.concatenate((G_box, G_out)), np.concatenate((h_box, h_out))
     hard, slack = ~mask, mask
     k = int(slack.sum())
-    # sparse: the slack blocks are identities (a dense soft QP of 180 rows took clarabel
-    # 245 ms per solve; sparse, about 2 ms)
+    # sparse: the slack blocks are identities, and a dense soft QP is far slower to
+    # solve (see M-035)
     eye = sp.identity(k, format="csc")
     P2 = sp.block_diag((sp.csc_matrix(P), 2.0 * SLACK_WEIGHT * eye), format="csc")
     q2 = np.concatenate([q, np.full(k, SLACK_WEIGHT)])

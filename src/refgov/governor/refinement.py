@@ -37,16 +37,17 @@ KEEP_TOL = 0.05
 VERIFIED_SLACK = 0.1
 """The applied sample's room: this fraction of each row's margin (0.1 mrad of the 1 mrad
 joint back-off, never past the real limit; 0.01 % of a torque limit). Its nonlinear
-verification accepts a plan within it (a re-solve would gain little: near a limit at
-rest the friction makes the arm answer the reference less than the model does, so each
-re-solve gained only a few per cent); the QP's own rows for the applied sample, and the
-verification of the next sample (the applied one a step later), use half of it, so
-that a plan the QP puts on its rows passes the check with room to spare."""
+verification accepts a plan within it: a re-solve would gain little, since near a limit
+at rest the friction makes the arm answer the reference less than the model does, and
+each re-solve closes only a small part of the gap. The QP's own rows for the applied
+sample, and the verification of the next sample (the applied one a step later), use
+half of it, so that a plan the QP puts on its rows passes the check with room to spare;
+with the same room in both the re-solves need not converge (see M-017)."""
 
 MAX_ROWS = 600
 """Most output rows in one QP (bounded work): a candidate that would need more keeps the
-worst rows only. The paper's transients use about 30; an arm resting on a limit about
-110."""
+worst rows only. The paper's transients and an arm resting on a limit need far fewer
+(see M-034)."""
 
 
 class Refiner:
@@ -103,8 +104,8 @@ class Refiner:
         the hard QP and take the relaxed fallback). The bound used is
         min(max(hi - margin, q), hi): never past the real limit. An arm past its limit
         gets the margined bound (the relaxed stage drops its first sample's rows): a
-        bound at the limit itself held it there, stuck in its stiction band (measured:
-        14 um past it for good, after a start on the limit).
+        bound at the limit itself would hold it there, stuck in its stiction band
+        (see M-027).
         """
         inside = self._joint_box is None or all(
             lo <= qi <= hi for qi, (lo, hi) in zip(q.tolist(), self._joint_box, strict=True)
@@ -350,9 +351,8 @@ class Refiner:
         rows with the most slack at ``z`` (beyond KEEP_TOL) leave first. Returns the room.
 
         Rows a far-off candidate added (the closed form's, with several models hundreds
-        at once) otherwise fill the set, and the QP's plan, over rows it could not add,
-        was used unverified (measured: 18 rows over, the heavy corner's shoulder 12 mrad
-        past its limit two samples on)."""
+        at once) would otherwise fill the set, and the QP's plan, over rows it could not
+        add, would be used unverified (see M-031)."""
         room = MAX_ROWS - self.working.size()
         if needed <= room:
             return room
@@ -405,7 +405,7 @@ class Refiner:
             near = np.nonzero(slack <= KEEP_TOL)[0]
             # carry at most one row per (sample, column): the tightest. An arm resting on a
             # limit otherwise binds a new physics step of every sample at every step, and
-            # the working set grows without bound (measured: 447 rows, 7 ms steps).
+            # the working set grows without bound (see M-027).
             tightest: dict[tuple[int, int], tuple[float, int]] = {}
             near_rows = rows[near].tolist()
             for pos, (row, value) in enumerate(zip(near_rows, slack[near].tolist(), strict=True)):

@@ -47,15 +47,13 @@ if TYPE_CHECKING:  # governor.py imports this module
 
 LIKELY_SHARE = 0.2
 """The "likely" stage keeps hard the rows of the models the estimate weighs at least this
-share of its heaviest weight (:data:`refgov.governor.stages.ROBUST_STAGES`)."""
+share of its heaviest weight (:data:`refgov.governor.fallback.ROBUST_STAGES`)."""
 
 PLAN_CONTINUITY = 20.0
 """While vertices keep rows, the cost also weighs the change from the previous plan (one
 sample on) by this many times lambda^2. Re-planned from scratch each sample, the plan
-flipped between mirror images near a limit whose vertex rows bound it: a period-2 cycle
-with the elbow 50 mrad short of its limit. Random battery (100 cases, seed 11): without
-it 2 cycles and 4 runs unsettled after 4 s; with 20 times, none; with 100 times the
-approach slows (10 runs short of 1 deg after 4 s)."""
+flips between mirror images near a limit whose vertex rows bound it (a period-2 cycle
+short of the limit); a much larger weight slows the approach (see M-053)."""
 
 VERTEX_SAMPLES = 2
 """Samples of each member vertex checked on its plant's nonlinear closed loop, from the
@@ -63,8 +61,8 @@ applied one, while the arm moves (the nominal free response is not the linearisa
 or the plan moves a reference by more than RELINEARIZE_Q_RAD; else the applied one only
 (:meth:`RobustModels.verify_vertices`). The moves' effect on a vertex is linearised at
 the current state: from rest it cannot see the centrifugal reaction of a fast elbow
-swing on the heavy plant's shoulder (measured: 12 mrad past the shoulder's limit two
-samples after a start at rest, with sample 0 alone checked)."""
+swing on the heavy plant's shoulder, which the check of the next sample catches
+(see M-052; the number of samples: M-051)."""
 
 AHEAD_CHECKS = 2
 """Verifications per step whose later vertex samples (after the applied one) may force
@@ -193,9 +191,8 @@ class RobustModels:
         """Which vertices the rows keep: all of them until the estimate has fitted
         MEMBER_FITS informative samples, then those it weighs at least MEMBER_SHARE of its
         heaviest weight. A vertex the measured motion rules out keeps no rows: from a
-        state the real plant reached its prediction may make every plan look unsafe
-        (measured: the heavy corner's elbow, predicted 0.3 mrad under its limit, held a
-        plant at inertia x0.83 in a period-2 cycle 55 mrad short of its target).
+        state the real plant reached its prediction may make every plan look unsafe, and
+        hold the arm in a cycle short of its target (see M-054).
 
         True when the members changed."""
         estimate = self.estimate
@@ -281,7 +278,7 @@ class RobustModels:
         need not converge over re-solves).
 
         ``near_bounds`` and ``sample_excess`` are the governor's
-        (:meth:`refgov.governor.checks.PlanChecks._near_bounds`, ``._sample_excess``)."""
+        (:meth:`refgov.governor.verify.PlanVerifier.near_bounds`, ``.sample_excess``)."""
         multi = self.multi
         if multi is None:
             return -np.inf
@@ -329,12 +326,10 @@ class RobustModels:
         if lighter than the nominal (1, 0); None for the nominal.
 
         The paper's MPC (light lambda) tolerates a plant heavier than its model but not a
-        lighter one. Measured, the nominal governor on the paper's arm settles for plant
-        inertia x0.85 to x1.3 and falls into a period-2 cycle at x0.8 and below (a step of
-        q1 to 0.27 rad, and the paper's step); a cost on a blend of the models fitted to
-        the motion, though close to the plant, still cycled where the elbow's share came
-        out heavy (plant x0.75 with 0.5 kg). On the lightest member the paper's step
-        costs 0.189 / 0.203 rad s of IAE against the nominal governor's 0.188 / 0.198.
+        lighter one, on which it falls into a period-2 cycle; a cost on a blend of the
+        models fitted to the motion, though close to the plant, can still cycle where the
+        elbow's share comes out heavy. The lightest member costs little IAE on the
+        nominal plant (see M-007).
         """
         if not self.members:
             return None
@@ -369,8 +364,8 @@ class RobustModels:
     def admissible(self, q_des: np.ndarray) -> np.ndarray:
         """The desired angles (Np+1, n) within the joint rows' bounds (limits less the
         back-off and the noise's tightening): under an uncertainty set a target beyond a
-        limit made the cost pull the models' joint rows taut and the plan alternate
-        between their faces (a period-2 cycle with the elbow 50 mrad short)."""
+        limit makes the cost pull the models' joint rows taut and the plan alternate
+        between their faces, a period-2 cycle short of the limit (see M-055)."""
         lo, hi = self.arm.joint_limits_rad[:, 0], self.arm.joint_limits_rad[:, 1]
         back = JOINT_MARGIN_RAD + self.noise[: self.arm.n]
         return np.clip(q_des, lo + back, hi - back)

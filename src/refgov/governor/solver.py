@@ -26,7 +26,7 @@ FEASIBILITY_TOL = 1e-6
 """Largest accepted violation of a (dimensionless) constraint row."""
 
 SOLVER_OPTIONS: dict[str, dict[str, object]] = {
-    # OSQP's defaults (eps 1e-3) leave violations of ~1e-4, far above FEASIBILITY_TOL.
+    # OSQP's default tolerances leave violations far above FEASIBILITY_TOL (see M-037).
     "osqp": {"eps_abs": 1e-9, "eps_rel": 1e-9, "max_iter": 20000},
     "scs": {"eps_abs": 1e-9, "eps_rel": 1e-9},
 }
@@ -88,7 +88,7 @@ def _dense_pattern(rows: int, cols: int) -> tuple[np.ndarray, np.ndarray]:
 
 
 def _csc_fast(M: np.ndarray) -> sp.csc_matrix:
-    """Like :func:`_csc_checked` without scipy's O(nnz) format checks (about 40 us here).
+    """Like :func:`_csc_checked` without scipy's O(nnz) format checks (see M-036).
 
     The pattern is dense and canonical by construction; :func:`_fast_csc_works` verifies
     once per process that this scipy accepts it, else :func:`_csc_checked` is used.

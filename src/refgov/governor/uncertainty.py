@@ -207,24 +207,27 @@ class MultiPrediction:
 
 ESTIMATE_GAIN = 0.5
 """Weight of each new fit in the running estimate of where the plant is in the set."""
-# The fit's pull toward the nominal, in units of its noise floor: the nominal is about the
-# mean of the vertices, so without it the fit wandered to a corner on a nominal plant
-# (weight 0.67 on the heavy corner, paper step); 10x as strong, it kept a light plant's
-# (inertia x0.7) weight near the nominal.
+
 ESTIMATE_PRIOR = 1.0
-# A fit counts only if it explains the measured state to this fraction of how far apart
-# the models' predictions are: near rest every model misses by ~1 mrad (stiction) and
-# the best "fit" was the heavy corner for a plant at inertia x0.7.
+"""The fit's pull toward the nominal, in units of its noise floor. The nominal is about the
+mean of the vertices, so without the pull the fit wanders to a corner on a nominal
+plant, and a much stronger pull keeps a light plant's weight near the nominal (see
+M-058)."""
+
 ESTIMATE_FIT = 0.25
-# ... and only where the models' predictions lie this far apart (rad, with velocities
-# times Ts): during a move they differ by 20-150 mrad, at rest by ~1 mrad, which is the
-# size of the stiction every model misses.
+"""A fit counts only if it explains the measured state to this fraction of how far apart
+the models' predictions are: near rest every model misses by about the stiction, and the
+best "fit" is then any corner (see M-058)."""
+
 ESTIMATE_APART = 0.01
-# Joints slower than this at the sample are left out of the fit: Coulomb friction holds
-# them still, which no model predicts (their friction is the smoothed law); on the
-# nominal plant the elbow stuck 4.6 mrad off its target while every model had it moving
-# at 0.06 rad/s, and the fit blamed the inertia.
+"""... and only where the models' predictions lie this far apart, rad (velocities times
+Ts): above the size of the stiction every model misses at rest, below their spread
+during a move (see M-058)."""
+
 ESTIMATE_MOVING_RAD_S = 0.05
+"""Joints slower than this at the sample, rad/s, are left out of the fit: Coulomb friction
+holds them still, which no model predicts (their friction is the smoothed law), and the
+fit would blame the inertia (see M-058)."""
 
 
 @dataclass
@@ -278,10 +281,9 @@ class PlantEstimate:
         prior = np.zeros(S)
         prior[0] = 1.0
         rho = ESTIMATE_PRIOR * floor
-        # the pull on the nominal's weight alone: a ridge on every weight also favoured
-        # spreading the rest over the vertices (a plant at inertia x0.75 came out as 0.4
-        # on each light corner, payload 0 and 1 kg, and 0.2 nominal: too heavy a blend,
-        # and the cost's over-correction kept a period-2 cycle)
+        # the pull on the nominal's weight alone: a ridge on every weight also favours
+        # spreading the rest over the vertices, a blend too heavy for a light plant, whose
+        # cost then over-corrects into a period-2 cycle (see M-058)
         A = np.vstack((X, rho * prior[None, :], np.full((1, S), big)))
         b = np.concatenate((y, [rho], [big]))
         w, _ = nnls(A, b)

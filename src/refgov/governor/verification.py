@@ -44,7 +44,7 @@ def friction_bounds(
     ``sample_s``, times ``SAFETY``.
 
     ``mass``: M(q); ``inv_mass``: the joint accelerations per N m, (M + h D)^-1 from the
-    linearisation (MuJoCo's implicit damping, h D being 3e-4 of M here)."""
+    linearisation (MuJoCo's implicit damping; h D is small against M, see M-020)."""
     accel = np.dot(np.abs(inv_mass), coulomb_nm) * (2.0 * SAFETY)  # worst accel. error
     span = samples * sample_s
     dq = accel * (span**2 / 2.0)
