@@ -6,7 +6,7 @@ table. Every value is read from ``runs/compare/report.md`` (written by ``refgov 
 and every verdict is computed from those values, so the README states what the code
 produces::
 
-    refgov compare --no-recording           # writes runs/compare/report.md (about a minute)
+    refgov compare --no-recording           # writes runs/compare/report.md (M-001)
     python tools/readme_results.py          # rewrites the block in README.md
     python tools/readme_results.py --check  # exit 1 (and a diff) when the block is stale
 
