@@ -229,15 +229,29 @@ def test_servo_arm_runs_exactly_like_the_same_arm_with_motors(tmp_path, f1, f2, 
     np.testing.assert_array_equal(a.tau_applied, b.tau_applied)
 
 
-def test_servo_without_forcerange_is_refused_by_name(tmp_path):
+def test_servo_without_a_torque_limit_loads_and_a_run_needs_one(tmp_path):
     acts = (
         '<position name="lift" joint="j1" kp="100"/><motor name="a2" joint="j2" ctrlrange="-5 5"/>'
     )
     path = _write(
         tmp_path, "bare.xml", SERVO_ARM.format(actuators=acts, f1=1, kp=1, kv=1, damping=0)
     )
-    with pytest.raises(ModelError, match=r"actuator 'lift' is a servo .* no forcerange"):
-        load_arm(path)
+    arm = load_arm(path)
+    np.testing.assert_array_equal(arm.torque_limits_nm, [np.inf, 5.0])
+    assert arm.torque_limit_sources == ("none", "ctrlrange")
+    assert "lift no torque limit" in arm.notes[0]
+    config = RunConfig("pd-saturated", keyframe="home", target_rad=(0.5, 0.0), duration_s=0.1)
+    with pytest.raises(ConfigError, match=r"joints \['j1'\] of bare.xml have no torque limit"):
+        run(config, arm)
+    limited = run(replace_torque(config, (9.0, 5.0)), arm)
+    np.testing.assert_array_equal(limited.metrics["torque_limit_nm"], [9.0, 5.0])
+    assert np.abs(limited.tau_applied[:, 0]).max() == pytest.approx(9.0, abs=1e-12)
+
+
+def replace_torque(config: RunConfig, limit: tuple[float, ...]) -> RunConfig:
+    from dataclasses import replace
+
+    return replace(config, torque_limit_nm=limit)
 
 
 def test_actuator_damping_moves_onto_its_joint(tmp_path):

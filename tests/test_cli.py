@@ -15,6 +15,7 @@ import pytest
 
 from helpers import call
 from refgov.cli import main
+from refgov.display import number
 
 SCENARIO_NAMES = [
     "pd-unconstrained",
@@ -285,33 +286,47 @@ def test_good_run_prints_a_summary(tmp_path, capsys):
         ["run", "pd-unconstrained", "--duration", "1", "--out", out, "--no-recording"], capsys
     )
     assert code == 0
-    assert err == ""
     lines = stdout.splitlines()
     assert lines[0] == f"pd-unconstrained: wrote {out}"
     m = json.loads((out / "metrics.json").read_text())
+    # PD alone asks for more than the limits: one warning line says so, with the
+    # metrics' figures (exit 0 without --strict)
+    torque, joint = m["torque_violation_nm"], m["joint_violation_rad"]
+    assert torque[0] > 0 and torque[1] > 0 and joint[0] > 0 and joint[1] == 0
+    assert err.splitlines() == [
+        "refgov: warning: limits exceeded: torque commanded over its limit: "
+        f"shoulder by {number(torque[0])} N m, elbow by {number(torque[1])} N m; "
+        f"joint past its range: shoulder by {number(joint[0])} rad "
+        f"(see {out / 'metrics.json'})"
+    ]
     printed = {}
     for line in lines[1:]:
         label, _, value = line.strip().partition("  ")
         printed[label] = value.strip()
 
-    def vector(key: str) -> list[float]:
-        return [float(v) for v in printed[key].strip("[]").split(",")]
+    def vector(key: str) -> list[float | None]:
+        items = [v.strip() for v in printed[key].strip("[]").split(",")]
+        return [None if v == "never" else float(v) for v in items]
 
     # each printed figure is its metrics.json value, to the 4 significant digits shown
     for label, key in (
         ("peak commanded torque [N m]", "peak_commanded_torque_nm"),
+        ("torque limit [N m]", "torque_limit_nm"),
         ("torque violation [N m]", "torque_violation_nm"),
         ("joint violation [rad]", "joint_violation_rad"),
         ("overshoot [deg]", "overshoot_deg"),
-        ("final error [rad]", "final_error_rad"),
+        ("final error [rad]", "final_settling_error_rad"),
     ):
         np.testing.assert_allclose(vector(label), m[key], rtol=5e-4, atol=0, err_msg=label)
-    assert printed["settling time [s]"] == str(m["settling_time_s"])
-    # the paper's step: joint 1 settles (0.78 s), joint 2 does not; no two printed
-    # figures coincide, so a line that printed another key's values would fail above
-    assert m["settling_time_s"][0] is not None and m["settling_time_s"][1] is None
-    shown = [tuple(vector(label)) for label in printed if label != "settling time [s]"]
-    assert len(set(shown)) == len(shown) == 5
+    # the paper's step: joint 1 settles (0.78 s), joint 2 does not
+    settled = vector("settled at [s]")
+    assert settled[1] is None and m["settled_at_s"][1] is None
+    assert settled[0] == pytest.approx(m["settled_at_s"][0], rel=5e-4)
+    assert "target within limits [rad]" not in printed  # the goal is inside the range
+    # no two printed figures coincide, so a line that printed another key's values
+    # would fail above
+    shown = [tuple(vector(label)) for label in printed]
+    assert len(set(shown)) == len(shown) == 7
     assert "DIVERGED" not in stdout
 
 

@@ -4,22 +4,24 @@ refgov's PD layer commands joint torque, so every arm joint must be driven by a 
 motor: ``tau = gear * ctrl``, saturated by ``ctrlrange``. Models in the style of MuJoCo
 Menagerie drive their joints with ``position`` or ``general`` *servos* instead
 (``biastype="affine"``: the actuator is its own PD loop) and state the torque limit as
-``forcerange``. :func:`torque_driven` recompiles such a model from its file with each
+the actuator's ``forcerange`` or the joint's ``actuatorfrcrange`` (or not at all).
+:func:`torque_driven` recompiles such a model from its file with each
 joint actuator replaced by a motor:
 
-* a servo (any bias, gain type other than fixed, or activation dynamics) becomes a motor
-  whose ctrlrange is its ``forcerange``; a servo without a forcerange is refused, since
-  its ctrlrange is a position range, not a torque limit;
+* a servo (any bias, gain type other than fixed, or activation dynamics) becomes a unit-gain
+  motor; its ctrlrange is a position range, not a torque limit, and is not kept;
 * a motor-like actuator (fixed gain, no bias, no dynamics) whose limit is stated as
-  ``forcerange``, or whose gain is not 1, becomes a unit-gain motor whose ctrlrange is
-  the tighter of ``gain * ctrlrange`` and ``forcerange``;
+  ``forcerange``, or whose gain is not 1, becomes a unit-gain motor;
 * an actuator's own ``damping`` and ``armature`` (MuJoCo 4) move onto its joint, scaled
   by gear^2 (the same passive force and inertia), so that the PD layer, which reads
   ``dof_damping`` and M(q), sees them.
 
-``forcelimited`` is switched off on every converted motor: the torque limit is its
-``ctrlrange`` alone, which the unsaturated scenarios switch off. Keyframe ``ctrl`` values
-(a servo's set-points) are zeroed, as they mean nothing to a motor. Every conversion is
+Each converted motor's ctrlrange is the tightest torque limit the original model states
+for its joint (:func:`refgov.limits.stated_limit`: forcerange, the joint's
+actuatorfrcrange, a motor's ctrlrange), none if it states none; ``forcelimited`` is off.
+:func:`refgov.arm.load_arm` then folds every limit into ctrlrange
+(:func:`refgov.limits.fold_limits`). Keyframe ``ctrl`` values (a servo's set-points) are
+zeroed, as they mean nothing to a motor. Every conversion is
 reported as a note (:attr:`refgov.arm.Arm.notes`); the command line prints them.
 """
 
@@ -31,6 +33,7 @@ import mujoco
 import numpy as np
 
 from refgov.errors import ModelError
+from refgov.limits import stated_limit
 
 _FIXED = int(mujoco.mjtGain.mjGAIN_FIXED)
 _NO_BIAS = int(mujoco.mjtBias.mjBIAS_NONE)
@@ -76,39 +79,6 @@ def needs_conversion(model: mujoco.MjModel) -> bool:
     return any(not is_torque_motor(model, a) for a in joint_actuators(model))
 
 
-def _limit(model: mujoco.MjModel, a: int) -> float:
-    """The symmetric torque limit a converted motor takes (its new ctrlrange), in
-    actuator force units (the joint torque is gear times it)."""
-    name = _name(model, a)
-    force = model.actuator_forcerange[a]
-    forced = bool(model.actuator_forcelimited[a])
-    if is_servo(model, a):
-        if not forced:
-            raise ModelError(
-                f"actuator {name!r} is a servo (position/general) with no forcerange: "
-                "expected forcerange='-L L', the torque limit its torque motor takes"
-            )
-        candidates = [force]
-    else:
-        gain = float(model.actuator_gainprm[a, 0])
-        candidates = [force] if forced else []
-        if model.actuator_ctrllimited[a]:
-            candidates.append(np.sort(model.actuator_ctrlrange[a] * gain))
-        if not candidates:
-            raise ModelError(
-                f"actuator {name!r} has neither ctrlrange nor forcerange: "
-                "expected a torque limit, e.g. ctrlrange='-L L'"
-            )
-    lo = max(float(c[0]) for c in candidates)
-    hi = min(float(c[1]) for c in candidates)
-    if not (hi > 0 and np.isclose(-lo, hi)):
-        raise ModelError(
-            f"actuator {name!r} torque range [{lo}, {hi}] is not symmetric about 0: "
-            "expected -L L with L > 0"
-        )
-    return hi
-
-
 def _check_convertible(model: mujoco.MjModel, a: int) -> None:
     name = _name(model, a)
     if np.any(model.actuator_dampingpoly[a]):
@@ -127,15 +97,15 @@ def torque_driven(path: Path, model: mujoco.MjModel) -> tuple[mujoco.MjModel, li
     actuator a torque motor; returns the new model and one note per kind of change.
 
     Raises:
-        ModelError: a servo without forcerange, an asymmetric or missing torque limit, a
-            delayed actuator, or a spec that does not compile.
+        ModelError: an asymmetric torque limit, a delayed actuator, or a spec that does
+            not compile.
     """
     todo = [a for a in joint_actuators(model) if not is_torque_motor(model, a)]
     if not todo:
         return model, []
     for a in todo:
         _check_convertible(model, a)
-    limits = {a: _limit(model, a) for a in todo}
+    limits = {a: stated_limit(model, a) for a in todo}
     try:
         spec = mujoco.MjSpec.from_file(str(path))
     except Exception as exc:  # mujoco raises ValueError with the parser's message
@@ -157,7 +127,12 @@ def torque_driven(path: Path, model: mujoco.MjModel) -> tuple[mujoco.MjModel, li
             folded.append(f"{name} (damping {damping:g}, armature {armature:g})")
         act.damping = np.zeros_like(np.asarray(act.damping))
         act.armature = 0.0
-        label = f"{name} +-{abs(gear) * limits[a]:g} N m"
+        limit = limits[a]
+        label = (
+            f"{name} +-{limit.nm:g} N m ({limit.source})"
+            if np.isfinite(limit.nm)
+            else f"{name} no torque limit"
+        )
         (servos if is_servo(model, a) else motors).append(label)
         act.dyntype = mujoco.mjtDyn.mjDYN_NONE
         act.dynprm = np.zeros(len(act.dynprm))
@@ -169,8 +144,11 @@ def torque_driven(path: Path, model: mujoco.MjModel) -> tuple[mujoco.MjModel, li
         act.biasprm = np.zeros(len(act.biasprm))
         act.actearly = False
         act.actdim = -1
-        act.ctrlrange = [-limits[a], limits[a]]
-        act.ctrllimited = mujoco.mjtLimited.mjLIMITED_TRUE
+        if np.isfinite(limit.nm):
+            act.ctrlrange = [-limit.nm / abs(gear), limit.nm / abs(gear)]
+            act.ctrllimited = mujoco.mjtLimited.mjLIMITED_TRUE
+        else:
+            act.ctrllimited = mujoco.mjtLimited.mjLIMITED_FALSE
         act.forcelimited = mujoco.mjtLimited.mjLIMITED_FALSE
     dynamics_removed = any(int(model.actuator_dyntype[a]) != _NO_DYN for a in todo)
     for key in spec.keys:
@@ -185,12 +163,13 @@ def torque_driven(path: Path, model: mujoco.MjModel) -> tuple[mujoco.MjModel, li
     notes = []
     if servos:
         notes.append(
-            "servo actuators replaced by torque motors, limit from their forcerange: "
-            + ", ".join(servos)
+            "servo actuators replaced by torque motors (the torque limit and the model's "
+            "attribute that states it): " + ", ".join(servos)
         )
     if motors:
         notes.append(
-            "motor actuators normalised (unit gain, limit as ctrlrange): " + ", ".join(motors)
+            "motor actuators normalised (unit gain, the torque limit as ctrlrange): "
+            + ", ".join(motors)
         )
     if folded:
         notes.append(

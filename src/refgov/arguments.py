@@ -53,7 +53,17 @@ def parse_values(flag: str, text: str) -> tuple[float, ...]:
 
 
 VALUE_FLAGS = frozenset(
-    {"--target", "--initial", "--kp", "--kd", "--psi", "--lam", "--duration", "--quintic-time"}
+    {
+        "--target",
+        "--initial",
+        "--kp",
+        "--kd",
+        "--psi",
+        "--lam",
+        "--duration",
+        "--quintic-time",
+        "--torque-limit",
+    }
 )
 """Flags whose value may be negative (angles, numbers)."""
 
@@ -112,6 +122,19 @@ def build_parser() -> Parser:
         run.add_argument(
             flag, default=None, help=f"{what}: one value for all joints or one per joint"
         )
+    run.add_argument(
+        "--torque-limit",
+        default=None,
+        metavar="L",
+        help="joint torque limit in N m, one value for all joints or one per joint: for a "
+        "model that states none, or tighter than the model's (never looser)",
+    )
+    run.add_argument(
+        "--strict",
+        action="store_true",
+        help="exit 1 when the run exceeded a limit (torque commanded over its limit, a joint "
+        "past its range), after writing the run directory",
+    )
     run.add_argument("--duration", default="5", help="simulated time in s (default 5)")
     run.add_argument("--out", default=None, help="run directory (default runs/<scenario>)")
     run.add_argument("--no-recording", action="store_true", help="do not write recording.rrd")
@@ -232,6 +255,19 @@ def parse_amount(flag: str, text: str, expected: str) -> float:
     if not (math.isfinite(value) and low_ok):
         raise ConfigError(f"{flag} {text!r}: expected a {expected}")
     return value
+
+
+def parse_torque_limit(flag: str, text: str) -> tuple[float, ...]:
+    """``--torque-limit L`` or ``L1,L2,...``: positive limits in N m."""
+    limits = _numbers(
+        flag,
+        text,
+        "one limit in N m for all joints or one per joint, comma-separated, e.g. 87 or 87,87,12",
+        "finite limits in N m",
+    )
+    if not all(v > 0 for v in limits):
+        raise ConfigError(f"{flag} {text!r}: expected positive limits in N m")
+    return limits
 
 
 def parse_seed(text: str) -> int:

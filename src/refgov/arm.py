@@ -2,7 +2,9 @@
 
 The model file is the single source of the physical parameters. This module compiles it
 and exposes, looked up by name, what the other layers need: joint names, DoF and
-actuator indices, joint limits (``jnt_range``), torque limits (``actuator_ctrlrange``),
+actuator indices, joint limits (``jnt_range``), torque limits (every limit MuJoCo
+enforces: the actuator's ``ctrlrange`` and ``forcerange``, the joint's
+``actuatorfrcrange``, the tightest folded into the motor's ctrlrange, :mod:`refgov.limits`),
 and the viscous/Coulomb friction constants (``dof_damping``, ``dof_frictionloss``).
 
 Nothing here assumes two joints: any MJCF arm whose actuated joints are hinges or slides,
@@ -12,19 +14,29 @@ used as they are; ``position``/``general`` servos are replaced by torque motors 
 actuator is simulated as *passive* when its body tree holds no actuated joint and cannot
 touch the arm (a target marker, say); one that moves with the arm is refused. A joint
 without a range (``limited="false"`` and no ``range``) has the limits -inf, +inf: no
-joint rows, no joint violation.
+joint rows, no joint violation. A joint whose model states no torque limit has the
+limit +inf; a run refuses it unless it gives one (``RunConfig.torque_limit_nm``,
+:func:`limited_arm`).
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import mujoco
 import numpy as np
 
-from refgov.adapter import is_torque_motor, torque_driven
+from refgov.adapter import is_torque_motor, joint_actuators, torque_driven
 from refgov.errors import ConfigError, ModelError
+from refgov.limits import (
+    GIVEN,
+    NONE,
+    StatedLimit,
+    fold_limits,
+    given_limits,
+    stated_limit,
+)
 
 _PACKAGE_MODELS = Path(__file__).resolve().parent / "models"
 _REPO_MODELS = Path(__file__).resolve().parents[2] / "models"
@@ -73,13 +85,21 @@ class Arm:
         gear: the motor gear of each joint (torque = gear * ctrl).
         joint_limits_rad: ``(n, 2)`` array of [lo, hi] from ``jnt_range``.
         joint_limits_enforced: whether MuJoCo enforces each limit (``jnt_limited``).
-        torque_limits_nm: ``(n,)`` symmetric torque limit from ``actuator_ctrlrange``.
+        torque_limits_nm: ``(n,)`` symmetric joint torque limit in force, N m: the motor's
+            ``ctrlrange`` times gear, into which every limit the model states was folded
+            (+inf where none is stated and none was given).
         viscous_nms: ``(n,)`` viscous friction coefficient fd, N m s (``dof_damping``).
         coulomb_nm: ``(n,)`` Coulomb friction level fs, N m (``dof_frictionloss``).
         timestep_s: the physics step.
         notes: what was changed on loading (servos replaced by motors, passive joints),
             one line each, for the caller to show (the CLI prints them on stderr).
         passive_joint_names: joints without actuator, simulated but not controlled.
+        stated_torque_limits: each joint's torque limit as the model file states it (the
+            tightest of forcerange, actuatorfrcrange and a motor's ctrlrange), with its
+            source; a run may tighten it (:func:`limited_arm`), never loosen it.
+        torque_limit_sources: where each joint's ``torque_limits_nm`` comes from: a
+            model attribute (``"actuatorfrcrange"``, ``"forcerange"``, ``"ctrlrange"``),
+            ``"torque_limit_nm"`` (given by the run) or ``"none"``.
 
     ``joint_limits_rad`` holds the declared ``range`` of each joint, enforced by MuJoCo or
     not (``joint_limits_enforced``); a joint without a range has -inf, +inf there.
@@ -100,6 +120,8 @@ class Arm:
     timestep_s: float
     notes: tuple[str, ...] = ()
     passive_joint_names: tuple[str, ...] = ()
+    stated_torque_limits: tuple[StatedLimit, ...] = ()
+    torque_limit_sources: tuple[str, ...] = ()
 
     @property
     def n(self) -> int:
@@ -214,7 +236,39 @@ def varied_arm(arm: Arm, *, inertia_scale: float = 1.0, payload_kg: float = 0.0)
         model.body_mass[last] = m1
         model.body_ipos[last] = c1
         model.body_inertia[last] = inertia
-    return arm_from_model(model, arm.path, notes=arm.notes)
+    return replace(
+        arm_from_model(model, arm.path, notes=arm.notes),
+        stated_torque_limits=arm.stated_torque_limits,
+        torque_limit_sources=arm.torque_limit_sources,
+    )
+
+
+def limited_arm(arm: Arm, torque_limit_nm: tuple[float, ...] | None) -> Arm:
+    """``arm`` with the torque limits a run gives (one value, or one per joint, N m), on
+    joints whose model states none or a looser one; ``arm`` itself when None.
+
+    The limit is measured against the model's own (:attr:`Arm.stated_torque_limits`),
+    so giving the same limits twice gives the same arm.
+
+    Raises:
+        ConfigError: the wrong count, or a limit looser than the model's on a joint.
+    """
+    if torque_limit_nm is None:
+        return arm
+    stated = arm.stated_torque_limits
+    limits = given_limits(
+        np.array([s.nm for s in stated]),
+        [s.source for s in stated],
+        torque_limit_nm,
+        arm.joint_names,
+    )
+    model = arm.new_model()
+    fold_limits(model, arm.actuator_ids, limits)
+    return replace(
+        arm_from_model(model, arm.path, notes=arm.notes),
+        stated_torque_limits=stated,
+        torque_limit_sources=(GIVEN,) * arm.n,
+    )
 
 
 def _copy_model(model: mujoco.MjModel) -> mujoco.MjModel:
@@ -229,11 +283,17 @@ def load_arm(name: str | Path = DEFAULT_MODEL) -> Arm:
     ``position``/``general`` servo actuators are replaced by torque motors (see
     :mod:`refgov.adapter`); :attr:`Arm.notes` says what was changed.
 
+    Every torque limit the model states (an actuator's forcerange, a joint's
+    actuatorfrcrange, a motor's ctrlrange) is read before the conversion; the tightest is
+    folded into the motor's ctrlrange, the only clamp left (:mod:`refgov.limits`). A
+    joint whose model states none has the limit +inf (a run then needs
+    ``RunConfig.torque_limit_nm``).
+
     Raises:
         ModelError: the file is missing or does not compile, an actuated joint is not a
             hinge or slide, a joint has more than one actuator, an actuator drives a
-            tendon or site, a passive joint moves with the arm, or a torque limit is
-            missing or not symmetric.
+            tendon or site, a passive joint moves with the arm, a torque limit is not
+            symmetric, or a joint adds gravity compensation to its actuator force.
     """
     path = model_path(name)
     if mujoco.get_mjcb_control() is not None:
@@ -248,8 +308,43 @@ def load_arm(name: str | Path = DEFAULT_MODEL) -> Arm:
     except Exception as exc:  # mujoco raises ValueError with the compiler's message
         raise ModelError(f"model {path} does not compile: {exc}") from exc
     _check_transmissions(model, path)
+    _check_actuator_gravcomp(model, path)
+    acts = joint_actuators(model)
+    stated = {a: stated_limit(model, a) for a in acts}
+    converting = {a for a in acts if not is_torque_motor(model, a)}
     model, notes = torque_driven(path, model)
-    return arm_from_model(model, path, notes=tuple(notes))
+    fold_limits(model, np.array(acts, dtype=int), np.array([stated[a].nm for a in acts]))
+    kept = [
+        f"{model.actuator(a).name or a} {stated[a].nm:g} N m ({stated[a].source})"
+        for a in acts
+        if a not in converting and stated[a].source not in ("ctrlrange", NONE)
+    ]
+    if kept:
+        notes.append(
+            "torque limit stated outside the motor's ctrlrange, applied as its ctrlrange: "
+            + ", ".join(kept)
+        )
+    arm = arm_from_model(model, path, notes=tuple(notes))
+    return replace(
+        arm,
+        stated_torque_limits=tuple(stated[int(a)] for a in arm.actuator_ids),
+        torque_limit_sources=tuple(stated[int(a)].source for a in arm.actuator_ids),
+    )
+
+
+def _check_actuator_gravcomp(model: mujoco.MjModel, path: Path) -> None:
+    """A joint with ``actuatorgravcomp`` on an arm with gravity compensation is refused:
+    MuJoCo adds that compensation to the actuator force and clamps the sum, so the PD's
+    torque would not be the torque applied."""
+    if not np.any(model.body_gravcomp):
+        return
+    for a in joint_actuators(model):
+        joint = int(model.actuator_trnid[a, 0])
+        if model.jnt_actgravcomp[joint]:
+            raise ModelError(
+                f"joint {model.joint(joint).name!r} in {path.name} has actuatorgravcomp: "
+                "expected actuatorgravcomp='false' (refgov's PD computes gravity itself)"
+            )
 
 
 def _check_transmissions(model: mujoco.MjModel, path: Path | str) -> None:
@@ -268,7 +363,8 @@ def arm_from_model(
     model: mujoco.MjModel, path: Path | None = None, *, notes: tuple[str, ...] = ()
 ) -> Arm:
     """Build an :class:`Arm` from an already compiled model (its joint actuators must be
-    torque motors already: :func:`load_arm` converts servos, this does not)."""
+    torque motors already, limited by ctrlrange alone: :func:`load_arm` converts servos
+    and folds forcerange and actuatorfrcrange, this does not)."""
     where = path.name if path is not None else "<in-memory>"
     _check_transmissions(model, where)
     hinge_or_slide = (int(mujoco.mjtJoint.mjJNT_HINGE), int(mujoco.mjtJoint.mjJNT_SLIDE))
@@ -299,6 +395,11 @@ def arm_from_model(
                 f"actuator {model.actuator(drivers[0]).name!r} is not a torque motor: load the "
                 "file with refgov.arm.load_arm, which replaces servos by motors"
             )
+        if model.jnt_actfrclimited[j]:
+            raise ModelError(
+                f"joint {jname!r} has an actuatorfrcrange: load the file with "
+                "refgov.arm.load_arm, which folds it into the motor's ctrlrange"
+            )
         names.append(jname)
         dofs.append(int(model.jnt_dofadr[j]))
         qposs.append(int(model.jnt_qposadr[j]))
@@ -315,18 +416,8 @@ def arm_from_model(
     act = np.array(acts)
     dof = np.array(dofs)
     gear = model.actuator_gear[act, 0].copy()
-    ctrlrange = model.actuator_ctrlrange[act].copy()
-    torque_lo = ctrlrange[:, 0] * gear
-    torque_hi = ctrlrange[:, 1] * gear
-    if not np.allclose(-torque_lo, torque_hi):
-        raise ModelError(
-            f"torque limits {ctrlrange.tolist()} are not symmetric: expected ctrlrange=-L L"
-        )
-    if np.any(~model.actuator_ctrllimited[act].astype(bool)) or np.any(torque_hi <= 0):
-        raise ModelError(
-            f"actuators {[model.actuator(a).name for a in acts]} need ctrllimited='true' "
-            "and a positive ctrlrange: the torque limits come from the model"
-        )
+    stated = tuple(stated_limit(model, int(a)) for a in act)
+    torque_hi = np.array([s.nm for s in stated])
     jnt = np.array([model.joint(name).id for name in names])
     limits = model.jnt_range[jnt].copy()
     enforced = model.jnt_limited[jnt].astype(bool).copy()
@@ -349,6 +440,8 @@ def arm_from_model(
         timestep_s=float(model.opt.timestep),
         notes=notes,
         passive_joint_names=tuple(passive_names),
+        stated_torque_limits=stated,
+        torque_limit_sources=tuple(s.source for s in stated),
     )
 
 

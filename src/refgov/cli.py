@@ -1,6 +1,7 @@
 """``refgov``: the command line (a thin layer over :mod:`refgov.simulation`).
 
-Exit codes: 0 on success, 2 on bad input (one line on stderr), 1 on an internal error.
+Exit codes: 0 on success, 2 on bad input (one line on stderr), 1 on an internal error or,
+with ``refgov run --strict``, a run that exceeded a limit (its directory is written).
 """
 
 from __future__ import annotations
@@ -20,10 +21,15 @@ from refgov.arguments import (
     parse_float,
     parse_robust,
     parse_seed,
+    parse_torque_limit,
     parse_values,
 )
+from refgov.display import number, values
 from refgov.errors import ConfigError, OutputError, RefgovError
 from refgov.scenarios import SCENARIOS
+
+EXIT_STRICT = 1
+"""``refgov run --strict``: the exit code of a run that exceeded a limit."""
 
 
 def _cmd_scenarios() -> int:
@@ -50,6 +56,7 @@ def _cmd_arms() -> int:
 
 def _cmd_run(args: argparse.Namespace) -> int:
     from refgov.arm import DEFAULT_MODEL, load_arm
+    from refgov.metrics import exceeded
     from refgov.rundir import commit, staged, write_files
     from refgov.simulation import RunConfig, run, validate
 
@@ -91,6 +98,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
         noise_q_rad=parse_amount("--noise-q", args.noise_q, "standard deviation >= 0 rad"),
         noise_qd_rad_s=parse_amount("--noise-qd", args.noise_qd, "standard deviation >= 0 rad/s"),
         seed=parse_seed(args.seed),
+        torque_limit_nm=vector("--torque-limit", args.torque_limit, parse_torque_limit),
     )
     arm = load_arm(config.model)
     validate(config, arm)  # every bad-input error before anything touches the disk
@@ -108,15 +116,42 @@ def _cmd_run(args: argparse.Namespace) -> int:
             f"(see {out / 'metrics.json'}, 'events')\n"
         )
     print(f"{config.scenario}: wrote {out}")
-    print(f"  peak commanded torque [N m]  {_fmt(m['peak_commanded_torque_nm'])}")
-    print(f"  torque violation [N m]       {_fmt(m['torque_violation_nm'])}")
-    print(f"  joint violation [rad]        {_fmt(m['joint_violation_rad'])}")
-    print(f"  overshoot [deg]              {_fmt(m['overshoot_deg'])}")
-    print(f"  settling time [s]            {m['settling_time_s']}")
-    print(f"  final error [rad]            {_fmt(m['final_error_rad'])}")
-    if m.get("diverged"):
-        print(f"  DIVERGED at t = {m['diverged_at_s']} s")
+    for line in summary(m):
+        print(line)
+    over = exceeded(m, result.arm.joint_names)
+    if over:
+        sys.stderr.write(
+            f"refgov: warning: limits exceeded: {'; '.join(over)} (see {out / 'metrics.json'})\n"
+        )
+        if args.strict:
+            return EXIT_STRICT
     return 0
+
+
+def summary(m: dict) -> list[str]:
+    """The lines ``refgov run`` prints under its first, from a run's metrics.
+
+    Settling and the final error are against the settling target (the goal, or the
+    joint's limit less the governor's back-off where the goal is beyond it; its line is
+    shown when it differs from the goal); "never" for a joint not settled at the end.
+    """
+    rows = [
+        ("peak commanded torque [N m]", values(m["peak_commanded_torque_nm"])),
+        ("torque limit [N m]", values(m["torque_limit_nm"])),
+        ("torque violation [N m]", values(m["torque_violation_nm"])),
+        ("joint violation [rad]", values(m["joint_violation_rad"])),
+        ("overshoot [deg]", values(m["overshoot_deg"])),
+    ]
+    if m["settling_target_rad"] != m["target_rad"]:
+        rows.append(("target within limits [rad]", values(m["settling_target_rad"])))
+    rows += [
+        ("settled at [s]", values(m["settled_at_s"], none="never")),
+        ("final error [rad]", values(m["final_settling_error_rad"])),
+    ]
+    lines = [f"  {label:<29}{text}" for label, text in rows]
+    if m.get("diverged"):
+        lines.append(f"  DIVERGED at t = {number(m['diverged_at_s'])} s")
+    return lines
 
 
 def _cmd_compare(args: argparse.Namespace) -> int:
@@ -205,7 +240,7 @@ def _cmd_bench(args: argparse.Namespace) -> int:
                 case = resolve(method.config, method.arm)
                 print(
                     f"  {method.arm.name} ({method.arm.n} joints), "
-                    f"{_fmt(case.initial_rad or ())} -> {_fmt(case.target_rad or ())} rad"
+                    f"{values(case.initial_rad or ())} -> {values(case.target_rad or ())} rad"
                 )
     print(format_table(table))
     qp = floor["qp_solve_ms"]
@@ -275,10 +310,6 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
     if outcome.state == "finished":
         print(f"  summary {out / 'summary.md'}, figures {out / 'figures'}")
     return 0
-
-
-def _fmt(values: Sequence[float]) -> str:
-    return "[" + ", ".join(f"{v:.4g}" for v in values) + "]"
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -66,6 +66,7 @@ class Plant:
         if not self.saturate:
             self.model.actuator_ctrllimited[arm.actuator_ids] = 0
             self.model.actuator_forcelimited[arm.actuator_ids] = 0
+            self.model.jnt_actfrclimited[self.model.actuator_trnid[arm.actuator_ids, 0]] = 0
         self.held = int(self.model.opt.integrator) == int(mujoco.mjtIntegrator.mjINT_RK4)
         self._control: ControlFn | None = None
         self.data = mujoco.MjData(self.model)
@@ -98,8 +99,9 @@ class Plant:
         return self.data.qvel[self.arm.dof_ids].copy()
 
     def applied_torque(self) -> np.ndarray:
-        """Joint torque applied by the motors in the last step, N m (a copy)."""
-        return self.data.actuator_force[self.arm.actuator_ids] * self.arm.gear
+        """Joint torque applied by the motors in the last step, N m (a copy): MuJoCo's
+        ``qfrc_actuator``, after every clamp (ctrlrange, forcerange, actuatorfrcrange)."""
+        return self.data.qfrc_actuator[self.arm.dof_ids].copy()
 
     def pd_callback(self, pd: PDLayer) -> ControlFn:
         """A control callback that applies ``pd`` to this plant's data only.

@@ -99,6 +99,10 @@ def resolved_config(result: RunResult) -> dict[str, Any]:
         "passive_joint_names": list(arm.passive_joint_names),
         "model_notes": list(arm.notes),
         "torque_limits_nm": arm.torque_limits_nm.tolist(),
+        "torque_limit_sources": list(arm.torque_limit_sources),
+        "model_torque_limits_nm": [
+            s.nm if np.isfinite(s.nm) else None for s in arm.stated_torque_limits
+        ],
         "versions": versions(),
     }
 

@@ -20,7 +20,7 @@ from typing import Any, Protocol
 
 import numpy as np
 
-from refgov.arm import DEFAULT_MODEL, Arm, load_arm, varied_arm
+from refgov.arm import DEFAULT_MODEL, Arm, limited_arm, load_arm, varied_arm
 from refgov.defaults import (
     PAPER_DEFAULTS,
     PAPER_INITIAL_RAD,
@@ -29,7 +29,8 @@ from refgov.defaults import (
     resolve,
 )
 from refgov.errors import ConfigError
-from refgov.metrics import compute_metrics
+from refgov.limits import check_given, require_limits
+from refgov.metrics import compute_metrics, exceeded
 from refgov.pd import COULOMB_DEADBAND_RAD_S, PDGains, PDLayer, PDMode
 from refgov.plant import Plant, control_callback
 from refgov.reference import Quintic, Reference, Step
@@ -82,6 +83,9 @@ class RunConfig:
             (``"inertia=0.7:1.3,payload=0:1,noise_q=5e-4"``) or a dict of its fields; None
             (default): the nominal governor.
         extra: advanced settings (e.g. ``disturbance_gain`` of the governor).
+        torque_limit_nm: joint torque limits, N m (one for all joints or one per joint),
+            for a model that states none, or tighter than the model's; never looser
+            (refused). None (default): the model's (:mod:`refgov.limits`).
     """
 
     scenario: str = "pd-unconstrained"
@@ -111,9 +115,11 @@ class RunConfig:
     robust: Any = None
     extra: dict[str, Any] = field(default_factory=dict)
     keyframe: str | None = None
+    torque_limit_nm: tuple[float, ...] | None = None
 
     def __post_init__(self) -> None:
         get_scenario(self.scenario)
+        object.__setattr__(self, "torque_limit_nm", check_given(self.torque_limit_nm))
         if self.keyframe is not None and not (isinstance(self.keyframe, str) and self.keyframe):
             raise ConfigError(f"keyframe {self.keyframe!r}: expected a keyframe name")
         paper = self.model == DEFAULT_MODEL
@@ -227,7 +233,8 @@ class RunResult:
     """A finished run: per-physics-step arrays (SI units), metrics and provenance.
 
     Arrays (row k at t_k = k h): ``t`` (T,), and (T, n): ``q``, ``qd``, ``q_ref``,
-    ``tau_cmd`` (PD output), ``tau_applied`` (after saturation), ``target`` (q_d(t)).
+    ``tau_cmd`` (PD output), ``tau_applied`` (the actuator torque MuJoCo applied to each
+    joint, ``qfrc_actuator``: after every clamp), ``target`` (q_d(t)).
     """
 
     config: RunConfig
@@ -285,10 +292,13 @@ def validate(config: RunConfig, arm: Arm) -> tuple[Reference, int, int]:
 
     Raises:
         ConfigError: a vector has the wrong joint count, the keyframe is unknown, the
-            start is beyond an enforced joint limit, Ts is not a whole number of physics
-            steps, the run is shorter than two steps, or the governor's settings do not
-            fit the arm (including an integrator it cannot linearise).
+            start is beyond an enforced joint limit, a joint has no torque limit (or the
+            run's ``torque_limit_nm`` is looser than the model's), Ts is not a whole
+            number of physics steps, the run is shorter than two steps, or the governor's
+            settings do not fit the arm (including an integrator it cannot linearise).
     """
+    arm = limited_arm(arm, config.torque_limit_nm)
+    require_limits(arm.joint_names, arm.torque_limits_nm, arm.path.name)
     config = resolve(config, arm)
     reference = _reference(config, arm.n)
     check_start(arm, config.initial_rad or ())
@@ -331,6 +341,7 @@ def run(
         label: the method's name in ``metrics.json`` (``method``); default the scenario.
     """
     arm = arm if arm is not None else load_arm(config.model)
+    arm = limited_arm(arm, config.torque_limit_nm)
     n = arm.n
     config = resolve(config, arm)
     reference, n_sub, steps = validate(config, arm)
@@ -372,7 +383,6 @@ def run(
     data = plant.data
     diverged_at: int | None = None
     qpos_ids, dof_ids = arm.qpos_ids, arm.dof_ids
-    act_ids, gear = arm.actuator_ids, arm.gear
 
     wall0 = time.perf_counter()
     model = plant.model
@@ -380,11 +390,12 @@ def run(
     contiguous = bool(
         np.array_equal(qpos_ids, np.arange(n))
         and np.array_equal(dof_ids, np.arange(n))
-        and np.array_equal(act_ids, np.arange(n))
-        and model.nq == model.nv == model.nu == n
+        and model.nq == model.nv == n
     )
-    # MjData fields are live views: take them once (the rows below copy their values)
-    qpos_v, qvel_v, force_v = data.qpos, data.qvel, data.actuator_force
+    # MjData fields are live views: take them once (the rows below copy their values).
+    # The applied torque is qfrc_actuator, the actuator force on each joint after every
+    # clamp MuJoCo applies (actuator_force does not show a joint's actuatorfrcrange).
+    qpos_v, qvel_v, force_v = data.qpos, data.qvel, data.qfrc_actuator
     with control_callback(plant.pd_callback(pd)):
         for k in range(steps):
             tk = k * h
@@ -403,18 +414,18 @@ def run(
                 q_ref[k : k + n_sub] = pd.q_ref  # held until the next update
             plant.step()
             tau_cmd[k] = pd.last_torque
-            tau_applied[k] = force_v if contiguous else force_v[act_ids]
+            tau_applied[k] = force_v if contiguous else force_v[dof_ids]
             if data.time < tk:
                 # MuJoCo resets a diverged simulation (bad qacc/ctrl): time goes back to 0.
                 diverged_at = k
                 break
     wall = time.perf_counter() - wall0
-    tau_applied *= gear
     if diverged_at is not None:
         steps = diverged_at + 1
         t, q, qd, q_ref = t[:steps], q[:steps], qd[:steps], q_ref[:steps]
         tau_cmd, tau_applied = tau_cmd[:steps], tau_applied[:steps]
     target = np.array(reference.positions(t))  # own the data (Step returns a view)
+    from refgov.governor.constraints import JOINT_MARGIN_RAD
 
     metrics = compute_metrics(
         scenario=config.scenario,
@@ -430,10 +441,12 @@ def run(
         duration_s=config.duration_s,
         wall_s=wall,
         governor=layer.summary(),
+        joint_margin_rad=JOINT_MARGIN_RAD,
     )
     metrics["method"] = label if label is not None else config.scenario
     metrics["diverged"] = diverged_at is not None
     metrics["diverged_at_s"] = None if diverged_at is None else float(t[-1])
+    metrics["limits_exceeded"] = bool(exceeded(metrics, arm.joint_names))
     return RunResult(
         config=config,
         arm=arm,
