@@ -42,6 +42,13 @@ METRICS_KEYS = {
     "iae_rad_s",
     "wall_s",
     "governor",
+    "admissible_target_rad",
+    "final_admissible_error_rad",
+    "settling_target_rad",
+    "settling_band_rad",
+    "settled_at_s",
+    "final_settling_error_rad",
+    "limits_exceeded",
 }
 ARRAY_KEYS = {"t", "q", "qd", "q_ref", "tau_cmd", "tau_applied", "target"}
 TAU_MAX = [225.2, 36.4]  # paper eq. (9)
@@ -218,7 +225,8 @@ def test_good_run_metrics_contract(good_run):
     assert m["governor"] is None
     assert isinstance(m["wall_s"], float) and m["wall_s"] > 0
     assert m.get("diverged") is False
-    for key in METRICS_KEYS - {"scenario", "duration_s", "wall_s", "governor"}:
+    assert m["limits_exceeded"] is True  # the paper's step saturates both joints
+    for key in METRICS_KEYS - {"scenario", "duration_s", "wall_s", "governor", "limits_exceeded"}:
         assert len(m[key]) == 2, key
     np.testing.assert_allclose(m["torque_limit_nm"], TAU_MAX, rtol=0, atol=1e-12)
     np.testing.assert_allclose(m["joint_limits_rad"], np.deg2rad(Q_LIMITS_DEG), rtol=0, atol=1e-12)

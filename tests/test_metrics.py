@@ -3,9 +3,15 @@
 The hand-made case is the issue's: a goal of (1, 0.1) rad from rest. The property tests
 compare the metrics with brute-force definitions over arbitrary trajectories, initial
 positions and goals (zero steps and downward steps included).
+
+The settling target (the goal within the range less the governor's back-off), the band
+of joints told to stay still, and what a run exceeded: their definitions, a target
+beyond a limit on the paper's arm, and still joints on an FR3-class arm with friction.
 """
 
 from __future__ import annotations
+
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -140,3 +146,111 @@ def test_iae_on_a_non_uniform_grid():
     target = np.ones((3, 1))
     # 1.0 * 0.1 + 0.5 * 0.4 + 0.0 * 0.4
     np.testing.assert_allclose(metrics.iae_rad_s(t, q, target), [0.3], rtol=0, atol=1e-12)
+
+
+# ------------------------------------------- settling against the settling target
+
+limits_side = st.one_of(st.just(np.inf), st.floats(0.05, 3.0))
+
+
+@settings(max_examples=200, deadline=None, derandomize=True)
+@given(
+    st.lists(st.tuples(angles, limits_side, limits_side, angles), min_size=1, max_size=4),
+    st.sampled_from([0.0, 1e-3]),
+)
+def test_settling_target_is_the_goal_within_the_range_less_the_margin(rows, margin):
+    centre = np.array([r[0] for r in rows])
+    limits = np.column_stack([centre - [r[1] for r in rows], centre + [r[2] for r in rows]])
+    goal = np.array([r[3] for r in rows])
+    target = metrics.settling_target_rad(goal, limits, margin)
+    for j in range(len(rows)):
+        lo, hi = limits[j, 0] + margin, limits[j, 1] - margin
+        if lo <= goal[j] <= hi:
+            assert target[j] == goal[j]
+        else:
+            assert target[j] == (lo if goal[j] < lo else hi)
+        assert np.isfinite(target[j])
+
+
+def test_settling_band_of_moving_and_still_joints():
+    initial = np.array([0.0, 0.5, 0.2, -1.0])
+    # joint 1 moves 1 rad, joint 2 0.01 rad, joint 3 0.5 mrad (not asked to move), joint 4 not
+    target = np.array([1.0, 0.51, 0.2005, -1.0])
+    band = metrics.settling_band_rad(initial, target)
+    # moving: 2 % of its own move, at least 1 mrad; still: 2 % of the largest move
+    np.testing.assert_allclose(band, [0.02, 1e-3, 0.02, 0.02], rtol=1e-12, atol=0)
+    # nothing moves: the 1 mrad floor everywhere
+    np.testing.assert_array_equal(metrics.settling_band_rad(initial, initial), [1e-3] * 4)
+
+
+@st.composite
+def banded(draw):
+    t, q, _, goal = draw(trajectories())
+    band = np.array(draw(st.lists(st.floats(1e-4, 0.2), min_size=len(goal), max_size=len(goal))))
+    return t, q, goal, band
+
+
+@settings(max_examples=200, deadline=None, derandomize=True)
+@given(banded())
+def test_settled_at_matches_its_definition(case):
+    t, q, target, band = case
+    expected = []
+    for j in range(q.shape[1]):
+        inside = np.abs(q[:, j] - target[j]) <= band[j]
+        first = next((float(t[k]) for k in range(len(t)) if inside[k:].all()), None)
+        expected.append(first)
+    assert metrics.settled_at_s(t, q, target, band) == expected
+
+
+def test_exceeded_names_each_limit_and_joint_past_the_tolerances():
+    names = ("a", "b")
+    clean = {"torque_violation_nm": [0.0, 1e-7], "joint_violation_rad": [0.0, 5e-7]}
+    assert metrics.exceeded(clean, names) == []
+    over = {
+        "torque_violation_nm": [1.33, 0.0],
+        "joint_violation_rad": [0.0, 0.0591],
+        "velocity_violation_rad_s": [0.0, 0.25],
+        "contact_steps": 12,
+    }
+    assert metrics.exceeded(over, names) == [
+        "torque commanded over its limit: a by 1.33 N m",
+        "joint past its range: b by 0.0591 rad",
+        "joint over its speed limit: b by 0.25 rad/s",
+        "contact in 12 physics steps",
+    ]
+
+
+def test_a_target_beyond_a_limit_settles_at_the_limit():
+    """The comparison's outside-range case: q1's goal 1.3 rad is beyond its 60 deg limit;
+    the governor stops it 1 mrad inside (its back-off), and it has settled there."""
+    result = run(RunConfig("governor-constrained", target_rad=(1.3, 1.0), duration_s=2.0))
+    m = result.metrics
+    hi = result.arm.joint_limits_rad[0, 1]
+    assert m["settling_target_rad"] == [hi - 1e-3, 1.0]
+    # the paper's measure, against the goal itself, calls q1 never settled
+    assert m["settling_time_s"][0] is None and m["final_error_rad"][0] > 0.25
+    # against the settling target both joints settle, q1 within its band of the limit
+    assert all(s is not None and s < 1.0 for s in m["settled_at_s"])
+    assert abs(m["final_settling_error_rad"][0]) <= m["settling_band_rad"][0]
+    assert m["settling_band_rad"][0] == pytest.approx(0.02 * (hi - 1e-3))
+    assert m["limits_exceeded"] is False
+
+
+def test_joints_told_to_stay_still_settle_within_the_motions_band():
+    """FR3-class arm (Coulomb friction): joints 1 and 4 move, the others are told to stay.
+    Friction leaves some of them more than the 1 mrad floor off at the end, where the
+    paper's measure calls them never settled; their band is 2 % of the largest move."""
+    home = (0.0, 0.0, 0.0, -1.57079, 0.0, 1.57079, -0.7853)
+    target = (2.0, 0.0, 0.0, -2.5, 0.0, 1.57079, -0.7853)
+    model = str(Path(__file__).resolve().parent / "models" / "fr3_capsules.xml")
+    config = RunConfig(
+        "governor-constrained", model=model, keyframe="home", target_rad=target, duration_s=3.0
+    )
+    m = run(config).metrics
+    still = [j for j in range(7) if target[j] == home[j]]
+    error = np.abs(m["final_settling_error_rad"])
+    assert any(m["settling_time_s"][j] is None and error[j] > 1e-3 for j in still), error
+    for j in still:
+        assert m["settling_band_rad"][j] == pytest.approx(0.02 * 2.0)
+        assert m["settled_at_s"][j] is not None
+        assert error[j] <= m["settling_band_rad"][j]
