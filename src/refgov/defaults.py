@@ -1,6 +1,6 @@
 """An arm's defaults: the settings a run takes when the user gives none.
 
-A :class:`refgov.simulation.RunConfig` field left at ``None`` (``target_rad``,
+A :class:`refgov.config.RunConfig` field left at ``None`` (``target_rad``,
 ``initial_rad``, ``kp``, ``kd``, ``psi``, ``lam``) means "the arm's default", resolved by
 :func:`resolve` against the compiled arm, in this order:
 
@@ -24,21 +24,34 @@ A :class:`refgov.simulation.RunConfig` field left at ``None`` (``target_rad``,
    * governor weights psi = :data:`DEFAULT_PSI`, lambda = :data:`DEFAULT_LAM` per joint.
 
 The default model's defaults are the paper's (:data:`PAPER_DEFAULTS`); a ``RunConfig`` on
-it has them filled in at construction, so ``RunConfig().kp == (450.0, 60.0)`` as before.
+it has them filled in at construction, so ``RunConfig().kp == (450.0, 60.0)``.
 """
 
 from __future__ import annotations
 
 from dataclasses import replace
-from typing import TYPE_CHECKING
+from typing import Any, Protocol, TypeVar
 
 import numpy as np
 
 from refgov.arm import Arm
 from refgov.errors import ConfigError, ModelError
 
-if TYPE_CHECKING:
-    from refgov.simulation import RunConfig
+
+class Resolvable(Protocol):
+    """What :func:`resolve` reads of a run's configuration (a RunConfig dataclass)."""
+
+    initial_rad: tuple[float, ...] | None
+    target_rad: tuple[float, ...] | None
+    kp: tuple[float, ...] | None
+    kd: tuple[float, ...] | None
+    psi: tuple[float, ...] | None
+    lam: tuple[float, ...] | None
+    keyframe: str | None
+    __dataclass_fields__: dict[str, Any]
+
+
+C = TypeVar("C", bound=Resolvable)
 
 PAPER_TARGET_RAD = (1.0, 1.0)
 PAPER_INITIAL_RAD = (0.0, 0.0)
@@ -112,7 +125,12 @@ def per_joint(name: str, values: tuple[float, ...], arm: Arm) -> tuple[float, ..
     )
 
 
-def _numeric(arm: Arm, field: str) -> tuple[float, ...] | None:
+def numeric_default(arm: Arm, field: str) -> tuple[float, ...] | None:
+    """The model's ``refgov_*`` custom numeric of ``field``, per joint; None without one.
+
+    Raises:
+        ModelError: the numeric has neither one value nor one per joint, or is not finite.
+    """
     data = arm.numeric(NUMERIC[field])
     if data is None:
         return None
@@ -128,7 +146,7 @@ def initial_pose(arm: Arm, keyframe: str | None = None) -> tuple[float, ...]:
     """The arm's default initial pose (see the module docstring), rad."""
     if keyframe is not None:
         return tuple(float(v) for v in arm.keyframe_q(keyframe))
-    given = _numeric(arm, "initial_rad")
+    given = numeric_default(arm, "initial_rad")
     if given is not None:
         return given
     if HOME_KEYFRAME in arm.keyframe_names:
@@ -157,9 +175,10 @@ def generic(field: str, arm: Arm) -> tuple[float, ...]:
     return (value,) * arm.n
 
 
-def resolve(config: RunConfig, arm: Arm) -> RunConfig:
-    """``config`` with every "arm's default" (None) filled in for ``arm``, and every
-    per-joint vector given one value per joint. Resolving twice changes nothing.
+def resolve(config: C, arm: Arm) -> C:
+    """``config`` (a :class:`refgov.config.RunConfig`) with every "arm's default" (None)
+    filled in for ``arm``, and every per-joint vector given one value per joint.
+    Resolving twice changes nothing.
 
     Raises:
         ConfigError: a vector has neither one value nor one per joint, the keyframe is
@@ -180,16 +199,16 @@ def resolve(config: RunConfig, arm: Arm) -> RunConfig:
                     f"({key.tolist()}) disagree: give one of them"
                 )
     values["initial_rad"] = initial
-    for field in ("target_rad", "kp", "kd", "psi", "lam"):
-        given = getattr(config, field)
+    for name in ("target_rad", "kp", "kd", "psi", "lam"):
+        given = getattr(config, name)
         if given is not None:
-            values[field] = per_joint(field, given, arm)
+            values[name] = per_joint(name, given, arm)
             continue
-        from_model = _numeric(arm, field)
+        from_model = numeric_default(arm, name)
         if from_model is not None:
-            values[field] = from_model
-        elif field == "target_rad":
-            values[field] = default_move(arm, np.asarray(initial))
+            values[name] = from_model
+        elif name == "target_rad":
+            values[name] = default_move(arm, np.asarray(initial))
         else:
-            values[field] = generic(field, arm)
+            values[name] = generic(name, arm)
     return replace(config, **values)
