@@ -15,6 +15,7 @@ import numpy as np
 from refgov.arm import DEFAULT_MODEL, Arm
 from refgov.defaults import PAPER_DEFAULTS, VECTOR_FIELDS, resolve
 from refgov.errors import ConfigError
+from refgov.limits import check_given
 from refgov.pd import PDMode
 from refgov.scenarios import Scenario, get_scenario
 from refgov.uncertainty import UncertaintySet
@@ -164,6 +165,9 @@ class RunConfig:
             (default): the nominal governor.
         extra: advanced settings, the keys of :data:`EXTRA_KEYS` (e.g.
             ``disturbance_gain`` of the governor); an unknown key is an error.
+        torque_limit_nm: joint torque limits, N m (one for all joints or one per joint),
+            for a model that states none, or tighter than the model's; never looser
+            (refused). None (default): the model's (:mod:`refgov.limits`).
     """
 
     scenario: str = "pd-unconstrained"
@@ -193,9 +197,11 @@ class RunConfig:
     robust: UncertaintySet | str | dict[str, Any] | None = None
     extra: dict[str, Any] = field(default_factory=dict)
     keyframe: str | None = None
+    torque_limit_nm: tuple[float, ...] | None = None
 
     def __post_init__(self) -> None:
         get_scenario(self.scenario)
+        object.__setattr__(self, "torque_limit_nm", check_given(self.torque_limit_nm))
         if self.keyframe is not None and not (isinstance(self.keyframe, str) and self.keyframe):
             raise ConfigError(f"keyframe {self.keyframe!r}: expected a keyframe name")
         paper = self.model == DEFAULT_MODEL
