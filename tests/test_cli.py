@@ -21,6 +21,7 @@ SCENARIO_NAMES = [
     "pd-saturated",
     "governor-unconstrained",
     "governor-constrained",
+    "erg",
 ]
 METRICS_KEYS = {
     "scenario",
@@ -57,7 +58,7 @@ def console_script() -> Path:
 # ------------------------------------------------------------------- scenarios
 
 
-def test_scenarios_lists_the_four_names(capsys):
+def test_scenarios_lists_the_scenario_names(capsys):
     code, out, err = call(["scenarios"], capsys)
     assert code == 0
     assert out.splitlines() == SCENARIO_NAMES

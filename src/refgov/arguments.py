@@ -54,6 +54,7 @@ def parse_values(flag: str, text: str) -> tuple[float, ...]:
 
 VALUE_FLAGS = frozenset(
     {"--target", "--initial", "--kp", "--kd", "--psi", "--lam", "--duration", "--quintic-time"}
+    | {"--erg-kappa", "--erg-influence", "--erg-smoothing", "--erg-static-margin"}
 )
 """Flags whose value may be negative (angles, numbers)."""
 
@@ -75,6 +76,42 @@ def join_negative_values(argv: Sequence[str]) -> list[str]:
         out.append(tok)
         k += 1
     return out
+
+
+ERG_FLAGS: tuple[tuple[str, str, str], ...] = (
+    ("--erg-kappa", "K", "gain of the dynamic safety margin, 1/s (> 0)"),
+    ("--erg-influence", "RAD", "distance from a joint limit where the repulsion starts (> 0)"),
+    ("--erg-smoothing", "RAD", "radius in which the attraction to the target shrinks (> 0)"),
+    ("--erg-static-margin", "RAD", "distance from a joint limit where the reference stops"),
+)
+"""The ``refgov run`` flags of the ERG's settings (their defaults:
+:mod:`refgov.baselines.explicit_governor`)."""
+
+ERG_EXTRA = {
+    "--erg-kappa": "erg_kappa",
+    "--erg-influence": "erg_influence_rad",
+    "--erg-smoothing": "erg_smoothing_rad",
+    "--erg-static-margin": "erg_static_margin_rad",
+}
+"""The ``RunConfig.extra`` key each ERG flag sets."""
+
+
+def parse_erg(scenario: str, values: dict[str, str | None]) -> dict[str, float]:
+    """The ``RunConfig.extra`` entries of the ERG flags given (``{flag: text or None}``).
+
+    Raises:
+        ConfigError: a value is not a finite number >= 0, or a flag is given with another
+            scenario than ``erg``.
+    """
+    given = {flag: text for flag, text in values.items() if text is not None}
+    if given and scenario != "erg":
+        raise ConfigError(f"{', '.join(given)}: only with the erg scenario (got {scenario!r})")
+    return {
+        ERG_EXTRA[flag]: parse_amount(
+            flag, text, "number >= 0" if flag == "--erg-static-margin" else "number > 0"
+        )
+        for flag, text in given.items()
+    }
 
 
 def build_parser() -> Parser:
@@ -176,6 +213,9 @@ def build_parser() -> Parser:
         help="measurement noise std on qdot, rad/s (default 0)",
     )
     plant.add_argument("--seed", default="0", metavar="N", help="seed of the noise (default 0)")
+    explicit = run.add_argument_group("the explicit reference governor (scenario erg)")
+    for flag, metavar, what in ERG_FLAGS:
+        explicit.add_argument(flag, default=None, metavar=metavar, help=what)
 
     compare = sub.add_parser(
         "compare",

@@ -4,7 +4,8 @@
 refgov's governor on every installed qpsolvers backend, and the same case with the
 single-point prediction (``refgov/clarabel-point``), so that MPC-NSL's cost is measured
 beside it, and with the robust governor over an uncertainty set
-(``refgov/clarabel-robust``, :data:`ROBUST_SET`). ``--model`` (repeatable) benches other
+(``refgov/clarabel-robust``, :data:`ROBUST_SET`), and the explicit reference governor
+(``erg``: closed form, no QP). ``--model`` (repeatable) benches other
 arms on their default cases (for the shipped arms: from the keyframe ``home`` to the
 model's ``refgov_target``, :mod:`refgov.defaults`) in the same run, beside the paper arm
 with clarabel as the reference. Methods are interleaved across repeats so that machine
@@ -168,6 +169,18 @@ def robust_method(duration_s: float = 5.0) -> Method:
         "refgov/clarabel-robust",
         RunConfig("governor-constrained", duration_s=duration_s, robust=ROBUST_SET),
     )
+
+
+def erg_method(
+    duration_s: float = 5.0,
+    model: str = DEFAULT_MODEL,
+    *,
+    prefix: str = "",
+    arm: Arm | None = None,
+) -> Method:
+    """The explicit reference governor (scenario ``erg``, closed form) on ``model``'s
+    default case, named ``<prefix>erg``."""
+    return Method(f"{prefix}erg", RunConfig("erg", duration_s=duration_s, model=model), arm=arm)
 
 
 def peer_methods(duration_s: float = 5.0) -> list[Method]:

@@ -17,6 +17,7 @@ from refgov.arguments import (
     join_negative_values,
     parse_amount,
     parse_angles,
+    parse_erg,
     parse_float,
     parse_robust,
     parse_seed,
@@ -91,6 +92,15 @@ def _cmd_run(args: argparse.Namespace) -> int:
         noise_q_rad=parse_amount("--noise-q", args.noise_q, "standard deviation >= 0 rad"),
         noise_qd_rad_s=parse_amount("--noise-qd", args.noise_qd, "standard deviation >= 0 rad/s"),
         seed=parse_seed(args.seed),
+        extra=parse_erg(
+            args.scenario,
+            {
+                "--erg-kappa": args.erg_kappa,
+                "--erg-influence": args.erg_influence,
+                "--erg-smoothing": args.erg_smoothing,
+                "--erg-static-margin": args.erg_static_margin,
+            },
+        ),
     )
     arm = load_arm(config.model)
     validate(config, arm)  # every bad-input error before anything touches the disk
@@ -140,6 +150,7 @@ def _cmd_bench(args: argparse.Namespace) -> int:
 
     from refgov.arm import DEFAULT_MODEL, load_arm
     from refgov.bench import (
+        erg_method,
         format_table,
         mj_step_floor_us,
         peer_methods,
@@ -168,10 +179,12 @@ def _cmd_bench(args: argparse.Namespace) -> int:
         methods = solver_methods(solvers, duration_s=duration)
         methods.append(point_method(duration_s=duration))
         methods.append(robust_method(duration_s=duration))
+        methods.append(erg_method(duration_s=duration))
         reference = "refgov/clarabel"
     else:  # the paper's arm (clarabel) as the reference, then each arm, every backend
         reference = f"{paper.name}/refgov/clarabel"
         methods = solver_methods(["clarabel"], duration_s=duration, prefix=f"{paper.name}/")
+        methods.append(erg_method(duration_s=duration, prefix=f"{paper.name}/"))
         for model in models:
             arm = load_arm(model)
             arm_methods = solver_methods(
@@ -185,6 +198,9 @@ def _cmd_bench(args: argparse.Namespace) -> int:
                 arm_parameters(arm)  # the peers model the paper's arm only: refuse others
             _notes(arm)
             methods += arm_methods
+            methods.append(
+                erg_method(duration_s=duration, model=model, prefix=f"{arm.name}/", arm=arm)
+            )
     if args.peers:
         methods += peer_methods(duration_s=duration)
     run_methods(

@@ -20,6 +20,8 @@ method                       layer above the PD                                 
                              the current state for the whole horizon (not MPC-NSL)
 ``governor-robust``          the constrained governor keeping its limits for every saturated
                              plant of :data:`ROBUST_SET` (2-link cases only)
+``erg``                      explicit reference governor (Nicotra and Garone      saturated
+                             2018), closed form (scenario ``erg``)
 ============================ ==================================================== =========
 
 Cases: the paper's step; a target outside the joint range; a target near the q2 limit;
@@ -167,6 +169,7 @@ METHODS: tuple[Method, ...] = (
             "noise",
         ),
     ),
+    Method("erg", "erg"),
 )
 
 

@@ -14,7 +14,8 @@ class Scenario:
     Attributes:
         name: the CLI name.
         governor: ``None`` (the reference is the desired trajectory itself),
-            ``"unconstrained"`` or ``"constrained"`` (the MPC-NSL governor).
+            ``"unconstrained"`` or ``"constrained"`` (the MPC-NSL governor), or ``"erg"``
+            (the explicit reference governor, :mod:`refgov.baselines.explicit_governor`).
         saturate: whether the plant clamps torque at the model's limits.
         description: one line for ``refgov scenarios``.
     """
@@ -41,6 +42,12 @@ SCENARIOS: dict[str, Scenario] = {
             "constrained",
             True,
             "paper 5.4: MPC-NSL governor with joint and torque constraints, saturated plant",
+        ),
+        Scenario(
+            "erg",
+            "erg",
+            True,
+            "explicit reference governor (closed form, invariant sets), saturated plant",
         ),
     )
 }

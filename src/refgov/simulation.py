@@ -273,6 +273,10 @@ def build_supervisor(config: RunConfig, arm: Arm, reference: Reference) -> Super
     spec = config.scenario_spec
     if spec.governor is None:
         return TrajectorySupervisor(reference)
+    if spec.governor == "erg":
+        from refgov.baselines import erg
+
+        return erg(config, arm, reference)
     from refgov.governor import build_governor
 
     return build_governor(config, arm, reference)
@@ -287,7 +291,7 @@ def validate(config: RunConfig, arm: Arm) -> tuple[Reference, int, int]:
         ConfigError: a vector has the wrong joint count, the keyframe is unknown, the
             start is beyond an enforced joint limit, Ts is not a whole number of physics
             steps, the run is shorter than two steps, or the governor's settings do not
-            fit the arm (including an integrator it cannot linearise).
+            fit the arm (including an integrator it cannot linearise; the ERG's settings).
     """
     config = resolve(config, arm)
     reference = _reference(config, arm.n)
@@ -301,7 +305,11 @@ def validate(config: RunConfig, arm: Arm) -> tuple[Reference, int, int]:
     steps = round(config.duration_s / h)
     if steps < 2:
         raise ConfigError(f"duration {config.duration_s} s: expected at least two physics steps")
-    if config.scenario_spec.governor is not None:
+    if config.scenario_spec.governor == "erg":
+        from refgov.baselines.explicit_governor import check_config
+
+        check_config(config)
+    elif config.scenario_spec.governor is not None:
         from refgov.governor.solver import check_solver
 
         check_solver(config.solver)
