@@ -217,8 +217,12 @@ def test_bench_any_arm_quick(capsys, tmp_path):
     # the paper's arm first, as the reference the ratios are taken to, then the arm
     assert rows[0]["method"] == "two_link_arm/refgov/clarabel"
     assert rows[0]["ratio_to_default"] == 1.0 == rows[0]["p99_ratio_to_default"]
-    arm_rows = rows[1:]
+    # then the ERG on the paper's arm, the arm's governor rows and the ERG on the arm
+    assert rows[1]["method"] == "two_link_arm/erg"
+    assert rows[-1]["method"] == "ur5e/erg"
+    arm_rows = rows[2:-1]
     assert arm_rows and all(r["method"].startswith("ur5e/refgov/") for r in arm_rows)
+    assert len(rows[-1]["peak_commanded_torque_nm"]) == 6
     assert all(len(r["peak_commanded_torque_nm"]) == 6 == r["joints"] for r in arm_rows)
     for r in rows:  # the constrained governor keeps the torque limits on this move
         assert max(r["torque_violation_nm"]) <= 1e-6, r["method"]

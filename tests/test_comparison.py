@@ -90,6 +90,15 @@ def test_integrated_constrained_governor_has_no_violation_in_nominal_cases(study
         assert m["joint_violation_rad"] == [0.0] * n, case.name
 
 
+def test_erg_keeps_the_limits_on_every_nominal_case(study: Path) -> None:
+    for case in NOMINAL:
+        m = load_metrics(study, case.name, "erg")
+        n = len(m["torque_limit_nm"])
+        assert m["governor"]["method"] == "erg"
+        assert m["torque_violation_nm"] == [0.0] * n, case.name
+        assert m["joint_violation_rad"] == [0.0] * n, case.name
+
+
 def test_the_comparison_is_not_vacuous(study: Path) -> None:
     """The baselines it is compared with do violate, so zero above is a real result."""
     pd = load_metrics(study, "paper", "pd-saturated")

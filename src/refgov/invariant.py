@@ -34,18 +34,23 @@ r is *admissible* when it is inside the limits less the margin and its static to
 
 **Friction.** The argument is exact for the frictionless exact model. The plant's
 ``frictionloss`` (MuJoCo's soft dry friction, at most fs_i per joint) and the PD's
-compensation fs sign(qd) (off inside the dead band) leave a residual torque d with
-|d_i| <= fs_i: dV_i/dt = -Kd_i qd_i^2 + qd_i (M^-1 d)_i, which is not sign-definite
-through the coupling of M^-1. Near rest the residual is static friction that opposes
-motion; in motion it is the compensation's excess over MuJoCo's regularised friction.
-Either way it is a bounded disturbance of the order of fs / (M Kp) rad on the error,
-small beside the joint margin on the shipped arms (the UR5e and Panda have no
-frictionloss; on the paper's arm it is 1.5 and 0.9 N m). The torque rows include the
-compensation fs itself. The claim for the real plant is therefore empirical: from
-states inside the set, holding r on the MuJoCo plant keeps every limit
-(``tests/test_invariant.py``). The physics step (semi-implicit Euler, 1 ms) likewise
-perturbs V by O(h sqrt(Kp)) relative, which the margins and the bounds' conservatism
-absorb (same tests).
+compensation fs sign(qd) (off inside the dead band |qd| <= 0.01 rad/s) leave a residual
+torque d with |d_i| <= fs_i, and dV_i/dt = -Kd_i qd_i^2 + qd_i (M^-1 d)_i, which is not
+sign-definite. Joint i's own residual is small in motion (the compensation cancels the
+friction) and dissipative at rest (static friction opposes the motion). The one that
+breaks invariance is another joint's: a joint held by static friction inside the dead
+band does not follow its PD law, and its friction torque, up to fs_j, accelerates joint
+i by (M^-1)_ij d_j. That is a bounded disturbance whose static effect on e_i is at most
+sum_{j != i} |(M^-1)_ij| fs_j / Kp_i (:func:`friction_allowance`); a
+:class:`HoldSet` built with that ``allowance_rad`` keeps the limits for error radii up
+to R + allowance, so a state may leave its set by that much. This is a model of the
+disturbance's size, not a proof: the claim for the real plant is empirical (holding r
+from states on a set's boundary on the MuJoCo plant keeps every limit,
+``tests/test_invariant.py``; the ERG's random motions leave their sets by less than the
+allowance, ``tests/test_erg.py``). The UR5e and Panda have no ``frictionloss``: their
+allowance is 0. The torque rows include the compensation fs itself. The physics step
+(semi-implicit Euler, 1 ms) perturbs V by O(h sqrt(Kp)) relative, which the margins and
+the bounds' conservatism absorb (same tests).
 """
 
 from __future__ import annotations
