@@ -195,6 +195,7 @@ class ExplicitGovernor:
         self.ts = float(self.config.sample_time_s)
         self.timings = {"step_ms": []}
         self._hold: Hold | None = None
+        self._last_halvings = 0
         s = self.settings
         self._lo, self._hi = self.sets.lo, self.sets.hi
         self._limited_lo = np.isfinite(self._lo)
@@ -213,11 +214,11 @@ class ExplicitGovernor:
         return out + up - down
 
     def _first_inside(
-        self, q: np.ndarray, qd: np.ndarray, base: np.ndarray, step: np.ndarray
+        self, q: np.ndarray, qd: np.ndarray, base: np.ndarray, step: np.ndarray, first: int = 0
     ) -> int | None:
-        """The first k <= HALVINGS with the state (q, qd) in S(base + step / 2^k), which
-        becomes the applied reference; None if there is none."""
-        for k in range(HALVINGS + 1):
+        """The first k in first..HALVINGS with the state (q, qd) in S(base + step / 2^k),
+        which becomes the applied reference; None if there is none."""
+        for k in range(first, HALVINGS + 1):
             candidate = base + step / 2.0**k
             trial = self.sets.hold(candidate)
             if trial.margin(q, qd, self.kp) >= 0.0:
@@ -247,8 +248,12 @@ class ExplicitGovernor:
         elif margin > 0:
             reach = max(float(np.linalg.norm(goal - v)), self.settings.smoothing_rad) / self.ts
             delta = min(self.settings.kappa * margin, reach)
-            found = self._first_inside(q, qd, v, self.ts * delta * self.field(v, goal))
-            self.halvings += HALVINGS if found is None else found
+            # warm start: one halving fewer than the last accepted step took
+            first = max(self._last_halvings - 1, 0)
+            step = self.ts * delta * self.field(v, goal)
+            found = self._first_inside(q, qd, v, step, first)
+            self.halvings += HALVINGS - first if found is None else found - first
+            self._last_halvings = first if found is None else found
         else:
             found = None
         if found is None and float(np.max(np.abs(goal - v))) > 0.0:
