@@ -33,7 +33,9 @@ limit is approached to delta inside it.
 update: v_{k+1} = v_k + Ts Delta_k rho(v_k, r) with Delta_k = min(Delta(x_k, v_k),
 max(||r - v_k||, eta) / Ts) (the attraction never carries v past the target in one
 sample). The step is accepted only if x_k is in S(v_{k+1}) (Delta(x_k, v_{k+1}) >= 0);
-otherwise it is halved, up to :data:`HALVINGS` times, and else v_{k+1} = v_k. That is
+otherwise it is halved, up to :data:`HALVINGS` times, and else v_{k+1} = v_k (the search
+starts from one halving fewer than the last accepted step took, to spare evaluations:
+the step can double from one sample to the next, not more). That is
 the per-step condition on the gain of Momani and Hosseinzadeh, enforced by evaluating
 the margin at the new reference instead of by a Lipschitz estimate. It keeps the
 guarantee: x_k in S(v_{k+1}), S(v_{k+1}) invariant while v_{k+1} is held and inside
@@ -202,7 +204,7 @@ class ExplicitGovernor:
         self._limited_hi = np.isfinite(self._hi)
         self._repulsion_span = s.influence_rad - s.static_margin_rad
 
-    def field(self, v: np.ndarray, goal: np.ndarray) -> np.ndarray:
+    def navigation(self, v: np.ndarray, goal: np.ndarray) -> np.ndarray:
         """The navigation field rho(v, r) (module docstring), (n,)."""
         s = self.settings
         gap = goal - v
@@ -250,7 +252,7 @@ class ExplicitGovernor:
             delta = min(self.settings.kappa * margin, reach)
             # warm start: one halving fewer than the last accepted step took
             first = max(self._last_halvings - 1, 0)
-            step = self.ts * delta * self.field(v, goal)
+            step = self.ts * delta * self.navigation(v, goal)
             found = self._first_inside(q, qd, v, step, first)
             self.halvings += HALVINGS - first if found is None else found - first
             self._last_halvings = first if found is None else found
