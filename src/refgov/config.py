@@ -45,13 +45,19 @@ EXTRA_KEYS: dict[str, type] = {
     "peer_implicit_damping": bool,
     "peer_joint_rows": str,
     "peer_max_iter": int,
+    "erg_kappa": float,
+    "erg_influence_rad": float,
+    "erg_smoothing_rad": float,
+    "erg_static_margin_rad": float,
 }
 """The advanced settings ``RunConfig.extra`` takes, and the type of each:
 ``disturbance_gain`` (the governor's alpha in v <- v + alpha (x - x_pred), in [0, 1]),
 ``closed_form`` (skip the solver when the unconstrained minimiser is feasible),
 ``coulomb_deadband_rad_s`` (the PD's Coulomb dead band, :data:`refgov.pd.COULOMB_DEADBAND_RAD_S`),
-and the NMPC peers' ``peer_implicit_damping``, ``peer_joint_rows``, ``peer_max_iter``
-(:mod:`refgov.peers`)."""
+the NMPC peers' ``peer_implicit_damping``, ``peer_joint_rows``, ``peer_max_iter``
+(:mod:`refgov.peers`), and the explicit reference governor's ``erg_kappa``,
+``erg_influence_rad``, ``erg_smoothing_rad``, ``erg_static_margin_rad``
+(:mod:`refgov.baselines.explicit_governor`)."""
 
 CONSTRAINED_INCREMENT_RAD = 1.0
 """Default |dr_p| bound of the constrained governor, rad per sample (20 rad/s at the

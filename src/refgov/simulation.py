@@ -20,6 +20,7 @@ from typing import Any
 import numpy as np
 
 from refgov.arm import Arm, limited_arm, load_arm, varied_arm
+from refgov.baselines.explicit_governor import check_config as check_erg
 from refgov.config import RunConfig, resolve, substeps_per_sample
 from refgov.defaults import PAPER_INITIAL_RAD, PAPER_TARGET_RAD
 from refgov.errors import ConfigError
@@ -108,7 +109,8 @@ def validate(config: RunConfig, arm: Arm) -> tuple[Reference, int, int]:
             start is beyond an enforced joint limit, a joint has no torque limit (or the
             run's ``torque_limit_nm`` is looser than the model's), Ts is not a whole
             number of physics steps, the run is shorter than two steps, or the governor's
-            settings do not fit the arm (including an integrator it cannot linearise).
+            settings do not fit the arm (including an integrator it cannot linearise; the
+            ERG's settings).
     """
     arm = limited_arm(arm, config.torque_limit_nm)
     require_limits(arm.joint_names, arm.torque_limits_nm, arm.path.name)
@@ -119,7 +121,9 @@ def validate(config: RunConfig, arm: Arm) -> tuple[Reference, int, int]:
     steps = round(config.duration_s / arm.timestep_s)
     if steps < 2:
         raise ConfigError(f"duration {config.duration_s} s: expected at least two physics steps")
-    if config.scenario_spec.governor is not None:
+    if config.scenario_spec.governor == "erg":
+        check_erg(config)
+    elif config.scenario_spec.governor is not None:
         check_solver(config.solver)
         check_integrator(arm)
     return reference, substeps, steps

@@ -15,6 +15,7 @@ from typing import Any, Protocol
 import numpy as np
 
 from refgov.arm import Arm
+from refgov.baselines import erg
 from refgov.config import RunConfig, increment_bound
 from refgov.governor import Governor, GovernorSettings
 from refgov.pd import COULOMB_DEADBAND_RAD_S
@@ -102,6 +103,9 @@ def build_governor(config: RunConfig, arm: Arm, reference: Reference) -> Governo
 
 def build_supervisor(config: RunConfig, arm: Arm, reference: Reference) -> Supervisor:
     """The layer above the PD for this scenario."""
-    if config.scenario_spec.governor is None:
+    governor = config.scenario_spec.governor
+    if governor is None:
         return TrajectorySupervisor(reference)
+    if governor == "erg":
+        return erg(config, arm, reference)
     return build_governor(config, arm, reference)
