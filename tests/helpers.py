@@ -123,6 +123,7 @@ def documented_entities(
     geom_kinds: set[str] | frozenset[str] = frozenset(),
     nsl: bool = False,
     robust: bool = False,
+    active_rows: set[tuple[str, str, str]] | frozenset[tuple[str, str, str]] = frozenset(),
 ) -> set[str]:
     """The entity paths the README's run-directory contract promises in recording.rrd,
     apart from the family under ``governor/prediction/frame/`` (checked separately).
@@ -130,9 +131,10 @@ def documented_entities(
     ``joint_limits`` / ``torque_limits``: whether every joint has finite limits (an
     unlimited side has no limit line). ``geom_kinds``: the arm's drawn geom kinds
     (``arm/geoms/<kind>``, e.g. ``capsules``); ``nsl``: a governor run with MPC-NSL;
-    ``robust``: a governor run with an uncertainty set (``RunConfig.robust``).
+    ``robust``: a governor run with an uncertainty set (``RunConfig.robust``);
+    ``active_rows``: the (joint, kind, side) whose active rows the trace splits out.
     """
-    paths = {"/arm", "/arm/joints", "/scenario"}
+    paths = {"/arm", "/arm/joints", "/scenario", "/keys/angles", "/keys/torques"}
     paths |= {f"/arm/geoms/{kind}" for kind in geom_kinds}
     for j in joints:
         paths |= {f"/joints/{j}/{leaf}" for leaf in ("q", "reference", "target")}
@@ -143,7 +145,12 @@ def documented_entities(
             paths |= {f"/torques/{j}/limit_lo", f"/torques/{j}/limit_hi"}
         paths.add(f"/errors/{j}")
     if governor:
-        paths |= {"/governor/active_constraints", "/governor/fallbacks/summary"}
+        paths |= {
+            "/governor/active_constraints",
+            "/governor/fallbacks/summary",
+            "/keys/predictions",
+        }
+        paths |= {f"/governor/active_constraints/{j}/{k}_{s}" for j, k, s in active_rows}
         if nsl:
             paths |= {"/governor/nsl/segments", "/governor/nsl/simulated"}
             for j in joints:
@@ -185,6 +192,7 @@ def check_documented_recording(
     geom_kinds: set[str] | frozenset[str] = frozenset(),
     nsl: bool = False,
     robust: bool = False,
+    active_rows: set[tuple[str, str, str]] | frozenset[tuple[str, str, str]] = frozenset(),
 ) -> dict[str, dict[str, int]]:
     """Assert that the .rrd file holds exactly the documented entities; returns them.
 
@@ -201,6 +209,7 @@ def check_documented_recording(
         geom_kinds=geom_kinds,
         nsl=nsl,
         robust=robust,
+        active_rows=active_rows,
     )
     rest = set(found) - frame
     assert rest == expected, (

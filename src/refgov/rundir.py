@@ -103,6 +103,39 @@ def resolved_config(result: RunResult) -> dict[str, Any]:
     }
 
 
+def run_settings(config: Any) -> tuple[str, ...]:
+    """The scenario text's lines about the plant, the measurement noise and the
+    uncertainty set of a run's (resolved) config."""
+    scale, payload = float(config.plant_inertia_scale), float(config.payload_kg)
+    if scale == 1.0 and payload == 0.0:
+        lines = ["plant: the controller's nominal model (inertia x1, no payload)"]
+    else:
+        lines = [
+            f"plant: inertia x{scale:g}, payload {payload:g} kg, against the controller's "
+            "nominal model (x1, no payload)"
+        ]
+    q, qd = float(config.noise_q_rad), float(config.noise_qd_rad_s)
+    if q > 0 or qd > 0:
+        lines.append(
+            f"measurement noise on the governor's state: {q * 1e3:g} mrad, "
+            f"{qd * 1e3:g} mrad/s (one standard deviation, seed {config.seed})"
+        )
+    robust = config.robust
+    if robust is not None:
+        (ilo, ihi), (plo, phi) = robust.inertia, robust.payload_kg
+        noise = (
+            f", measurement noise {robust.noise_q_rad * 1e3:g} mrad, "
+            f"{robust.noise_qd_rad_s * 1e3:g} mrad/s"
+            if robust.noise_q_rad or robust.noise_qd_rad_s
+            else ", no measurement noise"
+        )
+        lines.append(
+            f"uncertainty set (the governor keeps the limits for every plant in it): "
+            f"inertia x{ilo:g} to x{ihi:g}, payload {plo:g} to {phi:g} kg{noise}"
+        )
+    return tuple(lines)
+
+
 def recording_data(result: RunResult) -> Any:
     """The rerun recording's input, built from a result."""
     from dataclasses import asdict
@@ -127,6 +160,7 @@ def recording_data(result: RunResult) -> Any:
         arm_points_m=result.arm.chain_points(result.q),
         governor=trace_fn() if trace_fn is not None else None,
         geoms=ArmGeoms(**asdict(geoms)) if geoms.kinds else None,
+        run_settings=run_settings(result.config),
     )
 
 

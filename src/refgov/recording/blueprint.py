@@ -1,234 +1,155 @@
-"""The recording's default layout (a rerun blueprint) and its scenario text.
+"""The recording's default layout (a rerun blueprint) of :mod:`refgov.recording.views`.
 
-Up to :data:`COMPACT_JOINTS` joints, each joint has a row of two plots (angle, torque)
-beside the 3D arm and the governor's views (the prediction plots side by side). More
-joints go into tabs, each a grid of two columns: joint angles, torques, tracking errors
-and, for governor runs, the predictions; only the first plot of a grid shows its legend
-(every joint's plot uses the same colours, listed in the scenario text), so that no
-legend covers a small plot.
+Every view is on screen when the file opens (the scenario text is a tab beside the 3D
+arm of a governor run):
+
+- up to :data:`~refgov.recording.style.COMPACT_JOINTS` joints, a row of two plots
+  (angle, torque) per joint and the tracking error below them; beside, the 3D arm, the
+  prediction plots side by side and the governor's status plots. The first angle and
+  the first torque plot show a legend (every joint's plot uses the same colours, listed
+  in the scenario text);
+- more joints, a grid of the angle plots beside a grid of the torque plots (two columns
+  each, a key cell of text closing each grid instead of legends) and the tracking error
+  below; beside, the 3D arm, a grid of the prediction plots (and its key cell) and the
+  governor's status plots.
+
+The side panels start collapsed (the time panel to its scrubber), so that the views
+have the screen.
 """
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import rerun.blueprint as rrb
 
-from refgov.recording.governor import fallback_summary, frames
-from refgov.recording.validation import Validated, ValidatedGovernor
-
-COMPACT_JOINTS = 3
-"""Most joints laid out as rows of plots; more go into tabs of two-column grids."""
-
-COLOR_KEY = (
-    "Colours, the same in every joint's plots: q blue, PD reference orange, target gray, "
-    "governor reference purple dots, lower limit red, upper limit light red. Torque: "
-    "commanded thin orange over applied wide translucent blue (one inside the other "
-    "unless the plant saturates)."
+from refgov.recording.ranges import transient_window_s
+from refgov.recording.style import COMPACT_JOINTS
+from refgov.recording.validation import Validated
+from refgov.recording.views import (
+    Px,
+    Window,
+    angle_plot,
+    arm_view,
+    errors_plot,
+    prediction_views,
+    status_count,
+    status_views,
+    torque_plot,
 )
 
+__all__ = ["COMPACT_JOINTS", "KEYS", "Layout", "build_blueprint", "build_layout", "opening_window"]
 
-def _legend(visible: bool) -> rrb.PlotLegend:
-    return rrb.PlotLegend(corner=rrb.Corner2D.RightBottom, visible=visible)
+VIEWER_PX = (1920.0, 1000.0)
+"""The views' area of a 1920 x 1080 viewer window with the side panels collapsed (ui
+points): the share of a plot that its legend covers is estimated for it."""
 
+KEYS = ("angles", "torques", "predictions")
+"""The key cells of text (``keys/<name>``) of the layout for more than COMPACT_JOINTS."""
 
-def _series_views(v: Validated) -> tuple[list[rrb.View], list[rrb.View], rrb.View]:
-    """Per joint: the angle and the torque plot; and the tracking-error plot."""
-    linked = rrb.TimeAxis(link=rrb.components.LinkAxis.LinkToGlobal)
-    compact = len(v.names) <= COMPACT_JOINTS
-    sat = "plant saturates at ±τmax" if v.saturated else "no saturation"
-    angles: list[rrb.View] = []
-    torques: list[rrb.View] = []
-    robust = v.governor is not None and v.governor.robust is not None
-    for j, (name, part) in enumerate(zip(v.names, v.parts, strict=True)):
-        contents = [f"+ /joints/{part}/**"]
-        if v.governor is not None:
-            contents.append(f"+ /governor/{part}/reference")
-        angles.append(
-            rrb.TimeSeriesView(
-                origin=f"/joints/{part}",
-                contents=contents,
-                name=f"{name}: angle (rad)",
-                axis_x=linked,
-                plot_legend=_legend(compact or j == 0),
-            )
-        )
-        torques.append(
-            rrb.TimeSeriesView(
-                origin=f"/torques/{part}",
-                # the robust set's predicted torques beside the joint's torque limits
-                contents=[f"+ /torques/{part}/**"]
-                + ([f"+ /governor/robust/{part}/**"] if robust else []),
-                name=f"{name}: torque (N·m), {sat}"
-                + (", predicted by the set (brown) and the nominal (green)" if robust else ""),
-                axis_x=linked,
-                plot_legend=_legend(compact or j == 0),
-            )
-        )
-    errors = rrb.TimeSeriesView(
-        origin="/errors",
-        name="tracking error target − q (rad)",
-        axis_x=linked,
-        plot_legend=_legend(True),
-    )
-    return angles, torques, errors
+_TITLE_PX = 24.0  # a view's title bar
+_RIGHT_SHARES = (2.2, 2.0, 2.0)  # arm, predictions, status (governor runs)
 
 
-def _prediction_views(v: Validated) -> list[rrb.View]:
-    gov = v.governor
-    if gov is None:
-        return []
-    frame_list = frames(v, gov)
-    views: list[rrb.View] = []
-    for j, (name, part) in enumerate(zip(v.names, v.parts, strict=True)):
-        bounds = (
-            rrb.VisualBounds2D(x_range=frame_list[j].x_range, y_range=frame_list[j].y_range)
-            if frame_list
-            else None
-        )
-        views.append(
-            rrb.Spatial2DView(
-                origin="/governor/prediction",
-                contents=[
-                    f"+ /governor/prediction/{part}/**",
-                    f"+ /governor/prediction/frame/{part}/**",
-                ],
-                name=f"{name}: prediction at the latest update (faded: what happened)",
-                visual_bounds=bounds,
-            )
-        )
-    return views
+@dataclass(frozen=True)
+class Layout:
+    """The blueprint, the time window its per-joint plots open on, and the limits they
+    leave out of their ranges (for the keys and the scenario text)."""
+
+    blueprint: rrb.Blueprint
+    window: Window
+    off_plot: tuple[str, ...]
+    compact: bool
 
 
-def _governor_status(gov: ValidatedGovernor) -> rrb.Container:
-    linked = rrb.TimeAxis(link=rrb.components.LinkAxis.LinkToGlobal)
-    contents = ["+ /governor/active_constraints"]
-    if gov.fallback_t_s.shape[0]:  # the markers exist only when there were fallbacks
-        contents.append("+ /governor/fallback_marker/**")
-    views: list[rrb.View] = [
-        rrb.TimeSeriesView(
-            origin="/governor",
-            contents=contents,
-            name="active constraints"
-            + (" & fallbacks (crosses)" if gov.fallback_t_s.shape[0] else ""),
-            axis_x=linked,
-            plot_legend=_legend(True),
-        ),
-        rrb.TextLogView(origin="/governor/fallbacks", name="governor fallbacks (log)"),
-    ]
-    if gov.robust is not None:
-        views.insert(
-            1,
-            rrb.TimeSeriesView(
-                origin="/governor/robust",
-                contents=[
-                    "+ /governor/robust/inertia_estimate",
-                    "+ /governor/robust/payload_estimate_kg",
-                    "+ /governor/robust/members",
-                ],
-                name="robust: plant estimate (inertia factor, payload kg) & members",
-                axis_x=linked,
-                plot_legend=_legend(True),
-            ),
-        )
-    if gov.nsl is not None:
-        views.insert(
-            1,
-            rrb.TimeSeriesView(
-                origin="/governor/nsl",
-                contents=["+ /governor/nsl/*/point_gap", "+ /governor/nsl/*/correction"],
-                name="MPC-NSL: linear vs nonlinear free torque (N m)",
-                axis_x=linked,
-                plot_legend=_legend(True),
-            ),
-        )
-    return rrb.Horizontal(*views)
+def opening_window(v: Validated) -> Window:
+    """The time window the per-joint plots open on: the joint angles' transient (the
+    torques are left out: under measurement noise they never settle)."""
+    return transient_window_s(v.t_s, [v.q_rad])
 
 
-def build_blueprint(v: Validated) -> rrb.Blueprint:
+def _joint_px(n: int) -> Px:
+    """Estimated size of a per-joint plot."""
+    w, h = VIEWER_PX
+    if n <= COMPACT_JOINTS:
+        return 0.3 * w, h / (n + 1) - _TITLE_PX
+    return 0.15 * w, 0.2 * h - _TITLE_PX
+
+
+def _errors_px(n: int) -> Px:
+    w, h = VIEWER_PX
+    return 0.6 * w, (h / (n + 1) if n <= COMPACT_JOINTS else 0.2 * h) - _TITLE_PX
+
+
+def _status_px(views: int) -> Px:
+    w, h = VIEWER_PX
+    height = h * _RIGHT_SHARES[2] / sum(_RIGHT_SHARES)
+    if views <= 3:
+        return 0.4 * w / views, height - _TITLE_PX
+    return 0.4 * w / 3, height / -(-views // 3) - _TITLE_PX
+
+
+def _key(name: str) -> rrb.View:
+    return rrb.TextDocumentView(origin=f"/keys/{name}", name=f"key: {name}")
+
+
+def build_layout(v: Validated) -> Layout:
     """The default layout (see the module docstring)."""
     n = len(v.names)
-    angles, torques, errors = _series_views(v)
-    predictions = _prediction_views(v)
-    arm = rrb.Spatial3DView(origin="/arm", name="arm (m, Z up)")
+    compact = n <= COMPACT_JOINTS
+    window = opening_window(v)
+    px = _joint_px(n)
+    angles = [
+        angle_plot(v, j, window, px if compact and j == 0 else None, compact) for j in range(n)
+    ]
+    torques = [
+        torque_plot(v, j, window, px if compact and j == 0 else None, compact) for j in range(n)
+    ]
+    errors = errors_plot(v, _errors_px(n))
+    arm = arm_view(v)
     info = rrb.TextDocumentView(origin="/scenario", name="scenario")
-    top_right = rrb.Tabs(arm, info, active_tab=0)
-    if n <= COMPACT_JOINTS:
-        rows = [view for pair in zip(angles, torques, strict=True) for view in pair]
+    if compact:
+        rows = [plot.view for pair in zip(angles, torques, strict=True) for plot in pair]
         left: rrb.Container = rrb.Vertical(
             rrb.Grid(*rows, grid_columns=2), errors, row_shares=[float(n), 1.0]
         )
-        right_parts: list[rrb.Container | rrb.View] = [top_right]
-        shares = [3.0]
-        if v.governor is not None:
-            # side by side: each plot keeps about the frame's 1.7:1 aspect
-            right_parts += [rrb.Horizontal(*predictions), _governor_status(v.governor)]
-            shares = [2.5, 2.0, 1.5]
     else:
-        tabs: list[rrb.Container | rrb.View] = [
-            rrb.Grid(*angles, grid_columns=2, name="joint angles"),
-            rrb.Grid(*torques, grid_columns=2, name="torques"),
+        left = rrb.Vertical(
+            rrb.Horizontal(
+                rrb.Grid(*(p.view for p in angles), _key("angles"), grid_columns=2),
+                rrb.Grid(*(p.view for p in torques), _key("torques"), grid_columns=2),
+            ),
             errors,
-        ]
-        if predictions:
-            tabs.append(rrb.Grid(*predictions, grid_columns=2, name="governor prediction"))
-        left = rrb.Tabs(*tabs, active_tab=0)
-        right_parts = [top_right]
-        shares = [3.0]
-        if v.governor is not None:
-            right_parts.append(_governor_status(v.governor))
-            shares.append(1.5)
-    right = rrb.Vertical(*right_parts, row_shares=shares)
-    return rrb.Blueprint(
-        rrb.Horizontal(left, right, column_shares=[3.0, 2.0]),
-        collapse_panels=False,
-    )
-
-
-def scenario_markdown(v: Validated) -> str:
-    """The static text of the ``scenario`` entity."""
-    duration = float(v.t_s[-1] - v.t_s[0])
-    lines = [
-        f"# {v.scenario or '(unnamed scenario)'}",
-        "",
-        f"- physics steps: {v.t_s.shape[0]} over {duration:.3f} s",
-        f"- torque saturation in the plant: {'yes' if v.saturated else 'no'}",
-        "",
-        "| joint | q lo (rad) | q hi (rad) | τmax (N·m) |",
-        "|---|---|---|---|",
-    ]
-    for j, name in enumerate(v.names):
-        lo, hi = v.joint_limits_rad[j]
-        lines.append(f"| {name} | {lo:.3f} | {hi:.3f} | {v.torque_limits_nm[j]:.3f} |")
-    lines += ["", COLOR_KEY]
-    geoms = v.geoms
-    if geoms is not None:
-        frames_n = geoms.t_s.shape[0]
-        step = f", every {geoms.t_s[1] - geoms.t_s[0]:.3g} s" if frames_n > 1 else ""
-        lines += [
-            "",
-            f"3D: {len(geoms.kinds)} geoms as MuJoCo places them ({frames_n} frames{step})"
-            + (f"; {geoms.skipped} geoms not drawn (meshes, planes)" if geoms.skipped else "")
-            + ". The thin line joins the joint anchors and the tool sites.",
-        ]
+            row_shares=[4.0, 1.0],
+        )
     gov = v.governor
     if gov is None:
-        lines += ["", "No reference governor in this run."]
+        right: rrb.Container = rrb.Vertical(arm, info, row_shares=[3.0, 2.0])
     else:
-        lines += [
-            "",
-            f"- governor updates: {gov.t_s.shape[0]}, "
-            f"{gov.predicted_t_s.shape[1]} predicted samples each",
-            f"- {fallback_summary(gov)}",
-            "",
-            "Prediction plots (one per joint): x = horizon after the update (s), "
-            "y = joint angle (rad, up = larger; the raw plot coordinate is -q). "
-            "Thin faded line: what actually happened.",
-        ]
-        if gov.robust is not None:
-            lines += [
-                "",
-                "Robust governor: brown steps in the prediction plots are the lowest and "
-                "highest angle any model of the uncertainty set predicts over each sample; "
-                "the torque plots add the set's (brown) and the nominal model's (thin green) "
-                "lowest and highest predicted torque of the applied sample.",
-            ]
-    return "\n".join(lines)
+        predictions = prediction_views(v, gov, compact)
+        shown: rrb.Container = (
+            rrb.Horizontal(*predictions)
+            if compact
+            else rrb.Grid(*predictions, _key("predictions"), grid_columns=4)
+        )
+        count = status_count(gov)
+        status = status_views(v, gov, _status_px(count))
+        right = rrb.Vertical(
+            rrb.Tabs(arm, info, active_tab=0),
+            shown,
+            rrb.Horizontal(*status) if count <= 3 else rrb.Grid(*status, grid_columns=3),
+            row_shares=list(_RIGHT_SHARES),
+        )
+    blueprint = rrb.Blueprint(
+        rrb.Horizontal(left, right, column_shares=[3.0, 2.0]),
+        rrb.BlueprintPanel(state="collapsed"),
+        rrb.SelectionPanel(state="collapsed"),
+        rrb.TimePanel(state="collapsed"),
+    )
+    off = tuple(o for plot in (*angles, *torques) for o in plot.off_plot)
+    return Layout(blueprint=blueprint, window=window, off_plot=off, compact=compact)
+
+
+def build_blueprint(v: Validated) -> rrb.Blueprint:
+    """:func:`build_layout`'s blueprint."""
+    return build_layout(v).blueprint

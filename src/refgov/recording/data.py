@@ -20,6 +20,13 @@ RESERVED_JOINT_NAMES = frozenset(
     {"prediction", "active_constraints", "fallbacks", "fallback_marker", "frame", "nsl", "robust"}
 )
 
+#: The kinds of constraint row in :attr:`GovernorTrace.active_rows` (axis 2): the joint
+#: angle, the PD's commanded torque, the increment box on the reference moves.
+ACTIVE_KINDS = ("angle", "torque", "increment")
+
+#: The sides of a row in :attr:`GovernorTrace.active_rows` (axis 3).
+ACTIVE_SIDES = ("lower", "upper")
+
 #: The shapes :class:`ArmGeoms` can hold (MuJoCo's sphere is an ellipsoid here).
 GEOM_KINDS = ("capsule", "cylinder", "box", "ellipsoid")
 
@@ -53,6 +60,11 @@ class GovernorTrace:
         nsl: what MPC-NSL added at each update (None for ``prediction="point"``).
         robust: the uncertainty set's predictions at each update (None for the
             nominal governor).
+        active_rows: ``(K, n, 3, 2)`` non-negative integers or None: the active rows of
+            each update by joint, by kind (:data:`ACTIVE_KINDS`: angle, torque, increment)
+            and by side (:data:`ACTIVE_SIDES`: lower, upper), summed over the predicted
+            samples, physics steps and models; summed over joints, kinds and sides they
+            are ``active_constraints``. None: only the count is recorded.
     """
 
     t_s: np.ndarray
@@ -64,6 +76,7 @@ class GovernorTrace:
     fallback_kind: list[str]
     nsl: NslTrace | None = None
     robust: RobustTrace | None = None
+    active_rows: np.ndarray | None = None
 
 
 @dataclass(frozen=True, eq=False)
@@ -111,6 +124,15 @@ class RobustTrace:
         inertia_estimate: ``(K,)`` estimated inertia factor of the plant (1 = nominal).
         payload_estimate_kg: ``(K,)`` estimated payload of the plant, kg.
         members: ``(K,)`` non-negative integer number of vertices still in the rows.
+        coulomb_nm: ``(n,)`` or None: the PD's Coulomb compensation level fs (N m, >= 0),
+            which the predicted torques leave out (the torque rows are tightened by it
+            instead): the commanded torque is the predicted one plus fs sign(qdot).
+        noise_torque_nm: ``(K, n)`` or None: how far the measurement noise can move each
+            update's predicted torque (N m, >= 0; the noise's tightening of the torque
+            rows): the prediction starts from the measured state, the PD from the true one.
+
+    With ``coulomb_nm`` and ``noise_torque_nm`` the recording draws the torque envelope
+    widened by both: the band the rows keep the commanded torque in.
     """
 
     q_lo_rad: np.ndarray
@@ -122,6 +144,8 @@ class RobustTrace:
     inertia_estimate: np.ndarray
     payload_estimate_kg: np.ndarray
     members: np.ndarray
+    coulomb_nm: np.ndarray | None = None
+    noise_torque_nm: np.ndarray | None = None
 
 
 #: The envelope fields of :class:`RobustTrace`, each ``(K, Np, n)`` (NaN allowed).
@@ -189,6 +213,9 @@ class RecordingData:
             (base, each joint origin, ..., tool tip), m; drawn as a line strip.
         governor: Optional trace of the reference governor.
         geoms: Optional geoms of the arm, drawn in 3D as MuJoCo places them.
+        run_settings: Lines (markdown, one list item each) the scenario text lists about
+            the run's settings: the plant against the controller's model, the uncertainty
+            set, the measurement noise.
     """
 
     scenario: str
@@ -205,3 +232,4 @@ class RecordingData:
     arm_points_m: np.ndarray
     governor: GovernorTrace | None = None
     geoms: ArmGeoms | None = None
+    run_settings: tuple[str, ...] = ()

@@ -1,193 +1,38 @@
-"""The governor's part of a recording: its reference samples, the prediction made at each
-update (one 2D plot per joint), the active constraints and the fallback events (MPC-NSL's
-entities here too, the robust governor's in :mod:`refgov.recording.robust`).
-
-Prediction plots. Rerun has no time-series view of a curve that changes at every update,
-so each joint's prediction is a 2D line strip per update (scrub the timeline to see the
-prediction made at the latest update), drawn in a frame of its own: x = horizon after
-the update (s), stretched to :data:`~refgov.recording.style.PREDICTION_ASPECT` times the
-angle span; y = -q (rad), so that a larger angle is drawn higher in rerun's y-down 2D
-view. Each frame has a left and a bottom axis with round ticks whose labels sit outside
-the axes, and the joint's limits (lower red, upper light red) when they are in view.
+"""The governor's part of a recording: its reference samples, the active constraints (by
+joint, kind and side when the trace has them), MPC-NSL's entities and the fallback
+events; the prediction plots are :mod:`refgov.recording.prediction`'s, the robust
+governor's entities :mod:`refgov.recording.robust`'s.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import numpy as np
-import numpy.typing as npt
 import rerun as rr
 
+from refgov.recording.data import ACTIVE_KINDS, ACTIVE_SIDES
+from refgov.recording.prediction import (
+    PredictionFrame,
+    frames,
+    log_prediction_frames,
+    log_predictions,
+)
 from refgov.recording.robust import log_robust
 from refgov.recording.style import (
     COLOR_AXES,
     COLOR_GOV_REF,
-    COLOR_LIMIT_HI,
-    COLOR_LIMIT_LO,
+    COLOR_TOTAL,
     FALLBACK_PALETTE,
     LINE_WIDTH_PX,
-    PREDICTION_ASPECT,
-    STRIP_RADIUS_UI,
     joint_color,
-    nice_ticks,
     send_columns,
     send_scalars,
-    send_strips,
-    tick_label,
 )
-from refgov.recording.validation import FloatArray, Validated, ValidatedGovernor, ValidatedNsl
+from refgov.recording.validation import Validated, ValidatedGovernor, ValidatedNsl
 
+_STEP = rr.components.InterpolationMode.StepAfter
 
-@dataclass(frozen=True)
-class PredictionFrame:
-    """Maps (horizon s, angle rad) of one joint to its 2D prediction plot.
-
-    ``x = (horizon - h_lo) * sx``, ``y = -angle``; the angle range [a_lo, a_hi] covers the
-    joint's predicted, referenced and realised angles (and the robust set's envelope),
-    and a limit only when it lies within half that span of them (a far limit would
-    squash the curves).
-    """
-
-    h_lo: float
-    h_hi: float
-    a_lo: float
-    a_hi: float
-    sx: float
-
-    @classmethod
-    def for_joint(cls, v: Validated, gov: ValidatedGovernor, j: int) -> PredictionFrame:
-        horizon = gov.predicted_t_s - gov.t_s[:, None]
-        h_lo = min(0.0, float(horizon.min()))
-        h_hi = max(float(horizon.max()), h_lo + 1e-6)
-        in_span = (v.t_s >= gov.t_s[0]) & (v.t_s <= gov.predicted_t_s.max())
-        data = np.concatenate(
-            [gov.predicted_q_rad[:, :, j].ravel(), gov.reference_rad[:, j], v.q_rad[in_span, j]]
-        )
-        if gov.robust is not None:
-            env = gov.robust.envelope
-            band = np.concatenate(
-                [env["q_lo_rad"][:, :, j].ravel(), env["q_hi_rad"][:, :, j].ravel()]
-            )
-            data = np.concatenate([data, band[np.isfinite(band)]])
-        d_lo, d_hi = float(data.min()), float(data.max())
-        reach = 0.5 * max(d_hi - d_lo, 0.1)
-        limits = v.joint_limits_rad[j]
-        near = limits[np.isfinite(limits) & (limits >= d_lo - reach) & (limits <= d_hi + reach)]
-        a_lo = min(d_lo, *near) if near.size else d_lo
-        a_hi = max(d_hi, *near) if near.size else d_hi
-        pad = 0.06 * max(a_hi - a_lo, 1e-3)
-        a_lo, a_hi = a_lo - pad, a_hi + pad
-        sx = PREDICTION_ASPECT * (a_hi - a_lo) / (h_hi - h_lo)
-        return cls(h_lo=h_lo, h_hi=h_hi, a_lo=a_lo, a_hi=a_hi, sx=sx)
-
-    def x(self, horizon_s: npt.ArrayLike) -> FloatArray:
-        return (np.asarray(horizon_s, dtype=np.float64) - self.h_lo) * self.sx
-
-    @staticmethod
-    def y(angle_rad: npt.ArrayLike) -> FloatArray:
-        return -np.asarray(angle_rad, dtype=np.float64)
-
-    @property
-    def width(self) -> float:
-        return (self.h_hi - self.h_lo) * self.sx
-
-    @property
-    def height(self) -> float:
-        return self.a_hi - self.a_lo
-
-    @property
-    def x_range(self) -> tuple[float, float]:
-        """Room on the left for the angle labels."""
-        return (-0.26 * self.width, 1.06 * self.width)
-
-    @property
-    def y_range(self) -> tuple[float, float]:
-        """Room above for the axis caption and below for the time labels."""
-        return (-self.a_hi - 0.2 * self.height, -self.a_lo + 0.32 * self.height)
-
-
-def frames(v: Validated, gov: ValidatedGovernor) -> list[PredictionFrame]:
-    """One prediction frame per joint (none when the governor made no update)."""
-    if gov.t_s.shape[0] == 0:
-        return []
-    return [PredictionFrame.for_joint(v, gov, j) for j in range(len(v.names))]
-
-
-def _dashed(x0: float, x1: float, y: float, n_dashes: int = 40) -> list[FloatArray]:
-    edges = np.linspace(x0, x1, 2 * n_dashes + 1)
-    return [np.array([[edges[2 * i], y], [edges[2 * i + 1], y]]) for i in range(n_dashes)]
-
-
-def _labels(
-    stream: rr.RecordingStream, path: str, pos: list[list[float]], text: list[str], color
-) -> None:
-    """Text at points (rerun draws a point's label centred just below it)."""
-    stream.log(
-        path,
-        rr.Points2D(
-            pos, radii=rr.Radius.ui_points(0.5), colors=[color], labels=text, show_labels=True
-        ),
-        static=True,
-        strict=True,
-    )
-
-
-def log_prediction_frames(
-    stream: rr.RecordingStream, v: Validated, frame_list: list[PredictionFrame]
-) -> None:
-    """Static axes, ticks, captions and dashed joint limits of each joint's plot, under
-    ``governor/prediction/frame/<joint>/``."""
-    for j, (frame, part) in enumerate(zip(frame_list, v.parts, strict=True)):
-        base = f"governor/prediction/frame/{part}"
-        w, h = frame.width, frame.height
-        x0, x1 = float(frame.x(frame.h_lo)), float(frame.x(frame.h_hi))
-        bottom, top = float(frame.y(frame.a_lo)), float(frame.y(frame.a_hi))
-        a_ticks = nice_ticks(frame.a_lo, frame.a_hi, most=5)
-        h_ticks = nice_ticks(frame.h_lo, frame.h_hi, most=6)
-        strips = [np.array([[x0, top], [x0, bottom], [x1, bottom]])]
-        strips += [np.array([[x0 - 0.025 * w, -a], [x0, -a]]) for a in a_ticks]
-        strips += [
-            np.array([[float(frame.x(t)), bottom], [float(frame.x(t)), bottom + 0.04 * h]])
-            for t in h_ticks
-        ]
-        stream.log(
-            f"{base}/axes",
-            rr.LineStrips2D(strips, colors=[COLOR_AXES], radii=rr.Radius.ui_points(1.0)),
-            static=True,
-            strict=True,
-        )
-        # angle labels left of the axis (centred on their point, so a full label width
-        # away), time labels below the bottom axis, captions at the ends
-        pos = [[x0 - 0.13 * w, -a - 0.05 * h] for a in a_ticks]
-        text = [tick_label(a) for a in a_ticks]
-        pos += [[float(frame.x(t)), bottom + 0.05 * h] for t in h_ticks]
-        text += [tick_label(t) for t in h_ticks]
-        pos += [[x0 - 0.13 * w, top - 0.16 * h], [0.5 * (x0 + x1), bottom + 0.17 * h]]
-        text += ["q (rad)", "horizon after the update (s)"]
-        _labels(stream, f"{base}/ticks", pos, text, COLOR_AXES)
-        limit_strips: list[FloatArray] = []
-        colors: list[tuple[int, int, int]] = []
-        label_pos: list[list[float]] = []
-        label_txt: list[str] = []
-        for side, value, color in (
-            ("lower", v.joint_limits_rad[j, 0], COLOR_LIMIT_LO),
-            ("upper", v.joint_limits_rad[j, 1], COLOR_LIMIT_HI),
-        ):
-            if np.isfinite(value) and frame.a_lo <= value <= frame.a_hi:
-                dashes = _dashed(x0, x1, float(frame.y(value)))
-                limit_strips += dashes
-                colors += [color] * len(dashes)
-                label_pos.append([x1 - 0.12 * w, float(frame.y(value))])
-                label_txt.append(f"{side} limit {tick_label(float(value))}")
-        if limit_strips:
-            stream.log(
-                f"{base}/limits",
-                rr.LineStrips2D(limit_strips, colors=colors, radii=rr.Radius.ui_points(1.0)),
-                static=True,
-                strict=True,
-            )
-            _labels(stream, f"{base}/limits/labels", label_pos, label_txt, COLOR_AXES)
+#: Line width of a per-row active count, by kind of row (ui points): torque rows wide.
+ACTIVE_WIDTHS = {"angle": 1.25, "torque": 2.5, "increment": 0.75}
 
 
 def log_governor(stream: rr.RecordingStream, v: Validated, gov: ValidatedGovernor) -> None:
@@ -208,57 +53,67 @@ def log_governor(stream: rr.RecordingStream, v: Validated, gov: ValidatedGoverno
                 static=True,
                 strict=True,
             )
-        path = "governor/active_constraints"
-        send_scalars(stream, path, gov.t_s, gov.active_constraints.astype(np.float64))
-        stream.log(
-            path,
-            rr.SeriesLines(
-                colors=[COLOR_GOV_REF],
-                names=["active constraints"],
-                widths=[LINE_WIDTH_PX],
-                interpolation_mode=rr.components.InterpolationMode.StepAfter,
-            ),
-            static=True,
-            strict=True,
-        )
+        _log_active(stream, v, gov)
         frame_list = frames(v, gov)
-        log_prediction_frames(stream, v, frame_list)
-        horizon = gov.predicted_t_s - gov.t_s[:, None]  # (K, Np), s
-        in_run = gov.predicted_t_s <= v.t_s[-1]
-        for j, (name, part) in enumerate(zip(v.names, v.parts, strict=True)):
-            frame = frame_list[j]
-            x = frame.x(horizon)
-            predicted = np.stack([x, frame.y(gov.predicted_q_rad[:, :, j])], axis=-1)
-            send_strips(
-                stream,
-                f"governor/prediction/{part}",
-                gov.t_s,
-                predicted,
-                color=joint_color(j),
-                radius=STRIP_RADIUS_UI,
-                label=f"{name} predicted q",
-            )
-            # What the plant actually did over the same horizon (hindsight), for
-            # judging the prediction; samples beyond the end of the run are dropped.
-            actual_q = np.interp(gov.predicted_t_s, v.t_s, v.q_rad[:, j])
-            actual = [
-                np.stack([x[i, in_run[i]], frame.y(actual_q[i, in_run[i]])], axis=-1)
-                for i in range(k)
-            ]
-            send_strips(
-                stream,
-                f"governor/prediction/{part}/actual",
-                gov.t_s,
-                actual,
-                color=(*joint_color(j), 110),
-                radius=1.0,
-                label=f"{name} actual q",
-            )
+        log_prediction_frames(stream, v, gov, frame_list)
+        log_predictions(stream, v, gov, frame_list)
         if gov.nsl is not None:
             _log_nsl(stream, v, gov, gov.nsl, frame_list)
         if gov.robust is not None:
             log_robust(stream, v, gov, gov.robust, frame_list)
-    _log_fallbacks(stream, gov)
+    _log_fallbacks(stream, v, gov)
+
+
+def active_series(v: Validated, gov: ValidatedGovernor) -> list[tuple[int, str, str]]:
+    """The (joint, kind, side) whose rows were active at some update (none without
+    ``active_rows``), in joint, kind, side order."""
+    rows = gov.active_rows
+    if rows is None:
+        return []
+    return [
+        (j, kind, side)
+        for j in range(len(v.names))
+        for ki, kind in enumerate(ACTIVE_KINDS)
+        for si, side in enumerate(ACTIVE_SIDES)
+        if rows[:, j, ki, si].any()
+    ]
+
+
+def _log_active(stream: rr.RecordingStream, v: Validated, gov: ValidatedGovernor) -> None:
+    """``governor/active_constraints``: the count of every active row per update; with
+    ``active_rows``, ``governor/active_constraints/<joint>/<kind>_<side>`` the count of
+    that joint's rows of that kind and side, for those ever active."""
+    path = "governor/active_constraints"
+    send_scalars(stream, path, gov.t_s, gov.active_constraints.astype(np.float64))
+    stream.log(
+        path,
+        rr.SeriesLines(
+            colors=[COLOR_TOTAL],
+            names=["all active rows"],
+            widths=[LINE_WIDTH_PX],
+            interpolation_mode=_STEP,
+        ),
+        static=True,
+        strict=True,
+    )
+    rows = gov.active_rows
+    if rows is None:
+        return
+    for j, kind, side in active_series(v, gov):
+        counts = rows[:, j, ACTIVE_KINDS.index(kind), ACTIVE_SIDES.index(side)]
+        leaf = f"{path}/{v.parts[j]}/{kind}_{side}"
+        send_scalars(stream, leaf, gov.t_s, counts.astype(np.float64))
+        stream.log(
+            leaf,
+            rr.SeriesLines(
+                colors=[joint_color(j)],
+                names=[f"{v.names[j]} {kind} {side}"],
+                widths=[ACTIVE_WIDTHS[kind]],
+                interpolation_mode=_STEP,
+            ),
+            static=True,
+            strict=True,
+        )
 
 
 def _log_nsl(
@@ -274,18 +129,18 @@ def _log_nsl(
     the applied sample was simulated."""
     for j, (name, part) in enumerate(zip(v.names, v.parts, strict=True)):
         for key, values, label, width in (
-            ("point_gap", nsl.point_gap_nm, "single point off by", LINE_WIDTH_PX),
-            ("correction", nsl.correction_nm, "linearised off by", 1.0),
+            ("point_gap", nsl.point_gap_nm, "single point", LINE_WIDTH_PX),
+            ("correction", nsl.correction_nm, "linearised", 0.75),
         ):
             path = f"governor/nsl/{part}/{key}"
             send_scalars(stream, path, gov.t_s, np.ascontiguousarray(values[:, j]))
             stream.log(
                 path,
                 rr.SeriesLines(
-                    colors=[joint_color(j) if key == "point_gap" else COLOR_GOV_REF],
+                    colors=[joint_color(j)],
                     names=[f"{name}: {label}"],
                     widths=[width],
-                    interpolation_mode=rr.components.InterpolationMode.StepAfter,
+                    interpolation_mode=_STEP,
                 ),
                 static=True,
                 strict=True,
@@ -306,7 +161,10 @@ def _log_nsl(
         stream.log(
             path,
             rr.Points2D.from_fields(
-                colors=[COLOR_AXES], radii=rr.Radius.ui_points(3.0), labels=["relinearised"]
+                colors=[COLOR_AXES],
+                radii=rr.Radius.ui_points(3.0),
+                labels=["relinearised"],
+                show_labels=False,  # the plot's key says what the dots are
             ),
             static=True,
             strict=True,
@@ -344,13 +202,14 @@ def fallback_summary(gov: ValidatedGovernor) -> str:
     return f"{e} fallback{plural} in {k} governor updates ({listed}), each logged at its time"
 
 
-def _log_fallbacks(stream: rr.RecordingStream, gov: ValidatedGovernor) -> None:
-    # a static summary, so the text log is never empty without a word of why
-    stream.log(
+def _log_fallbacks(stream: rr.RecordingStream, v: Validated, gov: ValidatedGovernor) -> None:
+    # the summary at the run's first time: rerun's time-based log view leaves static rows
+    # out, and a log without a row would not say that there was no fallback
+    send_columns(
+        stream,
         "governor/fallbacks/summary",
-        rr.TextLog(fallback_summary(gov), level=rr.TextLogLevel.INFO),
-        static=True,
-        strict=True,
+        v.t_s[:1],
+        rr.TextLog.columns(text=[fallback_summary(gov)], level=[rr.TextLogLevel.INFO]),
     )
     e = gov.fallback_t_s.shape[0]
     if e == 0:

@@ -47,9 +47,10 @@ import numpy as np
 import rerun as rr
 
 from refgov.errors import OutputError
-from refgov.recording.blueprint import build_blueprint, scenario_markdown
+from refgov.recording.blueprint import KEYS, build_layout
 from refgov.recording.data import ArmGeoms, RecordingData, RecordingError
 from refgov.recording.governor import log_governor
+from refgov.recording.scenario import key_markdown, scenario_markdown
 from refgov.recording.style import (
     ARM_JOINT_RADIUS_M,
     ARM_LINK_RADIUS_M,
@@ -75,6 +76,11 @@ __all__ = ["write_recording"]
 _FLUSH_TIMEOUT_S = 300.0
 _COINCIDENT_M = 1e-6
 
+LABEL_SHARE = 0.1
+"""A chain point that stays within this share of the arm's length of the labelled point
+before it (over the whole run) adds its name to that label and shows none of its own:
+two labels that close are drawn over each other."""
+
 
 def _log_joint_series(stream: rr.RecordingStream, v: Validated) -> None:
     """Angles, torques and errors. Series names are short (the plot's title names the
@@ -91,8 +97,9 @@ def _log_joint_series(stream: rr.RecordingStream, v: Validated) -> None:
             send_scalars(stream, f"{base}/{leaf}", v.t_s, np.ascontiguousarray(values))
             line_style(stream, f"{base}/{leaf}", label, color)
         lo, hi = v.joint_limits_rad[j]
-        limit_line(stream, f"{base}/limit_lo", "lower limit", float(lo), t_span, COLOR_LIMIT_LO)
-        limit_line(stream, f"{base}/limit_hi", "upper limit", float(hi), t_span, COLOR_LIMIT_HI)
+        # one name for both limits: one legend entry (the colours tell them apart)
+        limit_line(stream, f"{base}/limit_lo", "joint limits", float(lo), t_span, COLOR_LIMIT_LO)
+        limit_line(stream, f"{base}/limit_hi", "joint limits", float(hi), t_span, COLOR_LIMIT_HI)
 
         tbase = f"torques/{part}"
         # applied: wide and translucent, commanded: thin on top; when they coincide (no
@@ -104,9 +111,9 @@ def _log_joint_series(stream: rr.RecordingStream, v: Validated) -> None:
         send_scalars(stream, f"{tbase}/commanded", v.t_s, np.ascontiguousarray(v.tau_cmd_nm[:, j]))
         line_style(stream, f"{tbase}/commanded", "commanded", COLOR_TAU_CMD, TAU_CMD_WIDTH_PX)
         tau_max = float(v.torque_limits_nm[j])
-        kind = "saturation" if v.saturated else "limit, not enforced"
-        limit_line(stream, f"{tbase}/limit_lo", f"−τmax ({kind})", -tau_max, t_span, COLOR_LIMIT_LO)
-        limit_line(stream, f"{tbase}/limit_hi", f"+τmax ({kind})", tau_max, t_span, COLOR_LIMIT_HI)
+        label = f"±τmax ({'saturation' if v.saturated else 'not enforced'})"
+        limit_line(stream, f"{tbase}/limit_lo", label, -tau_max, t_span, COLOR_LIMIT_LO)
+        limit_line(stream, f"{tbase}/limit_hi", label, tau_max, t_span, COLOR_LIMIT_HI)
 
         send_scalars(stream, f"errors/{part}", v.t_s, np.ascontiguousarray(error[:, j]))
         line_style(stream, f"errors/{part}", name, joint_color(j))
@@ -135,6 +142,22 @@ def _merged_points(points: np.ndarray, labels: list[str]) -> tuple[np.ndarray, l
     return points[:, keep], merged
 
 
+def _shared_labels(points: np.ndarray, labels: list[str]) -> list[str]:
+    """The labels of the chain ``points`` (T, P, 3): a point within LABEL_SHARE of the
+    arm's length of the labelled point before it, at every step, joins that label and
+    gets an empty one (rerun draws no box for an empty label)."""
+    length = float(np.linalg.norm(np.diff(points[0], axis=0), axis=1).sum())
+    out = list(labels)
+    head = 0
+    for p in range(1, points.shape[1]):
+        if np.linalg.norm(points[:, p] - points[:, head], axis=-1).max() <= LABEL_SHARE * length:
+            out[head] = f"{out[head]} · {labels[p]}"
+            out[p] = ""
+        else:
+            head = p
+    return out
+
+
 def _log_arm(stream: rr.RecordingStream, v: Validated) -> None:
     stream.log("arm", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True, strict=True)
     stream.log(
@@ -145,6 +168,7 @@ def _log_arm(stream: rr.RecordingStream, v: Validated) -> None:
     )
     send_columns(stream, "arm", v.t_s, rr.LineStrips3D.columns(strips=v.arm_points_m))
     points, labels = _merged_points(v.arm_points_m, _chain_labels(v.names, v.arm_points_m.shape[1]))
+    labels = _shared_labels(points, labels)
     n_steps, n_points, _ = points.shape
     colors = [(255, 160, 40)] * n_points
     colors[0] = (90, 90, 90)
@@ -264,7 +288,7 @@ def write_recording(
     if not isinstance(application_id, str) or not application_id:
         raise RecordingError("application_id must be a non-empty str")
     v = validate(data)
-    blueprint = build_blueprint(v)
+    layout = build_layout(v)
 
     # Telemetry: in rerun 0.41 usage analytics are recorded by the Viewer and the
     # `rerun` CLI only; an SDK RecordingStream writing to a file sink records none
@@ -288,13 +312,22 @@ def write_recording(
         stream.send_recording_name(v.scenario or "refgov run")
         # make_active: opening the file switches to this layout even if the viewer
         # remembers another blueprint for the same application id.
-        stream.send_blueprint(blueprint, make_active=True, make_default=True)
+        stream.send_blueprint(layout.blueprint, make_active=True, make_default=True)
         stream.log(
             "scenario",
-            rr.TextDocument(scenario_markdown(v), media_type=rr.MediaType.MARKDOWN),
+            rr.TextDocument(scenario_markdown(v, layout), media_type=rr.MediaType.MARKDOWN),
             static=True,
             strict=True,
         )
+        for key in KEYS:
+            if key == "predictions" and v.governor is None:
+                continue
+            stream.log(
+                f"keys/{key}",
+                rr.TextDocument(key_markdown(v, layout, key), media_type=rr.MediaType.MARKDOWN),
+                static=True,
+                strict=True,
+            )
         _log_joint_series(stream, v)
         _log_arm(stream, v)
         if v.governor is not None:

@@ -5,7 +5,11 @@ Per joint, ``governor/robust/<joint>/torque_hi`` and ``torque_lo`` are the highe
 lowest commanded torque (N m) any model of the set (the nominal and the member vertices
 still in the rows) predicted over the applied sample (i = 0, the physics steps until the
 next update), and ``torque_nominal_hi`` / ``torque_nominal_lo`` the nominal model's own;
-the default layout draws them in the joint's torque plot, beside its torque limits. In
+the default layout draws them in the joint's torque plot, beside its torque limits. The
+predicted torque leaves out the PD's Coulomb compensation fs sign(qdot), and it starts
+from the measured state: with the trace's ``coulomb_nm`` and ``noise_torque_nm`` each of
+these bounds is widened by fs and by the noise's effect (:func:`torque_widening`), so
+that they bound the torque the PD commands; the series names say which. In
 the joint's prediction plot (:mod:`refgov.recording.governor`'s frames),
 ``governor/prediction/<joint>/set_lo`` and ``set_hi`` are the set's lowest and highest
 angle over each predicted sample, drawn as a step over the sample. Per update,
@@ -16,11 +20,10 @@ still in the rows). Updates without a prediction (NaN) are left out.
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING
-
 import numpy as np
 import rerun as rr
 
+from refgov.recording.prediction import PredictionFrame
 from refgov.recording.style import (
     COLOR_AXES,
     COLOR_GOV_REF,
@@ -32,9 +35,6 @@ from refgov.recording.style import (
     send_strips,
 )
 from refgov.recording.validation import FloatArray, Validated, ValidatedGovernor, ValidatedRobust
-
-if TYPE_CHECKING:  # governor.py imports this module
-    from refgov.recording.governor import PredictionFrame
 
 _STEP = rr.components.InterpolationMode.StepAfter
 
@@ -77,6 +77,21 @@ def step_strips(
     return strips
 
 
+def torque_widening(robust: ValidatedRobust, k: int, n: int) -> tuple[FloatArray, str]:
+    """(K, n) how far each update's predicted torque bounds are widened (N m): the
+    Coulomb level fs plus the noise's effect, each when the trace has it; and the words
+    the series names add."""
+    widen = np.zeros((k, n))
+    words = []
+    if robust.coulomb_nm is not None:
+        widen += robust.coulomb_nm[None, :]
+        words.append("± fs")
+    if robust.noise_torque_nm is not None:
+        widen += robust.noise_torque_nm
+        words.append("± noise")
+    return widen, " ".join(words) if words else "without fs"
+
+
 def log_robust(
     stream: rr.RecordingStream,
     v: Validated,
@@ -88,19 +103,21 @@ def log_robust(
     t_s = gov.t_s
     env = robust.envelope
     horizon = gov.predicted_t_s - t_s[:, None]  # (K, Np), s
+    widen, words = torque_widening(robust, t_s.shape[0], len(v.names))
     for j, (name, part) in enumerate(zip(v.names, v.parts, strict=True)):
-        for key, label, color, width in (
-            ("torque_hi_nm", "set: highest", COLOR_SET, LINE_WIDTH_PX),
-            ("torque_lo_nm", "set: lowest", COLOR_SET, LINE_WIDTH_PX),
-            ("torque_nominal_hi_nm", "nominal: highest", COLOR_SET_NOMINAL, SET_NOMINAL_WIDTH_PX),
-            ("torque_nominal_lo_nm", "nominal: lowest", COLOR_SET_NOMINAL, SET_NOMINAL_WIDTH_PX),
+        # the highest and lowest share a name: one legend entry per band
+        for key, label, color, width, sign in (
+            ("torque_hi_nm", "set", COLOR_SET, LINE_WIDTH_PX, 1.0),
+            ("torque_lo_nm", "set", COLOR_SET, LINE_WIDTH_PX, -1.0),
+            ("torque_nominal_hi_nm", "nominal", COLOR_SET_NOMINAL, SET_NOMINAL_WIDTH_PX, 1.0),
+            ("torque_nominal_lo_nm", "nominal", COLOR_SET_NOMINAL, SET_NOMINAL_WIDTH_PX, -1.0),
         ):
             _series(
                 stream,
                 f"governor/robust/{part}/{key.removesuffix('_nm')}",
                 t_s,
-                np.ascontiguousarray(env[key][:, 0, j]),
-                name=f"{label} predicted (applied sample)",
+                np.ascontiguousarray(env[key][:, 0, j] + sign * widen[:, j]),
+                name=f"{label}: predicted {words}",
                 color=color,
                 width=width,
             )

@@ -18,6 +18,10 @@ Rgba = tuple[int, int, int, int]
 #: Name of the (duration, seconds) timeline every temporal datum is logged on.
 TIMELINE = "time"
 
+#: Most joints laid out as rows of plots, each with its legend and prediction key; more
+#: go into grids of small plots with a key cell of text instead.
+COMPACT_JOINTS = 3
+
 # Colours of the series inside one per-joint plot (the same in every joint's plot).
 COLOR_Q: Rgb = (31, 119, 180)  # blue: measured angle
 COLOR_REF: Rgb = (255, 127, 14)  # orange: PD reference
@@ -30,6 +34,8 @@ COLOR_TAU_APPLIED: Rgba = (31, 119, 180, 150)  # translucent blue, wide, below: 
 COLOR_AXES: Rgb = (150, 150, 150)
 COLOR_SET: Rgb = (140, 86, 75)  # brown: the robust governor's uncertainty-set envelope
 COLOR_SET_NOMINAL: Rgb = (44, 160, 44)  # green, thin: the nominal model inside the set
+COLOR_ACTUAL: Rgb = (215, 215, 215)  # light gray, thin: what happened (prediction plots)
+COLOR_TOTAL: Rgb = (150, 150, 150)  # gray: a total over joints (active rows)
 
 # One colour per joint wherever joints share a plot (errors) or stand for a joint
 # (prediction strips). No red (the limits are red).
@@ -43,6 +49,9 @@ JOINT_PALETTE: tuple[Rgb, ...] = (
     (227, 119, 194),
     (188, 189, 34),
 )
+#: The names of JOINT_PALETTE's colours, for the keys.
+JOINT_COLOR_NAMES = ("blue", "green", "purple", "orange", "cyan", "brown", "pink", "olive")
+
 # One colour per fallback kind.
 FALLBACK_PALETTE: tuple[Rgb, ...] = (
     (214, 39, 40),
@@ -59,6 +68,7 @@ SET_NOMINAL_WIDTH_PX = 1.0  # ui points: the nominal's torque, thinner than the 
 ARM_LINK_RADIUS_M = 0.006
 ARM_JOINT_RADIUS_M = 0.02
 STRIP_RADIUS_UI = 1.5  # ui points (2D prediction plot)
+ACTUAL_RADIUS_UI = 0.75  # ui points: what happened, thin over the prediction
 PREDICTION_ASPECT = 2.0  # width / height of each 2D prediction plot
 
 

@@ -17,6 +17,8 @@ import numpy.typing as npt
 import rerun as rr
 
 from refgov.recording.data import (
+    ACTIVE_KINDS,
+    ACTIVE_SIDES,
     GEOM_KINDS,
     RESERVED_JOINT_NAMES,
     ROBUST_ENVELOPE,
@@ -43,6 +45,7 @@ class ValidatedGovernor:
     fallback_kind: list[str]
     nsl: ValidatedNsl | None = None
     robust: ValidatedRobust | None = None
+    active_rows: IntArray | None = None  # (K, n, kinds, sides)
 
 
 @dataclass(frozen=True, eq=False)
@@ -59,6 +62,8 @@ class ValidatedRobust:
     inertia_estimate: FloatArray
     payload_estimate_kg: FloatArray
     members: IntArray
+    coulomb_nm: FloatArray | None = None  # (n,)
+    noise_torque_nm: FloatArray | None = None  # (K, n)
 
 
 @dataclass(frozen=True, eq=False)
@@ -78,6 +83,7 @@ class Validated:
     arm_points_m: FloatArray
     governor: ValidatedGovernor | None
     geoms: ArmGeoms | None = None
+    run_settings: tuple[str, ...] = ()
 
 
 def float_array(
@@ -190,7 +196,28 @@ def validate_governor(gov: GovernorTrace, n: int) -> ValidatedGovernor:
         fallback_kind=list(kinds),
         nsl=None if gov.nsl is None else validate_nsl(gov.nsl, k, n_pred, n),
         robust=None if gov.robust is None else validate_robust(gov.robust, k, n_pred, n),
+        active_rows=None
+        if gov.active_rows is None
+        else validate_active_rows(gov.active_rows, active.astype(np.int64), n),
     )
+
+
+def validate_active_rows(value: object, active: IntArray, n: int) -> IntArray:
+    """(K, n, kinds, sides) non-negative integers summing to ``active`` per update."""
+    shape = (active.shape[0], n, len(ACTIVE_KINDS), len(ACTIVE_SIDES))
+    rows = float_array("governor.active_rows", value, shape, ("K", "n", "kinds", "sides"))
+    if bool(np.any(rows < 0)) or bool(np.any(rows != np.round(rows))):
+        raise RecordingError(
+            f"governor.active_rows (shape {rows.shape}) must hold non-negative integers"
+        )
+    total = rows.sum(axis=(1, 2, 3)).astype(np.int64)
+    if not np.array_equal(total, active):
+        k = int(np.argmax(total != active))
+        raise RecordingError(
+            f"governor.active_rows[{k}] sums to {total[k]}, expected "
+            f"governor.active_constraints[{k}]={active[k]}"
+        )
+    return rows.astype(np.int64)
 
 
 def validate_nsl(nsl: NslTrace, k: int, n_pred: int, n: int) -> ValidatedNsl:
@@ -238,11 +265,23 @@ def validate_robust(robust: RobustTrace, k: int, n_pred: int, n: int) -> Validat
         raise RecordingError(
             f"governor.robust.members (shape {members.shape}) must hold non-negative integers"
         )
+    coulomb = noise = None
+    if robust.coulomb_nm is not None:
+        coulomb = float_array("governor.robust.coulomb_nm", robust.coulomb_nm, (n,), ("n",))
+    if robust.noise_torque_nm is not None:
+        noise = float_array(
+            "governor.robust.noise_torque_nm", robust.noise_torque_nm, (k, n), ("K", "n")
+        )
+    for name, arr in (("coulomb_nm", coulomb), ("noise_torque_nm", noise)):
+        if arr is not None and bool(np.any(arr < 0)):
+            raise RecordingError(f"governor.robust.{name} (shape {arr.shape}) must be >= 0")
     return ValidatedRobust(
         envelope=envelope,
         inertia_estimate=inertia,
         payload_estimate_kg=payload,
         members=members.astype(np.int64),
+        coulomb_nm=coulomb,
+        noise_torque_nm=noise,
     )
 
 
@@ -285,6 +324,13 @@ def validate(data: RecordingData) -> Validated:
         raise RecordingError(f"arm_points_m has shape {arm.shape}, expected (T={t}, P>=2, 3)")
     governor = None if data.governor is None else validate_governor(data.governor, n)
     geoms = None if data.geoms is None else validate_geoms(data.geoms)
+    settings = data.run_settings
+    if (
+        isinstance(settings, str)
+        or not isinstance(settings, Sequence)
+        or not all(isinstance(line, str) for line in settings)
+    ):
+        raise RecordingError(f"run_settings must be a sequence of str, got {settings!r}")
     return Validated(
         scenario=data.scenario,
         names=names,
@@ -301,6 +347,7 @@ def validate(data: RecordingData) -> Validated:
         arm_points_m=arm,
         governor=governor,
         geoms=geoms,
+        run_settings=tuple(settings),
     )
 
 
