@@ -7,6 +7,7 @@ import shutil
 import subprocess
 import sys
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -225,3 +226,48 @@ def check_documented_recording(
     else:
         assert not frame
     return found
+
+
+# ------------------------------------------------------------ recording layout
+
+
+def rrd_views(path: Path) -> list[dict[str, Any]]:
+    """Every view of the blueprint stored in an .rrd file, read back with rerun's own
+    reader: its ``class``, ``name``, ``origin`` and content ``queries`` (``$origin``
+    substituted), and its ``properties`` (archetype name -> {component: value})."""
+    from rerun.chunk import RrdReader
+
+    reader = RrdReader(path)
+    (store,) = reader.blueprints()
+    views: dict[str, dict[str, Any]] = {}
+    for chunk in reader.stream(store=store):
+        parts = chunk.entity_path.strip("/").split("/")
+        if parts[0] != "view":
+            continue
+        view = views.setdefault(parts[1], {"properties": {}})
+        batch = chunk.to_record_batch()
+        values = {
+            name: batch.column(name).to_pylist()[-1] for name in batch.schema.names if ":" in name
+        }
+        if len(parts) == 2:
+            view["class"] = values["ViewBlueprint:class_identifier"][0]
+            view["name"] = values["ViewBlueprint:display_name"][0]
+            view["origin"] = values["ViewBlueprint:space_origin"][0]
+        else:
+            view["properties"][parts[2]] = values
+    out = []
+    for view in views.values():
+        contents = view["properties"].get("ViewContents", {}).get("ViewContents:query")
+        queries = contents if contents is not None else ["$origin/**"]
+        view["queries"] = [q.replace("$origin", view["origin"]) for q in queries]
+        out.append(view)
+    return out
+
+
+def rrd_matching(path: Path, rules: list[str]) -> set[str]:
+    """The entity paths of the recording (rerun's internal ``/__`` paths left out) that
+    rerun's own entity-path filter selects with ``rules``."""
+    from rerun.chunk import RrdReader
+
+    chunks = RrdReader(path).store().stream().filter(content=rules)
+    return {c.entity_path for c in chunks if not c.entity_path.startswith("/__")}
