@@ -106,12 +106,21 @@ def test_geoms_are_where_mujoco_places_them(panda_run):
 
 
 def test_coincident_chain_labels_are_merged(paper_run, panda_run):
+    """Coincident chain points are one point with one label; a point near the labelled
+    one before it keeps its marker but adds its name to that label."""
     _, rrd = paper_run
     assert _static(rrd, "/arm/joints", "Points3D:labels") == ["base · shoulder", "elbow", "tip"]
     _, rrd = panda_run
     labels = _static(rrd, "/arm/joints", "Points3D:labels")
-    assert "joint1 · joint2" in labels and "joint5 · joint6" in labels
-    assert len(labels) == len(set(labels))
+    assert labels == [
+        "base",
+        "joint1 · joint2",
+        "joint3 · joint4",
+        "",
+        "joint5 · joint6 · joint7",
+        "",
+        "tip",
+    ]
 
 
 def test_limits_are_two_colours_and_commanded_torque_shows_over_applied(paper_run):
@@ -155,18 +164,21 @@ def _blueprint_views(node) -> list:
     return [view for child in node.contents for view in _blueprint_views(child)]
 
 
-def test_seven_joints_get_tabs_and_one_legend_per_grid(panda_run):
+def test_seven_joints_get_grids_without_legends_and_key_cells(panda_run):
+    """Seven joints: two grids of small plots (angles, torques) whose legends are left
+    out, each closed by a key cell of text; seven prediction plots and their key."""
     result, _ = panda_run
     v = validate(recording_data(result))
-    blueprint = build_blueprint(v)
-    views = _blueprint_views(blueprint)
+    views = _blueprint_views(build_blueprint(v))
     series = [view for view in views if isinstance(view, rrb.TimeSeriesView)]
-    angle = [view for view in series if str(view.origin).startswith("/joints/")]
-    assert len(angle) == 7
+    per_joint = [view for view in series if str(view.origin).startswith(("/joints/", "/torques/"))]
+    assert len(per_joint) == 14
     shown = [
-        view.properties["PlotLegend"].visible.as_arrow_array().to_pylist()[0] for view in angle
+        view.properties["PlotLegend"].visible.as_arrow_array().to_pylist()[0] for view in per_joint
     ]
-    assert shown == [True] + [False] * 6
+    assert shown == [False] * 14
+    keys = sorted(str(view.origin) for view in views if isinstance(view, rrb.TextDocumentView))
+    assert keys == ["/keys/angles", "/keys/predictions", "/keys/torques", "/scenario"]
     assert len([view for view in views if isinstance(view, rrb.Spatial2DView)]) == 7
 
 
@@ -175,7 +187,7 @@ def test_fallback_markers_are_queried_only_when_they_exist(paper_run, tmp_path):
     data = recording_data(result)
     gov = data.governor
     assert gov is not None and gov.fallback_t_s.size == 0
-    (summary,) = _static(rrd, "/governor/fallbacks/summary", "TextLog:text")
+    (summary,) = _first_temporal(rrd, "/governor/fallbacks/summary", "TextLog:text")
     assert summary.startswith("no fallback in this run")
 
     def queries(d: RecordingData) -> str:
@@ -196,7 +208,7 @@ def test_fallback_markers_are_queried_only_when_they_exist(paper_run, tmp_path):
     )
     assert "fallback_marker" in queries(with_fallback)
     write_recording(tmp_path / "f.rrd", with_fallback)
-    (text,) = _static(tmp_path / "f.rrd", "/governor/fallbacks/summary", "TextLog:text")
+    (text,) = _first_temporal(tmp_path / "f.rrd", "/governor/fallbacks/summary", "TextLog:text")
     assert text.startswith("1 fallback in 20 governor updates (soft: 1)")
 
 
