@@ -95,7 +95,7 @@ def test_the_robust_estimate_has_one_plot_per_unit(tmp_path: Path) -> None:
     plots = [v for v in rrd_views(out) if v["origin"] == "/governor/robust"]
     found = {v["name"]: rrd_matching(out, v["queries"]) for v in plots}
     assert found == {
-        "inertia estimate (×)": {"/governor/robust/inertia_estimate"},
-        "payload estimate (kg)": {"/governor/robust/payload_estimate_kg"},
-        "vertices in the rows": {"/governor/robust/members"},
+        "inertia est. (×)": {"/governor/robust/inertia_estimate"},
+        "payload est. (kg)": {"/governor/robust/payload_estimate_kg"},
+        "vertices kept": {"/governor/robust/members"},
     }

@@ -5,9 +5,11 @@ paths).
 ``GovernorTrace``, itself with an optional ``NslTrace`` and ``RobustTrace``, and an
 optional ``ArmGeoms``) is what it takes; ``RecordingError`` is raised on
 inconsistent data. Modules: ``data`` (the dataclasses), ``validation`` (their
-validation), ``style`` (colours and send helpers), ``governor`` (the governor's views),
-``robust`` (the robust governor's set predictions), ``blueprint`` (the default layout and
-the scenario text), ``recorder`` (the writer, on top).
+validation), ``style`` (colours and send helpers), ``ranges`` (where the time plots
+open: the transient window, value ranges, legend corners), ``prediction`` (the
+prediction plots), ``governor`` (the governor's entities), ``robust`` (the robust
+governor's set predictions), ``views`` (the views), ``blueprint`` (the default layout),
+``scenario`` (the scenario text and the keys), ``recorder`` (the writer, on top).
 """
 
 from __future__ import annotations

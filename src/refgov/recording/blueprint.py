@@ -49,6 +49,8 @@ KEYS = ("angles", "torques", "predictions")
 
 _TITLE_PX = 24.0  # a view's title bar
 _RIGHT_SHARES = (2.2, 2.0, 2.0)  # arm, predictions, status (governor runs)
+_GRID_STATUS_SHARE = 3.0  # status, when its views need two rows (more than three)
+_ACTIVE_SHARE = 1.3  # the active rows' column beside the other status views' two
 
 
 @dataclass(frozen=True)
@@ -81,12 +83,30 @@ def _errors_px(n: int) -> Px:
     return 0.6 * w, (h / (n + 1) if n <= COMPACT_JOINTS else 0.2 * h) - _TITLE_PX
 
 
+def _right_shares(status_views: int) -> list[float]:
+    arm, predictions, status = _RIGHT_SHARES
+    return [arm, predictions, status if status_views <= 3 else _GRID_STATUS_SHARE]
+
+
 def _status_px(views: int) -> Px:
+    """Estimated size of the active-rows plot: one of a row of ``views``, or (more than
+    three) the tall first column beside a two-column grid of the others."""
     w, h = VIEWER_PX
-    height = h * _RIGHT_SHARES[2] / sum(_RIGHT_SHARES)
+    shares = _right_shares(views)
+    height = h * shares[2] / sum(shares) - _TITLE_PX
     if views <= 3:
-        return 0.4 * w / views, height - _TITLE_PX
-    return 0.4 * w / 3, height / -(-views // 3) - _TITLE_PX
+        return 0.4 * w / views, height
+    return 0.4 * w * _ACTIVE_SHARE / (_ACTIVE_SHARE + 2.0), height
+
+
+def _status(views: list[rrb.View]) -> rrb.Container:
+    """The status views in a row; more than three: the active rows (the first) tall
+    beside a grid of the others, two columns."""
+    if len(views) <= 3:
+        return rrb.Horizontal(*views)
+    return rrb.Horizontal(
+        views[0], rrb.Grid(*views[1:], grid_columns=2), column_shares=[_ACTIVE_SHARE, 2.0]
+    )
 
 
 def _key(name: str) -> rrb.View:
@@ -137,8 +157,8 @@ def build_layout(v: Validated) -> Layout:
         right = rrb.Vertical(
             rrb.Tabs(arm, info, active_tab=0),
             shown,
-            rrb.Horizontal(*status) if count <= 3 else rrb.Grid(*status, grid_columns=3),
-            row_shares=list(_RIGHT_SHARES),
+            _status(status),
+            row_shares=_right_shares(count),
         )
     blueprint = rrb.Blueprint(
         rrb.Horizontal(left, right, column_shares=[3.0, 2.0]),

@@ -19,22 +19,29 @@ Entity paths (``<name>`` is a joint name, escaped for use in an entity path):
 * ``arm`` (LineStrips3D, m) and ``arm/joints`` (Points3D, m) -- kinematic chain; with
   :class:`ArmGeoms`, ``arm/geoms/capsules``, ``arm/geoms/cylinders``, ``arm/geoms/boxes``
   and ``arm/geoms/ellipsoids`` -- the arm's geoms, placed as MuJoCo places them.
-* ``scenario`` -- static markdown summary of the run.
+* ``scenario`` -- static markdown summary of the run; ``keys/angles``, ``keys/torques``
+  and, with a governor, ``keys/predictions`` -- static markdown keys of the plots (shown
+  as cells of the layout for more than three joints).
 * only with a :class:`GovernorTrace`:
   ``governor/<name>/reference`` (rad, at governor update times),
   ``governor/prediction/<name>`` and ``governor/prediction/<name>/actual``
   (LineStrips2D, the predicted and the actually realised angle over the
-  prediction horizon, see :mod:`refgov.recording.governor`),
-  ``governor/prediction/frame/<name>/**`` (static axes, ticks and joint-limit lines of
-  that joint's 2D plot), ``governor/active_constraints`` (count), ``governor/fallbacks``
-  (TextLog, WARN, one entry per fallback), ``governor/fallbacks/summary`` (static
-  TextLog, INFO: how many fallbacks, or none) and ``governor/fallback_marker/<kind>``
-  (scatter markers at fallback times; only when there were fallbacks).
+  prediction horizon, see :mod:`refgov.recording.prediction`),
+  ``governor/prediction/frame/<name>/**`` (static axes, ticks, joint-limit lines and key
+  of that joint's 2D plot), ``governor/active_constraints`` (count of active rows) and,
+  when the trace has ``active_rows``, ``governor/active_constraints/<name>/<kind>_<side>``
+  (count of that joint's active rows of that kind, ``angle``, ``torque`` or
+  ``increment``, and side, ``lower`` or ``upper``; only those ever active),
+  ``governor/fallbacks`` (TextLog, WARN, one entry per fallback),
+  ``governor/fallbacks/summary`` (TextLog, INFO, one row at the run's first time: how
+  many fallbacks, or none) and ``governor/fallback_marker/<kind>`` (scatter markers at
+  fallback times; only when there were fallbacks).
 * only with a robust governor (:class:`RobustTrace`, see :mod:`refgov.recording.robust`):
   ``governor/robust/<name>/torque_hi``, ``.../torque_lo``, ``.../torque_nominal_hi``,
   ``.../torque_nominal_lo`` (N·m, the set's and the nominal's predicted torque of the
-  applied sample), ``governor/prediction/<name>/set_lo`` and ``.../set_hi`` (the set's
-  angle envelope over the horizon), ``governor/robust/inertia_estimate``,
+  applied sample, widened by the trace's Coulomb level and noise effect when it has
+  them), ``governor/prediction/<name>/set_lo`` and ``.../set_hi`` (the set's angle
+  envelope over the horizon), ``governor/robust/inertia_estimate``,
   ``governor/robust/payload_estimate_kg`` (kg) and ``governor/robust/members``.
 """
 

@@ -160,7 +160,7 @@ def scenario_markdown(v: Validated, layout: Layout) -> str:
                 "the commanded torque may pass these lines by up to fs, and by the "
                 "measurement noise's effect on a noisy run."
             ),
-            "The plant estimate (inertia factor, payload, vertices in the rows) has a "
-            "plot per unit.",
+            "The plant estimate has a plot per unit: the inertia factor (1 = nominal), the "
+            "payload (kg) and the vertices still kept in the rows (count).",
         ]
     return "\n".join(lines)

@@ -283,13 +283,13 @@ def status_views(v: Validated, gov: ValidatedGovernor, plot_px: Px) -> list[rrb.
             for key in ("point_gap", "correction")
         ]
         span = value_range(gaps, min_span=0.1)
-        views.append(_plot("/governor/nsl", queries, "NSL torque gap (N m)", _LINKED, span, None))
+        views.append(_plot("/governor/nsl", queries, "NSL gap (N m)", _LINKED, span, None))
     robust = gov.robust
     if robust is not None:
         for leaf, values, title in (
-            ("inertia_estimate", robust.inertia_estimate, "inertia estimate (×)"),
-            ("payload_estimate_kg", robust.payload_estimate_kg, "payload estimate (kg)"),
-            ("members", robust.members.astype(np.float64), "vertices in the rows"),
+            ("inertia_estimate", robust.inertia_estimate, "inertia est. (×)"),
+            ("payload_estimate_kg", robust.payload_estimate_kg, "payload est. (kg)"),
+            ("members", robust.members.astype(np.float64), "vertices kept"),
         ):
             span = (
                 _count_range(values) if leaf == "members" else value_range([values], min_span=0.1)
