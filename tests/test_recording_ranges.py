@@ -74,7 +74,8 @@ def test_round_up_is_a_round_number_not_below(x) -> None:
 @SETTINGS
 def test_a_range_holds_the_data_and_only_the_limits_near_it(data, lo_off, width) -> None:
     """The range holds the data and every limit within half the data's span of it, and
-    is no wider than those (padded): a far limit does not squash the curves."""
+    is at most twice as wide as those (padded): a far limit does not squash the curves;
+    it holds two labelled ticks."""
     _, q = data
     limits = (q.min() - lo_off, q.min() - lo_off + width)
     lo, hi = value_range([q], near=limits, min_span=0.05)
@@ -83,7 +84,12 @@ def test_a_range_holds_the_data_and_only_the_limits_near_it(data, lo_off, width)
     near = [x for x in limits if q.min() - reach <= x <= q.max() + reach]
     assert all(lo <= x <= hi for x in near)
     held = max([q.max(), *near]) - min([q.min(), *near])
-    assert hi - lo <= max(held, 0.05) * (1 + 2 * PAD_SHARE) + 1e-9
+    padded = max(held, 0.05) * (1 + 2 * PAD_SHARE)
+    # widened to labelled ticks only from one tick inside to the two around it: at most 2x
+    assert hi - lo <= 2 * padded + 1e-9
+    # at least two labelled ticks (multiples of the power of ten below the span) inside
+    step = 10.0 ** np.floor(np.log10(hi - lo))
+    assert np.floor(hi / step + 1e-9) - np.ceil(lo / step - 1e-9) >= 1
 
 
 @given(responses(), st.integers(1, 6), st.floats(150.0, 600.0), st.floats(120.0, 400.0))

@@ -51,6 +51,7 @@ _TITLE_PX = 24.0  # a view's title bar
 _RIGHT_SHARES = (2.2, 2.0, 2.0)  # arm, predictions, status (governor runs)
 _GRID_STATUS_SHARE = 3.0  # status, when its views need two rows (more than three)
 _ACTIVE_SHARE = 1.3  # the active rows' column beside the other status views' two
+_ERRORS_SHARE = 1.4  # the tracking error in the right column (more than COMPACT_JOINTS)
 
 
 @dataclass(frozen=True)
@@ -75,25 +76,34 @@ def _joint_px(n: int) -> Px:
     w, h = VIEWER_PX
     if n <= COMPACT_JOINTS:
         return 0.3 * w, h / (n + 1) - _TITLE_PX
-    return 0.15 * w, 0.2 * h - _TITLE_PX
+    return 0.15 * w, h / -(-(n + 1) // 2) - _TITLE_PX
 
 
-def _errors_px(n: int) -> Px:
-    w, h = VIEWER_PX
-    return 0.6 * w, (h / (n + 1) if n <= COMPACT_JOINTS else 0.2 * h) - _TITLE_PX
-
-
-def _right_shares(status_views: int) -> list[float]:
+def _right_shares(n: int, status_views: int) -> list[float]:
+    """Row shares of the right column of a governor run: the arm, the predictions, (more
+    than COMPACT_JOINTS joints: the tracking error,) the status views."""
     arm, predictions, status = _RIGHT_SHARES
-    return [arm, predictions, status if status_views <= 3 else _GRID_STATUS_SHARE]
+    status = status if status_views <= 3 else _GRID_STATUS_SHARE
+    if n <= COMPACT_JOINTS:
+        return [arm, predictions, status]
+    return [arm, predictions, _ERRORS_SHARE, status]
 
 
-def _status_px(views: int) -> Px:
+def _errors_px(n: int, status_views: int | None) -> Px:
+    """Estimated size of the tracking-error plot (``status_views`` None: no governor)."""
+    w, h = VIEWER_PX
+    if n <= COMPACT_JOINTS:
+        return 0.6 * w, h / (n + 1) - _TITLE_PX
+    shares = [3.0, 2.0, 2.0] if status_views is None else _right_shares(n, status_views)
+    return 0.4 * w, h * shares[-2 if status_views is not None else 1] / sum(shares) - _TITLE_PX
+
+
+def _status_px(n: int, views: int) -> Px:
     """Estimated size of the active-rows plot: one of a row of ``views``, or (more than
     three) the tall first column beside a two-column grid of the others."""
     w, h = VIEWER_PX
-    shares = _right_shares(views)
-    height = h * shares[2] / sum(shares) - _TITLE_PX
+    shares = _right_shares(n, views)
+    height = h * shares[-1] / sum(shares) - _TITLE_PX
     if views <= 3:
         return 0.4 * w / views, height
     return 0.4 * w * _ACTIVE_SHARE / (_ACTIVE_SHARE + 2.0), height
@@ -125,7 +135,9 @@ def build_layout(v: Validated) -> Layout:
     torques = [
         torque_plot(v, j, window, px if compact and j == 0 else None, compact) for j in range(n)
     ]
-    errors = errors_plot(v, _errors_px(n))
+    gov = v.governor
+    count = None if gov is None else status_count(gov)
+    errors = errors_plot(v, _errors_px(n, count))
     arm = arm_view(v)
     info = rrb.TextDocumentView(origin="/scenario", name="scenario")
     if compact:
@@ -133,18 +145,14 @@ def build_layout(v: Validated) -> Layout:
         left: rrb.Container = rrb.Vertical(
             rrb.Grid(*rows, grid_columns=2), errors, row_shares=[float(n), 1.0]
         )
-    else:
-        left = rrb.Vertical(
-            rrb.Horizontal(
-                rrb.Grid(*(p.view for p in angles), _key("angles"), grid_columns=2),
-                rrb.Grid(*(p.view for p in torques), _key("torques"), grid_columns=2),
-            ),
-            errors,
-            row_shares=[4.0, 1.0],
+    else:  # full-height grids: the tracking error goes to the right column
+        left = rrb.Horizontal(
+            rrb.Grid(*(p.view for p in angles), _key("angles"), grid_columns=2),
+            rrb.Grid(*(p.view for p in torques), _key("torques"), grid_columns=2),
         )
-    gov = v.governor
-    if gov is None:
-        right: rrb.Container = rrb.Vertical(arm, info, row_shares=[3.0, 2.0])
+    if gov is None or count is None:
+        parts: list[rrb.View | rrb.Container] = [arm, info] if compact else [arm, errors, info]
+        right: rrb.Container = rrb.Vertical(*parts, row_shares=[3.0, 2.0, 2.0][: len(parts)])
     else:
         predictions = prediction_views(v, gov, compact)
         shown: rrb.Container = (
@@ -152,14 +160,10 @@ def build_layout(v: Validated) -> Layout:
             if compact
             else rrb.Grid(*predictions, _key("predictions"), grid_columns=4)
         )
-        count = status_count(gov)
-        status = status_views(v, gov, _status_px(count))
-        right = rrb.Vertical(
-            rrb.Tabs(arm, info, active_tab=0),
-            shown,
-            _status(status),
-            row_shares=_right_shares(count),
-        )
+        status = _status(status_views(v, gov, _status_px(n, count)))
+        tabs = rrb.Tabs(arm, info, active_tab=0)
+        parts = [tabs, shown, status] if compact else [tabs, shown, errors, status]
+        right = rrb.Vertical(*parts, row_shares=_right_shares(n, count))
     blueprint = rrb.Blueprint(
         rrb.Horizontal(left, right, column_shares=[3.0, 2.0]),
         rrb.BlueprintPanel(state="collapsed"),

@@ -100,7 +100,25 @@ def value_range(
         mid = 0.5 * (lo + hi)
         lo, hi = mid - 0.5 * min_span, mid + 0.5 * min_span
     pad = PAD_SHARE * (hi - lo)
-    return lo - pad, hi + pad
+    return labelled(lo - pad, hi + pad)
+
+
+def labelled(lo: float, hi: float) -> tuple[float, float]:
+    """[lo, hi], or, when it holds only one multiple of the largest power of ten below
+    its span, widened on the nearer side to the next one: rerun's plots put their
+    labelled ticks at powers of ten, and a range of -90 to 90 (in a small plot) labels
+    only its 0."""
+    for _ in range(3):  # a widened span may reach the next power of ten
+        step = 10.0 ** np.floor(np.log10(hi - lo))
+        first, last = np.ceil(lo / step - 1e-9), np.floor(hi / step + 1e-9)
+        if last - first >= 1:
+            break
+        below, above = (first - 1) * step, (first + 1) * step  # the ticks around the one
+        if lo - below <= above - hi:
+            lo = float(below)
+        else:
+            hi = float(above)
+    return lo, hi
 
 
 def _covered(
