@@ -3,9 +3,7 @@
 The governor predicts the PD's torque without its Coulomb compensation fs sign(qdot)
 (the torque rows are tightened by fs instead), so the commanded torque leaves the
 predicted envelope by up to fs; the recording widens the envelope by the trace's
-``coulomb_nm`` (and ``noise_torque_nm``). Until the trace's producer fills
-``coulomb_nm``, :func:`_with_coulomb` fills it the way the producer must: the arm's
-Coulomb levels ``Arm.coulomb_nm``."""
+``coulomb_nm`` (the arm's Coulomb levels) and ``noise_torque_nm``."""
 
 from __future__ import annotations
 
@@ -18,6 +16,7 @@ import pytest
 from helpers import rrd_scalars
 from refgov.pd import COULOMB_DEADBAND_RAD_S, coulomb_sign
 from refgov.recording import write_recording
+from refgov.recording.traces import governor_trace
 from refgov.rundir import recording_data
 from refgov.simulation import RunConfig, run
 from test_recording_robust import _with_robust
@@ -55,7 +54,7 @@ def test_the_gap_to_the_envelope_is_the_coulomb_term(runs) -> None:
     """The commanded torque passes the predicted envelope by about fs; less its Coulomb
     term it stays inside wherever it nears its limit."""
     result = runs["nominal"]
-    robust = result.supervisor.trace().robust
+    robust = governor_trace(result.supervisor).robust
     lo, hi = robust.torque_lo_nm[:, 0], robust.torque_hi_nm[:, 0]
     fs = result.arm.coulomb_nm
     near = np.abs(result.tau_cmd) >= NEAR_LIMIT * result.arm.torque_limits_nm
@@ -66,20 +65,15 @@ def test_the_gap_to_the_envelope_is_the_coulomb_term(runs) -> None:
     assert np.all(_excess(result, lo, hi, without)[near] <= 0.0)
 
 
-def _with_coulomb(result):
-    data = recording_data(result)
-    gov = data.governor
-    robust = dataclasses.replace(gov.robust, coulomb_nm=result.arm.coulomb_nm)
-    return dataclasses.replace(data, governor=dataclasses.replace(gov, robust=robust))
-
-
 @pytest.mark.parametrize("plant", ["nominal", "heavy", "payload"])
 def test_the_recorded_band_holds_the_commanded_torque(runs, plant, tmp_path: Path) -> None:
     """Read back from the file, the set's band (widened by fs) holds the commanded torque
     at every physics step near its limit, on every plant of the set."""
     result = runs[plant]
+    data = recording_data(result)
+    np.testing.assert_array_equal(data.governor.robust.coulomb_nm, result.arm.coulomb_nm)
     out = tmp_path / "run.rrd"
-    write_recording(out, _with_coulomb(result))
+    write_recording(out, data)
     near = np.abs(result.tau_cmd) >= NEAR_LIMIT * result.arm.torque_limits_nm
     assert near.any()
     for j, name in enumerate(result.arm.joint_names):

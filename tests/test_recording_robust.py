@@ -18,6 +18,7 @@ from helpers import check_documented_recording, rrd_entities, rrd_scalars
 from refgov.recording import GovernorTrace, RecordingError, RobustTrace, write_recording
 from refgov.recording.blueprint import build_blueprint
 from refgov.recording.data import ROBUST_ENVELOPE
+from refgov.recording.traces import governor_trace
 from refgov.recording.validation import validate
 from refgov.rundir import save
 from refgov.simulation import RunConfig, run
@@ -80,9 +81,10 @@ def test_only_the_robust_run_records_the_set(runs, which) -> None:
 
 def test_set_torques_bracket_the_nominal(runs) -> None:
     """lowest of the set <= the nominal's lowest <= its highest <= highest of the set,
-    for every predicted sample of the trace and for the recorded applied sample."""
+    for every predicted sample of the trace and for the recorded applied sample (which
+    the recording widens by the PD's Coulomb level fs, left out of the prediction)."""
     result, rrd = runs["robust"]
-    trace = result.supervisor.trace()
+    trace = governor_trace(result.supervisor)
     robust = trace.robust
     assert robust is not None
     chain = [
@@ -103,8 +105,9 @@ def test_set_torques_bracket_the_nominal(runs) -> None:
             np.testing.assert_allclose(times, trace.t_s, rtol=0, atol=1e-9)
         values = np.asarray([v for _, v in series])  # (4, K) in TORQUES order
         assert np.all(np.diff(values, axis=0) >= 0.0), name
-        for recorded, array in zip(values, chain, strict=True):
-            np.testing.assert_array_equal(recorded, array[:, 0, j])
+        fs = result.arm.coulomb_nm[j]
+        for recorded, array, sign in zip(values, chain, (-1, -1, 1, 1), strict=True):
+            np.testing.assert_array_equal(recorded, array[:, 0, j] + sign * fs)
         strictly_wider |= bool(np.any(values[0] < values[1]) or np.any(values[3] > values[2]))
     assert strictly_wider, "the set's vertices never widened the nominal's torques"
 
@@ -113,7 +116,7 @@ def test_angle_envelope_strips_are_the_sets_bounds(runs) -> None:
     """Each update's set_lo / set_hi strip holds each predicted sample's bound as a step
     (two points at y = -q) over the sample; the lower bound is drawn below the upper."""
     result, rrd = runs["robust"]
-    robust = result.supervisor.trace().robust
+    robust = governor_trace(result.supervisor).robust
     n_pred = result.supervisor.settings.horizon
     for j, name in enumerate(result.arm.joint_names):
         lo = _strips(rrd, f"/governor/prediction/{name}/set_lo")

@@ -21,6 +21,7 @@ import numpy as np
 
 from refgov.governor.robust import shrink
 from refgov.pd import COULOMB_DEADBAND_RAD_S, coulomb_sign
+from refgov.recording.traces import governor_trace
 from refgov.simulation import RunConfig, run
 
 
@@ -40,7 +41,7 @@ def main(argv: list[str] | None = None) -> int:
     )
     result = run(config)
     gov = result.supervisor
-    robust = gov.trace().robust
+    robust = governor_trace(gov).robust
     m, n = gov.substeps, result.arm.n
     fs = result.arm.coulomb_nm
     tau = result.tau_cmd
@@ -53,7 +54,7 @@ def main(argv: list[str] | None = None) -> int:
         if not idx.size or not np.isfinite(hi).all():
             continue
         x = np.concatenate((result.q[idx[0]], result.qd[idx[0]]))
-        noise = shrink(gov._noise, gov.linearizer.linearize(x, gov.r_log[k]), 1)
+        noise = shrink(gov.noise_sigmas, gov.linearizer.linearize(x, gov.r_log[k]), 1)
         noise = np.zeros(n) if noise is None else noise[n : 2 * n]
         for out, widen in ((raw, 0.0), (with_fs, fs), (with_both, fs + noise)):
             excess = np.maximum(tau[idx] - hi - widen, lo - widen - tau[idx])

@@ -10,12 +10,8 @@ import numpy as np
 import rerun as rr
 
 from refgov.recording.data import ACTIVE_KINDS, ACTIVE_SIDES
-from refgov.recording.prediction import (
-    PredictionFrame,
-    frames,
-    log_prediction_frames,
-    log_predictions,
-)
+from refgov.recording.frames import PredictionFrame, frames
+from refgov.recording.prediction import log_prediction_frames, log_predictions
 from refgov.recording.robust import log_robust
 from refgov.recording.style import (
     COLOR_AXES,

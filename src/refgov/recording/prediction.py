@@ -14,21 +14,16 @@ robust set's bounds in brown, MPC-NSL's relinearisation points as gray dots).
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import numpy as np
-import numpy.typing as npt
 import rerun as rr
 
+from refgov.recording.frames import KEY_ROW, PredictionFrame, key_entries
 from refgov.recording.style import (
     ACTUAL_RADIUS_UI,
     COLOR_ACTUAL,
     COLOR_AXES,
     COLOR_LIMIT_HI,
     COLOR_LIMIT_LO,
-    COLOR_SET,
-    COMPACT_JOINTS,
-    PREDICTION_ASPECT,
     STRIP_RADIUS_UI,
     joint_color,
     nice_ticks,
@@ -36,111 +31,6 @@ from refgov.recording.style import (
     tick_label,
 )
 from refgov.recording.validation import FloatArray, Validated, ValidatedGovernor
-
-KEY_ROW = 0.17
-"""Height of one row of the key above a prediction plot, as a share of the angle span."""
-
-
-def key_entries(gov: ValidatedGovernor, j: int) -> list[tuple[str, tuple[int, ...]]]:
-    """The key of joint ``j``'s prediction plot: (text, colour) per kind of curve drawn."""
-    entries: list[tuple[str, tuple[int, ...]]] = [
-        ("predicted", joint_color(j)),
-        ("actual", COLOR_ACTUAL),
-    ]
-    if gov.robust is not None:
-        entries.append(("set bounds", COLOR_SET))
-    if gov.nsl is not None:
-        entries.append(("relinearised", COLOR_AXES))
-    return entries
-
-
-def key_rows(v: Validated, gov: ValidatedGovernor) -> int:
-    """Rows of the key above each prediction plot (two entries a row); none for more
-    than COMPACT_JOINTS joints, whose small plots share a key cell of text."""
-    if len(v.names) > COMPACT_JOINTS:
-        return 0
-    return -(-len(key_entries(gov, 0)) // 2)
-
-
-@dataclass(frozen=True)
-class PredictionFrame:
-    """Maps (horizon s, angle rad) of one joint to its 2D prediction plot.
-
-    ``x = (horizon - h_lo) * sx``, ``y = -angle``; the angle range [a_lo, a_hi] covers the
-    joint's predicted, referenced and realised angles (and the robust set's envelope),
-    and a limit only when it lies within half that span of them (a far limit would
-    squash the curves).
-    """
-
-    h_lo: float
-    h_hi: float
-    a_lo: float
-    a_hi: float
-    sx: float
-    key_rows: int = 1
-
-    @classmethod
-    def for_joint(cls, v: Validated, gov: ValidatedGovernor, j: int) -> PredictionFrame:
-        horizon = gov.predicted_t_s - gov.t_s[:, None]
-        h_lo = min(0.0, float(horizon.min()))
-        h_hi = max(float(horizon.max()), h_lo + 1e-6)
-        in_span = (v.t_s >= gov.t_s[0]) & (v.t_s <= gov.predicted_t_s.max())
-        data = np.concatenate(
-            [gov.predicted_q_rad[:, :, j].ravel(), gov.reference_rad[:, j], v.q_rad[in_span, j]]
-        )
-        if gov.robust is not None:
-            env = gov.robust.envelope
-            band = np.concatenate(
-                [env["q_lo_rad"][:, :, j].ravel(), env["q_hi_rad"][:, :, j].ravel()]
-            )
-            data = np.concatenate([data, band[np.isfinite(band)]])
-        d_lo, d_hi = float(data.min()), float(data.max())
-        reach = 0.5 * max(d_hi - d_lo, 0.1)
-        limits = v.joint_limits_rad[j]
-        near = limits[np.isfinite(limits) & (limits >= d_lo - reach) & (limits <= d_hi + reach)]
-        a_lo = min(d_lo, *near) if near.size else d_lo
-        a_hi = max(d_hi, *near) if near.size else d_hi
-        pad = 0.06 * max(a_hi - a_lo, 1e-3)
-        a_lo, a_hi = a_lo - pad, a_hi + pad
-        sx = PREDICTION_ASPECT * (a_hi - a_lo) / (h_hi - h_lo)
-        return cls(h_lo=h_lo, h_hi=h_hi, a_lo=a_lo, a_hi=a_hi, sx=sx, key_rows=key_rows(v, gov))
-
-    def x(self, horizon_s: npt.ArrayLike) -> FloatArray:
-        return (np.asarray(horizon_s, dtype=np.float64) - self.h_lo) * self.sx
-
-    @staticmethod
-    def y(angle_rad: npt.ArrayLike) -> FloatArray:
-        return -np.asarray(angle_rad, dtype=np.float64)
-
-    @property
-    def width(self) -> float:
-        return (self.h_hi - self.h_lo) * self.sx
-
-    @property
-    def height(self) -> float:
-        return self.a_hi - self.a_lo
-
-    @property
-    def x_range(self) -> tuple[float, float]:
-        """Room on the left for the angle labels."""
-        return (-0.26 * self.width, 1.06 * self.width)
-
-    @property
-    def key_top(self) -> float:
-        """The y of the key's first row (above the axis caption)."""
-        return -self.a_hi - (0.2 + KEY_ROW * self.key_rows) * self.height
-
-    @property
-    def y_range(self) -> tuple[float, float]:
-        """Room above for the key and the axis caption, below for the time labels."""
-        return (self.key_top - 0.02 * self.height, -self.a_lo + 0.32 * self.height)
-
-
-def frames(v: Validated, gov: ValidatedGovernor) -> list[PredictionFrame]:
-    """One prediction frame per joint (none when the governor made no update)."""
-    if gov.t_s.shape[0] == 0:
-        return []
-    return [PredictionFrame.for_joint(v, gov, j) for j in range(len(v.names))]
 
 
 def _dashed(x0: float, x1: float, y: float, n_dashes: int = 40) -> list[FloatArray]:

@@ -23,7 +23,7 @@ from __future__ import annotations
 import numpy as np
 import rerun as rr
 
-from refgov.recording.prediction import PredictionFrame
+from refgov.recording.frames import PredictionFrame
 from refgov.recording.style import (
     COLOR_AXES,
     COLOR_GOV_REF,

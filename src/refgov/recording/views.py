@@ -19,8 +19,8 @@ import rerun as rr
 import rerun.blueprint as rrb
 
 from refgov.recording.data import ACTIVE_KINDS, ACTIVE_SIDES
+from refgov.recording.frames import frames
 from refgov.recording.governor import active_series
-from refgov.recording.prediction import frames
 from refgov.recording.ranges import (
     LEGEND_PAD_PX,
     LEGEND_ROW_PX,
