@@ -7,6 +7,7 @@ import shutil
 import subprocess
 import sys
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -139,6 +140,7 @@ def documented_entities(
     geom_kinds: set[str] | frozenset[str] = frozenset(),
     nsl: bool = False,
     robust: bool = False,
+    active_rows: set[tuple[str, str, str]] | frozenset[tuple[str, str, str]] = frozenset(),
 ) -> set[str]:
     """The entity paths the README's run-directory contract promises in recording.rrd,
     apart from the family under ``governor/prediction/frame/`` (checked separately).
@@ -146,9 +148,10 @@ def documented_entities(
     ``joint_limits`` / ``torque_limits``: whether every joint has finite limits (an
     unlimited side has no limit line). ``geom_kinds``: the arm's drawn geom kinds
     (``arm/geoms/<kind>``, e.g. ``capsules``); ``nsl``: a governor run with MPC-NSL;
-    ``robust``: a governor run with an uncertainty set (``RunConfig.robust``).
+    ``robust``: a governor run with an uncertainty set (``RunConfig.robust``);
+    ``active_rows``: the (joint, kind, side) whose active rows the trace splits out.
     """
-    paths = {"/arm", "/arm/joints", "/scenario"}
+    paths = {"/arm", "/arm/joints", "/scenario", "/keys/angles", "/keys/torques"}
     paths |= {f"/arm/geoms/{kind}" for kind in geom_kinds}
     for j in joints:
         paths |= {f"/joints/{j}/{leaf}" for leaf in ("q", "reference", "target")}
@@ -159,7 +162,12 @@ def documented_entities(
             paths |= {f"/torques/{j}/limit_lo", f"/torques/{j}/limit_hi"}
         paths.add(f"/errors/{j}")
     if governor:
-        paths |= {"/governor/active_constraints", "/governor/fallbacks/summary"}
+        paths |= {
+            "/governor/active_constraints",
+            "/governor/fallbacks/summary",
+            "/keys/predictions",
+        }
+        paths |= {f"/governor/active_constraints/{j}/{k}_{s}" for j, k, s in active_rows}
         if nsl:
             paths |= {"/governor/nsl/segments", "/governor/nsl/simulated"}
             for j in joints:
@@ -201,6 +209,7 @@ def check_documented_recording(
     geom_kinds: set[str] | frozenset[str] = frozenset(),
     nsl: bool = False,
     robust: bool = False,
+    active_rows: set[tuple[str, str, str]] | frozenset[tuple[str, str, str]] = frozenset(),
 ) -> dict[str, dict[str, int]]:
     """Assert that the .rrd file holds exactly the documented entities; returns them.
 
@@ -217,6 +226,7 @@ def check_documented_recording(
         geom_kinds=geom_kinds,
         nsl=nsl,
         robust=robust,
+        active_rows=active_rows,
     )
     rest = set(found) - frame
     assert rest == expected, (
@@ -232,3 +242,48 @@ def check_documented_recording(
     else:
         assert not frame
     return found
+
+
+# ------------------------------------------------------------ recording layout
+
+
+def rrd_views(path: Path) -> list[dict[str, Any]]:
+    """Every view of the blueprint stored in an .rrd file, read back with rerun's own
+    reader: its ``class``, ``name``, ``origin`` and content ``queries`` (``$origin``
+    substituted), and its ``properties`` (archetype name -> {component: value})."""
+    from rerun.chunk import RrdReader
+
+    reader = RrdReader(path)
+    (store,) = reader.blueprints()
+    views: dict[str, dict[str, Any]] = {}
+    for chunk in reader.stream(store=store):
+        parts = chunk.entity_path.strip("/").split("/")
+        if parts[0] != "view":
+            continue
+        view = views.setdefault(parts[1], {"properties": {}})
+        batch = chunk.to_record_batch()
+        values = {
+            name: batch.column(name).to_pylist()[-1] for name in batch.schema.names if ":" in name
+        }
+        if len(parts) == 2:
+            view["class"] = values["ViewBlueprint:class_identifier"][0]
+            view["name"] = values["ViewBlueprint:display_name"][0]
+            view["origin"] = values["ViewBlueprint:space_origin"][0]
+        else:
+            view["properties"][parts[2]] = values
+    out = []
+    for view in views.values():
+        contents = view["properties"].get("ViewContents", {}).get("ViewContents:query")
+        queries = contents if contents is not None else ["$origin/**"]
+        view["queries"] = [q.replace("$origin", view["origin"]) for q in queries]
+        out.append(view)
+    return out
+
+
+def rrd_matching(path: Path, rules: list[str]) -> set[str]:
+    """The entity paths of the recording (rerun's internal ``/__`` paths left out) that
+    rerun's own entity-path filter selects with ``rules``."""
+    from rerun.chunk import RrdReader
+
+    chunks = RrdReader(path).store().stream().filter(content=rules)
+    return {c.entity_path for c in chunks if not c.entity_path.startswith("/__")}

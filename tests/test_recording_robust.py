@@ -81,7 +81,8 @@ def test_only_the_robust_run_records_the_set(runs, which) -> None:
 
 def test_set_torques_bracket_the_nominal(runs) -> None:
     """lowest of the set <= the nominal's lowest <= its highest <= highest of the set,
-    for every predicted sample of the trace and for the recorded applied sample."""
+    for every predicted sample of the trace and for the recorded applied sample (which
+    the recording widens by the PD's Coulomb level fs, left out of the prediction)."""
     result, rrd = runs["robust"]
     trace = governor_trace(result.supervisor)
     robust = trace.robust
@@ -104,8 +105,9 @@ def test_set_torques_bracket_the_nominal(runs) -> None:
             np.testing.assert_allclose(times, trace.t_s, rtol=0, atol=1e-9)
         values = np.asarray([v for _, v in series])  # (4, K) in TORQUES order
         assert np.all(np.diff(values, axis=0) >= 0.0), name
-        for recorded, array in zip(values, chain, strict=True):
-            np.testing.assert_array_equal(recorded, array[:, 0, j])
+        fs = result.arm.coulomb_nm[j]
+        for recorded, array, sign in zip(values, chain, (-1, -1, 1, 1), strict=True):
+            np.testing.assert_array_equal(recorded, array[:, 0, j] + sign * fs)
         strictly_wider |= bool(np.any(values[0] < values[1]) or np.any(values[3] > values[2]))
     assert strictly_wider, "the set's vertices never widened the nominal's torques"
 

@@ -1,5 +1,6 @@
 """The prediction plots' frame: :class:`PredictionFrame` maps (horizon s, angle rad) of a
-joint to its 2D plot (the governor's and the uncertainty set's views draw in it)."""
+joint to its 2D plot (the governor's and the uncertainty set's views draw in it), with
+room above the plot for its key (:func:`key_entries`)."""
 
 from __future__ import annotations
 
@@ -8,10 +9,41 @@ from dataclasses import dataclass
 import numpy as np
 import numpy.typing as npt
 
-from refgov.recording.style import PREDICTION_ASPECT
+from refgov.recording.style import (
+    COLOR_ACTUAL,
+    COLOR_AXES,
+    COLOR_SET,
+    COMPACT_JOINTS,
+    PREDICTION_ASPECT,
+    joint_color,
+)
 from refgov.recording.validation import FloatArray, Validated, ValidatedGovernor
 
-__all__ = ["PredictionFrame", "frames"]
+__all__ = ["KEY_ROW", "PredictionFrame", "frames", "key_entries", "key_rows"]
+
+KEY_ROW = 0.17
+"""Height of one row of the key above a prediction plot, as a share of the angle span."""
+
+
+def key_entries(gov: ValidatedGovernor, j: int) -> list[tuple[str, tuple[int, ...]]]:
+    """The key of joint ``j``'s prediction plot: (text, colour) per kind of curve drawn."""
+    entries: list[tuple[str, tuple[int, ...]]] = [
+        ("predicted", joint_color(j)),
+        ("actual", COLOR_ACTUAL),
+    ]
+    if gov.robust is not None:
+        entries.append(("set bounds", COLOR_SET))
+    if gov.nsl is not None:
+        entries.append(("relinearised", COLOR_AXES))
+    return entries
+
+
+def key_rows(v: Validated, gov: ValidatedGovernor) -> int:
+    """Rows of the key above each prediction plot (two entries a row); none for more
+    than COMPACT_JOINTS joints, whose small plots share a key cell of text."""
+    if len(v.names) > COMPACT_JOINTS:
+        return 0
+    return -(-len(key_entries(gov, 0)) // 2)
 
 
 @dataclass(frozen=True)
@@ -29,6 +61,7 @@ class PredictionFrame:
     a_lo: float
     a_hi: float
     sx: float
+    key_rows: int = 1
 
     @classmethod
     def for_joint(cls, v: Validated, gov: ValidatedGovernor, j: int) -> PredictionFrame:
@@ -54,7 +87,7 @@ class PredictionFrame:
         pad = 0.06 * max(a_hi - a_lo, 1e-3)
         a_lo, a_hi = a_lo - pad, a_hi + pad
         sx = PREDICTION_ASPECT * (a_hi - a_lo) / (h_hi - h_lo)
-        return cls(h_lo=h_lo, h_hi=h_hi, a_lo=a_lo, a_hi=a_hi, sx=sx)
+        return cls(h_lo=h_lo, h_hi=h_hi, a_lo=a_lo, a_hi=a_hi, sx=sx, key_rows=key_rows(v, gov))
 
     def x(self, horizon_s: npt.ArrayLike) -> FloatArray:
         return (np.asarray(horizon_s, dtype=np.float64) - self.h_lo) * self.sx
@@ -77,9 +110,14 @@ class PredictionFrame:
         return (-0.26 * self.width, 1.06 * self.width)
 
     @property
+    def key_top(self) -> float:
+        """The y of the key's first row (above the axis caption)."""
+        return -self.a_hi - (0.2 + KEY_ROW * self.key_rows) * self.height
+
+    @property
     def y_range(self) -> tuple[float, float]:
-        """Room above for the axis caption and below for the time labels."""
-        return (-self.a_hi - 0.2 * self.height, -self.a_lo + 0.32 * self.height)
+        """Room above for the key and the axis caption, below for the time labels."""
+        return (self.key_top - 0.02 * self.height, -self.a_lo + 0.32 * self.height)
 
 
 def frames(v: Validated, gov: ValidatedGovernor) -> list[PredictionFrame]:

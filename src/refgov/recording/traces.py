@@ -73,6 +73,8 @@ def _robust_trace(gov: Governor) -> RobustTrace | None:
         inertia_estimate=w @ inertia,
         payload_estimate_kg=w @ payload_kg,
         members=np.asarray([entry[6] for entry in log], dtype=int).reshape(K),
+        # the PD's Coulomb compensation, which the predicted torques leave out
+        coulomb_nm=gov.arm.coulomb_nm.copy(),
     )
 
 
