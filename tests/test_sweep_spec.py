@@ -168,8 +168,8 @@ def test_bad_sweep_flags_exit_2_and_leave_nothing(flags, key, capsys) -> None:
         ("name = 'x'\nseed = -1\n", "seed"),
         ("name = 'x'\nworkers = 2\n", "workers"),
         ("name = 'x'\n[base]\nduration = 4.0\n", "base.duration"),
-        ("name = 'x'\n[base]\nscenario = 'nope'\n", "[base]"),
-        ("name = 'x'\n[base]\nduration_s = 'long'\n", "[base]"),
+        ("name = 'x'\n[base]\nscenario = 'nope'\n", "base.scenario = 'nope'"),
+        ("name = 'x'\n[base]\nduration_s = 'long'\n", "base.duration_s = 'long'"),
         ("name = 'x'\n[base]\nseed = 3\n", "base.seed"),
         (
             "name = 'x'\n[base]\npayload_kg = 1.0\n[vary]\npayload_kg = { choice = [0.0] }\n",

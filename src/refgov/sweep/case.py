@@ -7,6 +7,7 @@ saves the run directory into a private temporary folder and returns its files' b
 
 from __future__ import annotations
 
+import json
 import tempfile
 import threading
 from pathlib import Path
@@ -14,6 +15,11 @@ from typing import Any
 
 STATS = frozenset({"median", "p99", "max", "mean", "min"})
 """Keys of a summary-statistics entry (e.g. ``step_ms``), flattened as ``step_ms_p99``."""
+
+SWING_COLUMN = "last_second_swing_rad"
+"""Column of :func:`last_second_swing` (from the trajectory: not a key of metrics.json)."""
+
+LAST_SECOND_S = 1.0
 
 ZERO_FILL_KEY = "_zero_fill"
 """Row entry naming the counter families (``fallbacks``) whose absent kinds count 0."""
@@ -118,41 +124,73 @@ def run_cases(tasks: list[dict[str, Any]]) -> list[dict[str, Any]]:
     return [run_case(task) for task in tasks]
 
 
+def _columns(task: dict[str, Any]) -> dict[str, Any]:
+    """The varied columns: the case's values as the spec drew them (``columns``), or,
+    for a task without them, the config's values of the ``varied`` fields."""
+    if "columns" in task:
+        return {k: _plain(v) for k, v in task["columns"].items()}
+    return {f: _plain(task["config"].get(f)) for f in task.get("varied", ())}
+
+
+def last_second_swing(result: Any) -> list[float]:
+    """Per joint, the peak-to-peak angle over the run's last second, rad (a limit cycle
+    or a late settling keeps it above 0; a run shorter than 1 s: the whole run)."""
+    import numpy as np
+
+    last = result.q[result.t >= result.t[-1] - LAST_SECOND_S]
+    return [float(v) for v in np.ptp(last, axis=0)]
+
+
+def _unjsonable(row: dict[str, Any]) -> str | None:
+    """The first column of ``row`` that JSON cannot hold, with its type, or None."""
+    for key, value in row.items():
+        try:
+            json.dumps(value)
+        except (TypeError, ValueError):
+            return f"{key} ({type(value).__name__})"
+    return None
+
+
 def run_case(task: dict[str, Any]) -> dict[str, Any]:
     """Run one case; never raises for a failing case.
 
     Args:
         task: ``case`` (index), ``seed``, ``config`` (RunConfig keyword arguments),
-            ``varied`` (the field names that become columns), ``keep_run`` and
-            ``recording`` (return the run directory's files, with or without the
-            rerun recording).
+            ``columns`` (the varied columns' values; or ``varied``, the field names whose
+            config values become columns), ``keep_run`` and ``recording`` (return the run
+            directory's files, with or without the rerun recording).
 
     Returns:
         ``{"row": {...}, "files": {name: bytes} or None}``; the row has ``case``,
         ``seed``, ``status`` (``ok`` or ``error``), ``error`` (the message), the varied
-        fields and, for ``ok``, :func:`metric_columns` of the run's metrics.
+        columns and, for ``ok``, :func:`metric_columns` of the run's metrics and
+        ``last_second_swing_rad``. Every value of the row is JSON (else it is an error
+        row that names the column).
     """
     from refgov.simulation import RunConfig, run
 
     raw = task["config"]
-    row: dict[str, Any] = {"case": task["case"], "seed": task["seed"], "status": "ok"}
-    row["error"] = None
+    head: dict[str, Any] = {"case": task["case"], "seed": task["seed"], "status": "ok"}
+    head["error"] = None
+    varied = _columns(task)
+
+    def failed(message: str) -> dict[str, Any]:
+        return {"row": {**head, "status": "error", "error": message, **varied}, "files": None}
+
     files: dict[str, bytes] | None = None
     try:
         config = RunConfig(**raw)
-    except Exception as exc:
-        row.update(status="error", error=_message(exc))
-        row.update({f: _plain(raw.get(f)) for f in task["varied"]})
-        return {"row": row, "files": None}
-    row.update({f: _plain(getattr(config, f)) for f in task["varied"]})
-    try:
         with _RUN_LOCK:
             result = run(config, _arm(config.model))
         if task.get("keep_run"):
             files = _run_files(result, bool(task.get("recording")))
+        row = {**head, **varied, **metric_columns(result.metrics)}
+        row[SWING_COLUMN] = last_second_swing(result)
     except Exception as exc:
-        row.update(status="error", error=_message(exc))
-        return {"row": row, "files": None}
-    row.update(metric_columns(result.metrics))
-    row.update(case=task["case"], seed=task["seed"], status="ok", error=None)  # never a metric
+        return failed(_message(exc))
+    row.update(varied)  # a metric of the same name (target_rad...) holds the same value
+    row.update(head)  # never a metric
+    bad = _unjsonable(row)
+    if bad is not None:
+        return failed(f"OutputError: the table cannot hold column {bad}")
     return {"row": row, "files": files}

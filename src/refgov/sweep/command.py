@@ -60,12 +60,24 @@ def _number(value: Any) -> str:
     return repr(float(value))
 
 
+def robust_text(value: Any) -> str:
+    """The ``--robust`` text of an uncertainty set (its text, a table of its fields or
+    the set itself), every number written exactly."""
+    from refgov.simulation import RunConfig
+
+    robust = RunConfig(robust=value).robust
+    if robust is None:
+        return ""
+    (i_lo, i_hi), (p_lo, p_hi) = robust.inertia, robust.payload_kg
+    return (
+        f"inertia={_number(i_lo)}:{_number(i_hi)},payload={_number(p_lo)}:{_number(p_hi)},"
+        f"noise_q={_number(robust.noise_q_rad)},noise_qd={_number(robust.noise_qd_rad_s)}"
+    )
+
+
 def _flag_value(value: Any) -> str:
     if isinstance(value, dict):  # an uncertainty set's fields: its --robust text
-        from refgov.governor.uncertainty import UncertaintySet
-
-        robust = UncertaintySet.coerce(value)
-        return robust.text() if robust is not None else ""
+        return robust_text(value)
     if isinstance(value, tuple | list):
         return ",".join(_number(v) for v in value)
     if isinstance(value, int | float) and not isinstance(value, bool):

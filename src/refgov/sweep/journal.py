@@ -184,10 +184,22 @@ class Journal:
             raise OutputError(f"journal {str(self.path)!r} is closed")
         if self.done(row["case"]):
             return False
-        line = (json.dumps(row, separators=(",", ":")) + "\n").encode()
-        written = os.write(self._fd, line)
-        while written < len(line):  # a short write (rare): finish the line
-            written += os.write(self._fd, line[written:])
+        try:
+            line = (json.dumps(row, separators=(",", ":")) + "\n").encode()
+        except (TypeError, ValueError) as exc:  # run_case makes rows JSON: not reached
+            raise OutputError(
+                f"journal {str(self.path)!r}: case {row['case']}'s row is not JSON ({exc}); "
+                f"the {self.count} cases before it are kept"
+            ) from None
+        try:
+            written = os.write(self._fd, line)
+            while written < len(line):  # a short write (rare): finish the line
+                written += os.write(self._fd, line[written:])
+        except OSError as exc:
+            raise OutputError(
+                f"journal {str(self.path)!r} is not writable: {exc.strerror or exc}; "
+                f"the {self.count} cases before it are kept: run the same command to resume"
+            ) from None
         self._note(row, self._size)
         self._size += len(line)
         now = time.monotonic()

@@ -1,206 +1,213 @@
 """The sweep's summary (``summary.md``) and figures (``figures/*.png``), from the table.
 
-A case *violates* a limit when ``joint_violation_rad`` (or ``torque_violation_nm``) of
-some joint is above 0, as its ``metrics.json`` says. Rates are over the cases that ran
-(``status == ok``). Each varied field is cut into bins (numbers: 10 equal-width bins,
-one figure per joint for per-joint values; choices and grids: one bin per value); each
-bin shows its violation rates and its worst violations. The worst cases are listed with
-the command that reproduces each (:mod:`refgov.sweep.command`).
+A case *passes a joint limit* when ``joint_violation_rad`` of some joint is above 0, and
+its *commanded torque passes a limit* when ``torque_violation_nm`` is (the torque the PD
+asks for: the applied torque is saturated at the limit), as its ``metrics.json`` says.
+Counts are written ``k of n``, over the cases that ran (``status == ok``), so that an
+empty bin is not read as 0 %. What the governor costs: the settling time, IAE, final
+error to the admissible target and motion over the last second (worst joint,
+:mod:`refgov.sweep.facts`), its QP failures and fallbacks (per case, and which cases),
+its step times against the sample time Ts. Each varied field is cut into bins
+(:func:`refgov.sweep.facts.panels`). The worst cases are listed with the command that
+reproduces each (:mod:`refgov.sweep.command`).
 """
 
 from __future__ import annotations
 
-import json
+import math
 import os
 import shutil
 import tempfile
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from refgov.sweep.command import reproduce_command
+from refgov.sweep.facts import Facts, bin_stats, panels
+from refgov.sweep.figures import field_figure, timing_figure
 from refgov.sweep.journal import FIGURES_DIR, RESULTS_FILE, SPEC_FILE, SUMMARY_FILE, write_atomic
 from refgov.sweep.results import read_results, result_columns
-from refgov.sweep.spec import Distribution, SweepSpec
+from refgov.sweep.spec import SweepSpec
 
-N_BINS = 10
 N_WORST = 5
 N_ERRORS = 10
+N_TROUBLED = 20
 TIMING_STATS = ("step_ms_median", "step_ms_p99", "step_ms_max")
-
-
-def _worst(values: list[Any]) -> np.ndarray:
-    """Per case: the largest per-joint value (NaN for a case without metrics)."""
-    return np.array([max(v) if v else np.nan for v in values], dtype=float)
-
-
-@dataclass
-class Facts:
-    """The per-case columns the report reads."""
-
-    n: int
-    ok: np.ndarray
-    joint: np.ndarray
-    torque: np.ndarray
-    diverged: np.ndarray
-    errors: list[str | None]
-
-    @classmethod
-    def read(cls, path: Path) -> Facts:
-        table = read_results(path, columns=_present(result_columns(path)))
-        col = {name: table.column(name).to_pylist() for name in table.schema.names}
-        n = table.num_rows
-        status = col.get("status", ["error"] * n)
-        return cls(
-            n=n,
-            ok=np.array([s == "ok" for s in status], dtype=bool),
-            joint=_worst(col.get("joint_violation_rad", [None] * n)),
-            torque=_worst(col.get("torque_violation_nm", [None] * n)),
-            diverged=np.array([bool(d) for d in col.get("diverged", [False] * n)], dtype=bool),
-            errors=col.get("error", [None] * n),
-        )
-
-
-def _present(names: list[str]) -> list[str]:
-    wanted = {"status", "error", "joint_violation_rad", "torque_violation_nm", "diverged"}
-    return [n for n in names if n in wanted]
-
-
-def _rate(mask: np.ndarray, ok: np.ndarray) -> float | None:
-    return float(mask[ok].mean()) if ok.any() else None
-
-
-def _pct(x: float | None) -> str:
-    return "n/a" if x is None else f"{100 * x:.1f} %"
+SETTLED_RAD = math.radians(1.0)
+"""A case ends more than this from its admissible target, or moves more than this over
+its last second: counted (the property the governor's tests check)."""
 
 
 def _g(x: float) -> str:
     return "n/a" if not np.isfinite(x) else f"{x:.4g}"
 
 
-@dataclass
-class Panel:
-    """One varied quantity cut into bins: labels and, per bin, the case indices."""
-
-    title: str
-    stem: str
-    labels: list[str]
-    members: list[np.ndarray]
-    centers: np.ndarray | None  # numeric bins: centres and width for the x axis
-    width: float = 1.0
+def _of(k: int, n: int) -> str:
+    """``k of n (x %)``; ``none of 0`` for an empty set of cases."""
+    return f"{k} of {n} ({100 * k / n:.1f} %)" if n else "none of 0"
 
 
-def _floats(value: Any) -> Any:
-    if isinstance(value, list | tuple):
-        return [_floats(v) for v in value]
-    if isinstance(value, int | float) and not isinstance(value, bool):
-        return float(value)
-    return value
+def _quantiles(v: np.ndarray) -> tuple[str, str, str]:
+    v = v[np.isfinite(v)]
+    if not v.size:
+        return "n/a", "n/a", "n/a"
+    return _g(float(np.median(v))), _g(float(np.quantile(v, 0.9))), _g(float(v.max()))
 
 
-def _label(value: Any) -> str:
-    """One label for a value, whether it reads 1 or 1.0, (1, 1) or [1.0, 1.0]."""
-    return value if isinstance(value, str) else json.dumps(_floats(value))
-
-
-def _panels(dist: Distribution, values: list[Any]) -> list[Panel]:
-    if dist.kind in ("choice", "grid"):
-        labels = list(dict.fromkeys(_label(v) for v in dist.values))
-        keys = [_label(v) for v in values]
-        members = [np.flatnonzero([k == lab for k in keys]) for lab in labels]
-        return [Panel(dist.field, dist.field, labels, members, None)]
-    columns = (
-        [("", np.array(values, dtype=float))]
-        if not dist.per_joint
-        else [
-            (f" (joint {j + 1})", np.array([v[j] for v in values], dtype=float))
-            for j in range(len(dist.a))  # type: ignore[arg-type]
-        ]
-    )
-    panels = []
-    for suffix, x in columns:
-        lo, hi = float(np.min(x)), float(np.max(x))
-        if hi <= lo:
-            hi = lo + 1e-12
-        edges = np.linspace(lo, hi, N_BINS + 1)
-        which = np.clip(np.searchsorted(edges, x, side="right") - 1, 0, N_BINS - 1)
-        labels = [f"[{edges[k]:.4g}, {edges[k + 1]:.4g}]" for k in range(N_BINS)]
-        members = [np.flatnonzero(which == k) for k in range(N_BINS)]
-        stem = dist.field + (f"_{suffix.split()[-1].rstrip(')')}" if suffix else "")
-        centers = 0.5 * (edges[:-1] + edges[1:])
-        panels.append(
-            Panel(dist.field + suffix, stem, labels, members, centers, float(edges[1] - edges[0]))
-        )
-    return panels
-
-
-def _bin_stats(facts: Facts, idx: np.ndarray) -> dict[str, Any]:
-    ok = idx[facts.ok[idx]]
-    j, t = facts.joint[ok], facts.torque[ok]
-    return {
-        "cases": len(idx),
-        "failed": int(len(idx) - len(ok)),
-        "joint_rate": float((j > 0).mean()) if len(ok) else None,
-        "joint_worst": float(np.nanmax(j)) if len(ok) else np.nan,
-        "torque_rate": float((t > 0).mean()) if len(ok) else None,
-        "torque_worst": float(np.nanmax(t)) if len(ok) else np.nan,
-    }
-
-
-def _figure(panel: Panel, stats: list[dict[str, Any]], path: Path) -> None:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig, axes = plt.subplots(2, 2, figsize=(10, 6.5), sharex=True)
-    x = panel.centers if panel.centers is not None else np.arange(len(panel.labels))
-    width = 0.9 * panel.width if panel.centers is not None else 0.8
-    series = [
-        ("joint_rate", "joint limit violated [share]", 100.0, "tab:red"),
-        ("torque_rate", "torque limit violated [share]", 100.0, "tab:orange"),
-        ("joint_worst", "worst joint violation [rad]", 1.0, "tab:red"),
-        ("torque_worst", "worst torque violation [N m]", 1.0, "tab:orange"),
+def _limits(facts: Facts) -> list[str]:
+    ok, n_ok = facts.ok, int(facts.ok.sum())
+    joint, torque = facts.worst["joint"], facts.worst["torque"]
+    lines = ["## Limits", "", "| | cases that ran |", "|---|---|"]
+    for title, mask in (
+        ("joint limit passed (`joint_violation_rad` > 0)", joint > 0),
+        ("commanded torque over its limit (`torque_violation_nm` > 0)", torque > 0),
+        ("diverged", facts.diverged),
+    ):
+        lines.append(f"| {title} | {_of(int((mask & ok).sum()), n_ok)} |")
+    lines += [
+        "",
+        "The torque counted is the one the PD commands; the plant applies it saturated at "
+        "the limit, so the applied torque never passes it.",
     ]
-    for ax, (key, title, scale, colour) in zip(axes.flat, series, strict=True):
-        y = np.array([np.nan if s[key] is None else s[key] * scale for s in stats], dtype=float)
-        ax.bar(x, np.nan_to_num(y), width=width, color=colour)
-        ax.set_title(title.replace("[share]", "[%]"), fontsize=10)
-        ax.grid(True, alpha=0.3)
-    for ax in axes[1]:
-        ax.set_xlabel(panel.title)
-        if panel.centers is None:
-            ax.set_xticks(x, panel.labels, rotation=30, ha="right", fontsize=8)
-    fig.suptitle(f"violations by {panel.title} ({sum(s['cases'] for s in stats)} cases)")
-    # a fixed layout: tight_layout measured at 40 % of the report's time
-    bottom = 0.2 if panel.centers is None else 0.1  # room for slanted category labels
-    fig.subplots_adjust(left=0.08, right=0.98, top=0.9, bottom=bottom, hspace=0.3, wspace=0.2)
-    fig.savefig(path, dpi=90)
-    plt.close(fig)
+    for title, v, unit in (("joint", joint, "rad"), ("commanded torque", torque, "N m")):
+        if n_ok and np.nanmax(v[ok]) > 0:
+            worst = int(np.nanargmax(np.where(ok, v, -np.inf)))
+            lines.append(f"\nWorst {title} violation: {_g(v[worst])} {unit} (case {worst}).")
+    return lines
 
 
-def _timing_figure(times: dict[str, np.ndarray], path: Path) -> None:
-    import matplotlib
+def _costs(facts: Facts) -> list[str]:
+    ok, n_ok = facts.ok, int(facts.ok.sum())
+    settling = facts.settling[ok]
+    lines = ["", "## What it costs (worst joint per case)", ""]
+    lines += ["| per case | median | 90 % | max | cases |", "|---|---|---|---|---|"]
+    settled = int(np.isfinite(settling).sum())
+    rows = [
+        ("settling time, 2 % band [s]", settling, f"settled: {_of(settled, n_ok)}"),
+        ("IAE [rad s]", facts.worst["iae"][ok], ""),
+        ("abs final error to the admissible target [rad]", facts.worst["final_error"][ok], ""),
+        ("peak-to-peak over the last second [rad]", facts.worst["swing"][ok], ""),
+    ]
+    for title, v, note in rows:
+        lines.append(f"| {title} | {' | '.join(_quantiles(v))} | {note} |")
+    far = int((facts.worst["final_error"][ok] > SETTLED_RAD).sum())
+    moving = int((facts.worst["swing"][ok] > SETTLED_RAD).sum())
+    lines += [
+        "",
+        f"Ended more than 1 deg from the admissible target: {_of(far, n_ok)}; still moving "
+        f"more than 1 deg peak to peak over the last second: {_of(moving, n_ok)}. The "
+        "settling time is to the target itself: a target beyond a joint limit never "
+        "settles (the arm stops at the limit); the admissible target is the target clipped "
+        "to the joint limits.",
+    ]
+    return lines
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
 
-    fig, ax = plt.subplots(figsize=(8, 4.5))
-    finite = np.concatenate([v for v in times.values()])
-    lo, hi = max(float(finite.min()), 1e-3), max(float(finite.max()), 2e-3)
-    bins = np.geomspace(lo, hi * 1.0001, 40)
+def _fallbacks(spec: SweepSpec, facts: Facts) -> list[str]:
+    if not facts.governor:
+        return []
+    ok, n_ok = facts.ok, int(facts.ok.sum())
+    lines = ["", "## QP failures and fallbacks", ""]
+    lines += ["| counter | cases with any | total | most in one case |", "|---|---|---|---|"]
+    named = {f"fallbacks_{k}": v for k, v in facts.fallback_kinds.items()}
+    for name, v in {**facts.counters, **named}.items():
+        v = np.nan_to_num(v[ok])
+        most = (
+            f"{int(v.max())} (case {int(np.flatnonzero(ok)[int(v.argmax())])})" if v.any() else "0"
+        )
+        lines.append(f"| `{name}` | {_of(int((v > 0).sum()), n_ok)} | {int(v.sum())} | {most} |")
+    troubled = np.flatnonzero(facts.troubled())
+    if not troubled.size:
+        return [*lines, "", "No case had a QP failure or a fallback."]
+    shown = troubled[:N_TROUBLED]
+    lines += ["", f"Cases with a QP failure or a fallback ({troubled.size}; the first "
+              f"{shown.size}):", ""]  # fmt: skip
+    lines += [
+        "| case | QP failures | fallbacks (by kind) | joint violation [rad] "
+        "| commanded torque over [N m] | reproduce |",
+        "|---|---|---|---|---|---|",
+    ]
+    for i in shown:
+        kinds = ", ".join(
+            f"{k} {int(v[i])}" for k, v in facts.fallback_kinds.items() if np.nan_to_num(v[i]) > 0
+        )
+        qp = int(np.nan_to_num(facts.counters.get("qp_failures", np.zeros(facts.n))[i]))
+        total = int(np.nan_to_num(facts.counters.get("fallbacks", np.zeros(facts.n))[i]))
+        lines.append(
+            f"| {int(i)} | {qp} | {total}{f' ({kinds})' if kinds else ''} "
+            f"| {_g(facts.worst['joint'][i])} | {_g(facts.worst['torque'][i])} "
+            f"| `{case_command(spec, int(i))}` |"
+        )
+    return lines
+
+
+def _setting_values(spec: SweepSpec, path: Path, name: str, default: Any) -> list[Any]:
+    """The values a setting takes in the sweep: its column, [base] or the default."""
+    if name in spec.varied:
+        return [v for v in read_results(path, columns=[name]).column(name).to_pylist()]
+    return [spec.base.get(name, default)]
+
+
+def _step_times(spec: SweepSpec, path: Path, facts: Facts, staging: Path) -> list[str]:
+    times = _timings(path, facts.ok)
+    if not times:
+        return []
+    sample_ms = [1e3 * v for v in _setting_values(spec, path, "sample_time_s", 0.05) if v]
+    deadline = [v for v in _setting_values(spec, path, "deadline_ms", None) if v is not None]
+    timing_figure(times, sample_ms, deadline, staging / "step_times.png")
+    ts = ", ".join(f"{v:g}" for v in sorted(set(sample_ms)))
+    lines = ["", "## Governor step times", ""]
+    lines += ["| per case | median over cases [ms] | max over cases [ms] |", "|---|---|---|"]
     for name, v in times.items():
-        ax.hist(np.clip(v, lo, None), bins=bins, histtype="step", linewidth=1.5, label=name)
-    ax.set_xscale("log")
-    ax.set_xlabel("governor step time per case [ms]")
-    ax.set_ylabel("cases")
-    ax.legend()
-    ax.grid(True, alpha=0.3)
-    fig.subplots_adjust(left=0.1, right=0.97, top=0.95, bottom=0.13)
-    fig.savefig(path, dpi=90)
-    plt.close(fig)
+        lines.append(f"| `{name}` | {_g(float(np.median(v)))} | {_g(float(v.max()))} |")
+    over = {name: int((v > min(sample_ms)).sum()) for name, v in times.items() if sample_ms}
+    lines += [
+        "",
+        f"Sample time Ts = {ts} ms (a step must finish within it to run in real time). "
+        f"Cases with a step longer than Ts: {over.get('step_ms_max', 0)} of "
+        f"{len(times.get('step_ms_max', []))}. These are wall-clock times of this run on "
+        "this machine: the p99 and above all the max of single steps swing with what else "
+        "the machine runs (other processes, the number of workers); compare medians, and "
+        "measure the worst step on an idle machine.",
+        "",
+        f"![step times]({FIGURES_DIR}/step_times.png)",
+    ]
+    return lines
+
+
+def _field_table(labels: list[str], stats: list[dict[str, Any]]) -> list[str]:
+    lines = [
+        "| bin | cases | failed | joint limit passed | worst joint [rad] "
+        "| commanded torque over | worst [N m] | QP failure or fallback "
+        "| settling median [s] (settled) | IAE median [rad s] | final error median [rad] |",
+        "|---|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    for label, s in zip(labels, stats, strict=True):
+        lines.append(
+            f"| `{label}` | {s['cases']} | {s['failed']} | {_of(s['joint_n'], s['ran'])} "
+            f"| {_g(s['joint_worst'])} | {_of(s['torque_n'], s['ran'])} "
+            f"| {_g(s['torque_worst'])} | {_of(s['troubled_n'], s['ran'])} "
+            f"| {_g(s['settling_median'])} ({s['settled_n']} of {s['ran']}) "
+            f"| {_g(s['iae_median'])} | {_g(s['final_error_median'])} |"
+        )
+    return lines
+
+
+def _by_field(spec: SweepSpec, path: Path, facts: Facts, staging: Path) -> list[str]:
+    if not spec.vary:
+        return []
+    table = read_results(path, columns=list(spec.varied))
+    values = {name: table.column(name).to_pylist() for name in spec.varied}
+    lines = ["", "## By varied field"]
+    for dist in spec.vary:
+        for panel in panels(dist, values):
+            stats = [bin_stats(facts, idx) for idx in panel.members]
+            field_figure(panel, stats, staging / f"{panel.stem}.png", facts.governor)
+            lines += ["", f"### {panel.title}", ""]
+            lines += [f"![{panel.title}]({FIGURES_DIR}/{panel.stem}.png)", ""]
+            lines += _field_table(panel.labels, stats)
+    return lines
 
 
 def case_command(spec: SweepSpec, case: int) -> str:
@@ -212,63 +219,23 @@ def write_report(out: Path, spec: SweepSpec) -> Path:
     """Write ``out/summary.md`` and ``out/figures/`` from ``out/results.parquet``."""
     path = out / RESULTS_FILE
     facts = Facts.read(path)
-    table = read_results(path, columns=[c for c in spec.varied])
-    ok = facts.ok
-    n_ok = int(ok.sum())
+    n_ok = int(facts.ok.sum())
     lines = [
         f"# Sweep `{spec.name}`",
         "",
         f"{facts.n} cases ({spec.draws} draws x {spec.combinations} grid combinations), "
         f"seed {spec.seed}, spec `{SPEC_FILE}`: {n_ok} ran, {facts.n - n_ok} failed. "
-        f"Every figure is read from `{RESULTS_FILE}`. A case violates a limit when "
-        "`joint_violation_rad` or `torque_violation_nm` is above 0 for some joint; "
-        "rates are over the cases that ran.",
+        f"Every figure is read from `{RESULTS_FILE}`; counts are over the cases that ran.",
         "",
-        "| | cases | share of the cases that ran |",
-        "|---|---|---|",
+        *_limits(facts),
+        *_costs(facts),
+        *_fallbacks(spec, facts),
     ]
-    for title, mask in (
-        ("joint limit violated", facts.joint > 0),
-        ("torque limit violated", facts.torque > 0),
-        ("diverged", facts.diverged),
-    ):
-        lines.append(f"| {title} | {int((mask & ok).sum())} | {_pct(_rate(mask, ok))} |")
-    for title, v, unit in (("joint", facts.joint, "rad"), ("torque", facts.torque, "N m")):
-        if n_ok and np.nanmax(v[ok]) > 0:
-            worst = int(np.nanargmax(np.where(ok, v, -np.inf)))
-            lines.append(f"\nWorst {title} violation: {_g(v[worst])} {unit} (case {worst}).")
     staging = Path(tempfile.mkdtemp(prefix=f".{FIGURES_DIR}.partial-", dir=out))
     staging.chmod(0o755)
     try:
-        times = _timings(path, ok)
-        if times:
-            _timing_figure(times, staging / "step_times.png")
-            lines += ["", "## Governor step times", ""]
-            lines += ["| per case | median over cases [ms] | max over cases [ms] |"]
-            lines += ["|---|---|---|"]
-            for name, v in times.items():
-                lines.append(f"| `{name}` | {_g(float(np.median(v)))} | {_g(float(v.max()))} |")
-            lines += ["", f"![step times]({FIGURES_DIR}/step_times.png)"]
-        if spec.vary:
-            lines += ["", "## By varied field"]
-        for dist in spec.vary:
-            values = table.column(dist.field).to_pylist()
-            for panel in _panels(dist, values):
-                stats = [_bin_stats(facts, idx) for idx in panel.members]
-                _figure(panel, stats, staging / f"{panel.stem}.png")
-                image = f"![{panel.title}]({FIGURES_DIR}/{panel.stem}.png)"
-                lines += ["", f"### {panel.title}", "", image, ""]
-                lines += [
-                    "| bin | cases | failed | joint violated | worst joint [rad] "
-                    "| torque violated | worst torque [N m] |",
-                    "|---|---|---|---|---|---|---|",
-                ]
-                for label, s in zip(panel.labels, stats, strict=True):
-                    lines.append(
-                        f"| `{label}` | {s['cases']} | {s['failed']} | {_pct(s['joint_rate'])} "
-                        f"| {_g(s['joint_worst'])} | {_pct(s['torque_rate'])} "
-                        f"| {_g(s['torque_worst'])} |"
-                    )
+        lines += _step_times(spec, path, facts, staging)
+        lines += _by_field(spec, path, facts, staging)
         lines += _worst_cases(spec, facts)
         final = out / FIGURES_DIR
         if final.exists():
@@ -299,23 +266,27 @@ def _timings(path: Path, ok: np.ndarray) -> dict[str, np.ndarray]:
 
 def _worst_cases(spec: SweepSpec, facts: Facts) -> list[str]:
     ok = facts.ok
+    joint, torque = facts.worst["joint"], facts.worst["torque"]
     lines = ["", "## Worst cases", ""]
     picked: list[int] = []
-    for v in (facts.joint, facts.torque):
+    for v in (joint, torque):
         order = np.argsort(-np.where(ok & (v > 0), v, -np.inf), kind="stable")
         picked += [int(i) for i in order[:N_WORST] if ok[i] and v[i] > 0 and int(i) not in picked]
     picked += [int(i) for i in np.flatnonzero(facts.diverged & ok)[:N_WORST] if i not in picked]
+    fallbacks = facts.counters.get("fallbacks", np.zeros(facts.n))
     if not picked:
-        lines.append("No case violated a limit or diverged.")
+        lines.append("No case passed a limit or diverged.")
     else:
         lines += [
-            "| case | joint violation [rad] | torque violation [N m] | diverged | reproduce |",
-            "|---|---|---|---|---|",
+            "| case | joint violation [rad] | commanded torque over [N m] | diverged "
+            "| fallbacks | reproduce |",
+            "|---|---|---|---|---|---|",
         ]
         for i in picked:
             lines.append(
-                f"| {i} | {_g(facts.joint[i])} | {_g(facts.torque[i])} "
-                f"| {'yes' if facts.diverged[i] else 'no'} | `{case_command(spec, i)}` |"
+                f"| {i} | {_g(joint[i])} | {_g(torque[i])} "
+                f"| {'yes' if facts.diverged[i] else 'no'} | {_g(fallbacks[i])} "
+                f"| `{case_command(spec, i)}` |"
             )
     failed = np.flatnonzero(~ok)
     if failed.size:

@@ -10,7 +10,6 @@ cases in the journal are not run again.
 
 from __future__ import annotations
 
-import json
 import os
 import time
 from collections.abc import Callable, Iterator
@@ -100,7 +99,7 @@ def _task(spec: SweepSpec, case: Case, keep_runs: bool, recording: bool) -> dict
         "case": case.index,
         "seed": case.seed,
         "config": case.config,
-        "varied": spec.varied,
+        "columns": case.columns,
         "keep_run": keep_runs,
         "recording": recording,
     }
@@ -109,7 +108,7 @@ def _task(spec: SweepSpec, case: Case, keep_runs: bool, recording: bool) -> dict
 def _error_row(spec: SweepSpec, index: int, message: str) -> dict[str, Any]:
     case = spec.case(index)
     row: dict[str, Any] = {"case": index, "seed": case.seed, "status": "error", "error": message}
-    row.update({f: json.loads(json.dumps(case.config[f])) for f in spec.varied})
+    row.update(case.columns)
     return row
 
 
