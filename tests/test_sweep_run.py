@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import contextlib
 import datetime
+import gc
 import json
 import os
 import shlex
@@ -24,8 +25,10 @@ import pytest
 
 from helpers import call
 from refgov.cli import main
+from refgov.errors import ConfigError
 from refgov.simulation import RunConfig, run
 from refgov.sweep.case import metric_columns
+from refgov.sweep.cluster import LOOPBACK_FLAGS, DaskBackend, dask_security
 from refgov.sweep.command import python_command, reproduce_command
 from refgov.sweep.journal import lock
 from refgov.sweep.report import case_command
@@ -208,7 +211,7 @@ def _cluster(folder: Path, tls: list[str], nworkers: int):
     sched_file = folder / "scheduler.json"
     protocol = ["--protocol", "tls"] if tls else []
     scheduler = _start(
-        [dask, "scheduler", "--host", "127.0.0.1", "--port", "0", "--no-dashboard",
+        [dask, "scheduler", *LOOPBACK_FLAGS, "--port", "0",
          "--scheduler-file", str(sched_file), *protocol, *tls],
         folder,
     )  # fmt: skip
@@ -231,9 +234,7 @@ def _cluster(folder: Path, tls: list[str], nworkers: int):
                 "1",
                 "--nworkers",
                 str(nworkers),
-                "--host",
-                "127.0.0.1",
-                "--no-dashboard",
+                *LOOPBACK_FLAGS,
                 "--local-directory",
                 str(folder / "worker"),
                 *tls,
@@ -244,10 +245,38 @@ def _cluster(folder: Path, tls: list[str], nworkers: int):
     return address, procs
 
 
+def _listeners(procs: list[subprocess.Popen[bytes]], count: int) -> set[tuple[str, int]]:
+    """(address, port) of every listening TCP socket of the processes and their
+    children, once there are at least ``count`` (the workers open theirs as they start)."""
+    deadline = time.monotonic() + 60
+    while True:
+        found: set[tuple[str, int]] = set()
+        for proc in procs:
+            with contextlib.suppress(psutil.NoSuchProcess):
+                root = psutil.Process(proc.pid)
+                for p in [root, *root.children(recursive=True)]:
+                    with contextlib.suppress(psutil.NoSuchProcess):
+                        for c in p.net_connections(kind="tcp"):
+                            if c.status == psutil.CONN_LISTEN:
+                                found.add((c.laddr.ip, c.laddr.port))
+        if len(found) >= count or time.monotonic() > deadline:
+            return found
+        time.sleep(0.2)
+
+
+def _check_loopback_only(procs: list[subprocess.Popen[bytes]], nworkers: int) -> None:
+    """The scheduler (its port and HTTP server), each nanny and each worker process (its
+    port and HTTP server) listen on 127.0.0.1 only: nothing on 0.0.0.0 or ::."""
+    found = _listeners(procs, 2 + 3 * nworkers)
+    assert len(found) >= 2 + 3 * nworkers, found
+    assert {ip for ip, _ in found} == {"127.0.0.1"}, sorted(found)
+
+
 @pytest.fixture(scope="module")
 def dask_cluster(tmp_path_factory):
     folder = tmp_path_factory.mktemp("dask")
     address, procs = _cluster(folder, [], nworkers=2)
+    _check_loopback_only(procs, nworkers=2)
     yield address, procs[1]
     _stop(procs)
 
@@ -335,6 +364,7 @@ def _certificates(folder: Path) -> tuple[Path, Path, Path]:
         )
         .sign(ca_key, hashes.SHA256())
     )
+    folder.mkdir(parents=True, exist_ok=True)
     paths = folder / "ca.pem", folder / "cert.pem", folder / "key.pem"
     paths[0].write_bytes(ca.public_bytes(serialization.Encoding.PEM))
     paths[1].write_bytes(cert.public_bytes(serialization.Encoding.PEM))
@@ -348,19 +378,26 @@ def _certificates(folder: Path) -> tuple[Path, Path, Path]:
     return paths
 
 
-def test_tls_cluster_on_localhost(local, tmp_path: Path, capsys) -> None:
+def test_tls_cluster_on_localhost(local, tmp_path: Path, capfd) -> None:
     _, reference = local
     ca, cert, key = _certificates(tmp_path)
     tls = ["--tls-ca-file", str(ca), "--tls-cert", str(cert), "--tls-key", str(key)]
     address, procs = _cluster(tmp_path, tls, nworkers=1)
     try:
         assert address.startswith("tls://127.0.0.1:")
+        _check_loopback_only(procs, nworkers=1)
         spec = _write_spec(tmp_path / "spec", cases=3)  # cases 0-5 of the local sweep
         out = tmp_path / "out"
-        # without the certificates the client cannot talk to the scheduler
-        code, _, err = call(["sweep", spec, "--out", out, "--scheduler", address], capsys)
-        assert code == 2 and "--scheduler" in err and not out.exists(), err
-        code, _, err = call(["sweep", spec, "--out", out, "--scheduler", address, *tls], capsys)
+        # without certificates the client refuses at once; with another CA's the
+        # scheduler refuses it
+        code, _, err = call(["sweep", spec, "--out", out, "--scheduler", address], capfd)
+        assert code == 2 and "TLS needs --tls-ca-file" in err and not out.exists(), err
+        other = _certificates(Path(tmp_path / "other"))
+        with pytest.raises(ConfigError, match="cannot connect"):
+            DaskBackend(address, dask_security(*map(str, other)), connect_timeout_s=5)
+        gc.collect()  # a Client that never connected is closed without a traceback
+        assert "Traceback" not in capfd.readouterr().err
+        code, _, err = call(["sweep", spec, "--out", out, "--scheduler", address, *tls], capfd)
         assert code == 0, err
     finally:
         _stop(procs)

@@ -150,6 +150,21 @@ def test_a_bad_spec_exits_2_naming_the_key_and_leaves_nothing(tail, key, capsys)
         (["--recording"], "--recording"),
         (["--tls-cert", "c.pem", "--scheduler", "tls://127.0.0.1:1"], "--tls-ca-file"),
         (["--scheduler", "http://127.0.0.1:1"], "tcp://HOST:PORT"),
+        # TLS without certificates: refused before connecting (nothing listens on port 1)
+        (["--scheduler", "tls://127.0.0.1:1"], "TLS needs --tls-ca-file, --tls-cert and"),
+        (
+            [
+                "--scheduler",
+                "tcp://127.0.0.1:1",
+                "--tls-ca-file",
+                "s.toml",
+                "--tls-cert",
+                "s.toml",
+                "--tls-key",
+                "s.toml",
+            ],
+            "only with --scheduler tls://",
+        ),
     ],
 )
 def test_bad_sweep_flags_exit_2_and_leave_nothing(flags, key, capsys) -> None:
@@ -248,3 +263,56 @@ def test_plant_and_robust_settings_are_one_refgov_run_command(tmp_path) -> None:
         expected = RunConfig(**config).to_dict()
         for key in ("plant_inertia_scale", "payload_kg", "noise_q_rad", "seed", "robust"):
             assert written[key] == expected[key], key
+
+
+@pytest.mark.parametrize(
+    ("address", "loopback"),
+    [
+        ("tcp://127.0.0.1:8786", True),
+        ("tcp://127.3.4.5:8786", True),
+        ("tcp://[::1]:8786", True),
+        ("tcp://localhost:8786", True),
+        ("tcp://LocalHost.:8786", True),
+        ("tcp://0.0.0.0:8786", False),
+        ("tcp://10.0.0.5:8786", False),
+        ("tcp://192.0.2.1:8786", False),
+        ("tcp://[2001:db8::1]:8786", False),
+        ("tcp://scheduler.invalid:8786", False),
+        ("tcp://127.0.0.1.invalid:8786", False),
+    ],
+)
+def test_plain_tcp_off_the_loopback_is_warned_about(address, loopback) -> None:
+    from refgov.sweep.cluster import is_loopback, scheduler_warning
+
+    assert is_loopback(address) is loopback
+    warning = scheduler_warning(address)
+    assert (warning is None) is loopback
+    if warning is not None:
+        assert "\n" not in warning and "any code on its workers" in warning and "tls://" in warning
+    assert scheduler_warning(address.replace("tcp://", "tls://")) is None
+
+
+def test_the_warning_is_one_line_on_stderr_before_connecting(capsys, monkeypatch) -> None:
+    """No traffic: the Dask client is replaced by one that records the address."""
+    import refgov.sweep.cluster as cluster
+
+    reached = []
+
+    class Unreachable:
+        def __init__(self, address, security=None, **_):
+            reached.append(address)
+            raise ConfigError(f"--scheduler {address!r}: cannot connect: (test)")
+
+    monkeypatch.setattr(cluster, "DaskBackend", Unreachable)
+    Path("s.toml").write_text(BASE + "[vary]\npayload_kg = { choice = [0.0, 1.0] }\n")
+    for address, warned in (
+        ("tcp://scheduler.invalid:8786", True),
+        ("tcp://127.0.0.1:8786", False),
+    ):
+        code, _, err = call(["sweep", "s.toml", "--scheduler", address], capsys)
+        lines = err.splitlines()
+        assert code == 2 and lines[-1].startswith("refgov: error: --scheduler"), err
+        assert len(lines) == 1 + warned, err
+        if warned:
+            assert lines[0].startswith("refgov: warning: --scheduler tcp://sched.invalid:8786")
+    assert reached == ["tcp://sched.invalid:8786", "tcp://127.0.0.1:8786"]

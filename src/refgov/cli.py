@@ -226,7 +226,7 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
     # one BLAS thread per worker process (they inherit this environment)
     for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
         os.environ.setdefault(var, "1")
-    from refgov.sweep.cluster import dask_security
+    from refgov.sweep.cluster import check_scheduler, dask_security, scheduler_warning
     from refgov.sweep.runner import sweep
     from refgov.sweep.spec import load_spec
 
@@ -247,6 +247,11 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
     security = dask_security(args.tls_ca_file, args.tls_cert, args.tls_key)
     if security is not None and not args.scheduler:
         raise ConfigError("--tls-ca-file/--tls-cert/--tls-key: only with --scheduler tls://...")
+    if args.scheduler:
+        check_scheduler(args.scheduler, security)  # before connecting: no wait, no traffic
+        warning = scheduler_warning(args.scheduler)
+        if warning is not None:
+            sys.stderr.write(f"refgov: warning: {warning}\n")
     spec = load_spec(args.spec)
     out = Path(args.out) if args.out else Path("runs") / "sweep" / spec.name
     try:

@@ -182,14 +182,15 @@ def _self_cpu_s() -> float:
 
 def _start_cluster(folder: Path) -> tuple[str, list[subprocess.Popen[bytes]]]:
     """A Dask scheduler and 2 single-thread workers on 127.0.0.1 (stopped by the caller)."""
+    from refgov.sweep.cluster import LOOPBACK_FLAGS
+
     dask = str(Path(sys.executable).with_name("dask"))
     sched = folder / "scheduler.json"
     log = open(folder / "dask.log", "wb")  # noqa: SIM115  (closed with the processes)
     common = {"stdout": log, "stderr": log, "start_new_session": True}
     procs = [
         subprocess.Popen(
-            [dask, "scheduler", "--host", "127.0.0.1", "--port", "0", "--no-dashboard",
-             "--scheduler-file", str(sched)],
+            [dask, "scheduler", *LOOPBACK_FLAGS, "--port", "0", "--scheduler-file", str(sched)],
             **common,
         )
     ]  # fmt: skip
@@ -200,8 +201,8 @@ def _start_cluster(folder: Path) -> tuple[str, list[subprocess.Popen[bytes]]]:
     address = json.loads(sched.read_text())["address"]
     procs.append(
         subprocess.Popen(
-            [dask, "worker", address, "--nthreads", "1", "--nworkers", "2", "--host",
-             "127.0.0.1", "--no-dashboard", "--local-directory", str(folder / "worker")],
+            [dask, "worker", address, "--nthreads", "1", "--nworkers", "2", *LOOPBACK_FLAGS,
+             "--local-directory", str(folder / "worker")],
             **common,
         )
     )  # fmt: skip

@@ -12,6 +12,7 @@ recorded as that case's error.
 from __future__ import annotations
 
 import contextlib
+import ipaddress
 import os
 import time
 import uuid
@@ -20,6 +21,12 @@ from typing import Any
 from refgov.errors import ConfigError
 from refgov.sweep.backends import IN_FLIGHT_PER_WORKER, CaseHandle, SweepAbortedError
 from refgov.sweep.case import run_cases
+
+LOOPBACK_FLAGS = ("--host", "127.0.0.1", "--dashboard-address", "127.0.0.1:0", "--no-dashboard")
+"""``dask scheduler`` and ``dask worker`` flags that bind every listener to 127.0.0.1:
+the scheduler or worker (and its nanny) by ``--host``, and their HTTP server, which
+serves even with ``--no-dashboard`` and binds every interface unless told otherwise, by
+``--dashboard-address``."""
 
 
 class DaskBackend:
@@ -36,10 +43,7 @@ class DaskBackend:
     ) -> None:
         from distributed import Client, as_completed
 
-        if not address.startswith(("tcp://", "tls://")):
-            raise ConfigError(
-                f"--scheduler {address!r}: expected tcp://HOST:PORT or tls://HOST:PORT"
-            )
+        check_scheduler(address, security)
         if batch < 1:
             raise ConfigError(f"--batch {batch}: expected a positive number of cases per task")
         self.address = address
@@ -128,6 +132,66 @@ class DaskBackend:
             with contextlib.suppress(Exception):  # closing anyway
                 self.client.cancel(list(self._tasks))
         self.client.close()
+
+
+def _host(address: str) -> str:
+    """The host of ``tcp://HOST:PORT`` (``[::1]`` written with brackets: ``::1``)."""
+    rest = address.split("://", 1)[1]
+    if rest.startswith("["):
+        return rest[1:].split("]", 1)[0]
+    return rest.rsplit(":", 1)[0] if ":" in rest else rest
+
+
+def is_loopback(address: str) -> bool:
+    """Whether a scheduler address names this machine's loopback: 127.0.0.0/8, ::1 or
+    ``localhost`` (a name is not resolved: any other name counts as not loopback)."""
+    host = _host(address).strip().lower().rstrip(".")
+    if host == "localhost" or host.endswith(".localhost"):
+        return True
+    try:
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        return False
+
+
+def scheduler_warning(address: str) -> str | None:
+    """The warning for plain TCP to a scheduler off the loopback, or None."""
+    if not address.startswith("tcp://") or is_loopback(address):
+        return None
+    return (
+        f"--scheduler {address}: plain TCP off this machine: anyone who can reach that "
+        "scheduler can run any code on its workers (and its workers' results are not "
+        "authenticated); use tls:// with certificates of your own CA (README, Security)"
+    )
+
+
+def check_scheduler(address: str, security: Any) -> None:
+    """Refuse, before connecting, an address that is not ``tcp://`` or ``tls://``, and
+    ``tls://`` without certificates (neither the ``--tls-*`` files nor Dask's
+    ``distributed.comm.tls.*`` configuration); TLS files with ``tcp://``.
+
+    Raises:
+        ConfigError: one line naming the address and what is missing.
+    """
+    if not address.startswith(("tcp://", "tls://")) or not _host(address):
+        raise ConfigError(f"--scheduler {address!r}: expected tcp://HOST:PORT or tls://HOST:PORT")
+    if address.startswith("tcp://"):
+        if security is not None:
+            raise ConfigError(
+                f"--tls-ca-file/--tls-cert/--tls-key: only with --scheduler tls://... "
+                f"(not {address})"
+            )
+        return
+    if security is None:
+        from distributed.security import Security
+
+        configured = Security()  # Dask's configuration: distributed.comm.tls.*
+        if not (configured.tls_ca_file and configured.tls_client_cert):
+            raise ConfigError(
+                f"--scheduler {address}: TLS needs --tls-ca-file, --tls-cert and --tls-key "
+                "(or distributed.comm.tls.ca-file and distributed.comm.tls.client.cert in "
+                "Dask's configuration)"
+            )
 
 
 def dask_security(ca_file: str | None, cert: str | None, key: str | None) -> Any:
