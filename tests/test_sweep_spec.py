@@ -306,7 +306,7 @@ def test_the_warning_is_one_line_on_stderr_before_connecting(capsys, monkeypatch
     monkeypatch.setattr(cluster, "DaskBackend", Unreachable)
     Path("s.toml").write_text(BASE + "[vary]\npayload_kg = { choice = [0.0, 1.0] }\n")
     for address, warned in (
-        ("tcp://scheduler.invalid:8786", True),
+        ("tcp://sched.invalid:8786", True),
         ("tcp://127.0.0.1:8786", False),
     ):
         code, _, err = call(["sweep", "s.toml", "--scheduler", address], capsys)
