@@ -288,7 +288,11 @@ def test_plain_tcp_off_the_loopback_is_warned_about(address, loopback) -> None:
     warning = scheduler_warning(address)
     assert (warning is None) is loopback
     if warning is not None:
-        assert "\n" not in warning and "any code on its workers" in warning and "tls://" in warning
+        assert (
+            "\n" not in warning
+            and "any client's code on its workers" in warning
+            and "tls://" in warning
+        )
     assert scheduler_warning(address.replace("tcp://", "tls://")) is None
 
 

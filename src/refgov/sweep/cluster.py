@@ -159,9 +159,9 @@ def scheduler_warning(address: str) -> str | None:
     if not address.startswith("tcp://") or is_loopback(address):
         return None
     return (
-        f"--scheduler {address}: plain TCP off this machine: anyone who can reach that "
-        "scheduler can run any code on its workers (and its workers' results are not "
-        "authenticated); use tls:// with certificates of your own CA (README, Security)"
+        f"--scheduler {address} is not on this machine's loopback: over plain TCP the "
+        "scheduler runs any client's code on its workers, and anyone who can reach it is a "
+        "client; use tls:// with certificates from your own CA (README, Security)"
     )
 
 
