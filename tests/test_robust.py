@@ -21,7 +21,7 @@ import pytest
 from hypothesis import HealthCheck, example, given, settings
 from hypothesis import strategies as st
 
-from helpers import motions
+from helpers import spec_strategy, study
 from refgov.cli import main
 from refgov.errors import ConfigError
 from refgov.governor.uncertainty import UncertaintySet
@@ -65,19 +65,13 @@ def check_robust_motion(initial, target, **fields) -> None:
 
 @st.composite
 def cases(draw):
-    """(initial, target, plant): starts inside the ranges, targets up to 0.3 rad beyond
-    them, one in three an elbow swing across its range; the plant uniform over the set
-    or one of its corners; encoder noise of the set's size on half of them."""
-    initial, target = draw(motions())
-    if draw(st.booleans()):
-        inertia = draw(st.sampled_from([0.7, 1.3]))
-        payload = draw(st.sampled_from([0.0, 1.0]))
-    else:
-        inertia = draw(st.floats(0.7, 1.3))
-        payload = draw(st.floats(0.0, 1.0))
-    noise = draw(st.sampled_from([0.0, 5e-4]))
-    plant = {"plant_inertia_scale": inertia, "payload_kg": payload, "noise_q_rad": noise}
-    return initial, target, plant
+    """(initial, target, plant) from the robust battery's draws
+    (``tools/studies/robust_battery.toml``): starts inside the ranges, targets up to 0.3
+    rad beyond them, one in three an elbow swing across its range; the plant uniform over
+    the set or one of its corners; encoder noise of the set's size on half of them."""
+    v = draw(spec_strategy(study("robust_battery")))
+    plant = {k: v[k] for k in ("plant_inertia_scale", "payload_kg", "noise_q_rad")}
+    return v["initial_rad"], v["target_rad"], plant
 
 
 CORNERS = [
@@ -104,8 +98,8 @@ def test_limits_hold_for_every_plant_of_the_set(case):
     check_robust_motion(initial, target, seed=7, **plant)
 
 
-# motions of the random battery (``python tools/battery.py 200 SEED --robust SET``, seeds
-# 12 and 13) that once passed a limit or settled late: fast elbow swings (the heavy
+# motions of a random battery of 200 under the set (seeds 12 and 13; every fourth an
+# elbow swing, every fifth plant a corner) that once passed a limit or settled late: fast elbow swings (the heavy
 # corner's shoulder thrown past its limit two samples on: the moves' effect on a vertex
 # is linear about the current state), a plan over rows the full working set could not
 # take, a capped plan past the increment box; (initial, target, inertia, payload kg,
