@@ -99,11 +99,11 @@ def test_limits_hold_for_every_plant_of_the_set(case):
 
 
 # motions of a random battery of 200 under the set (seeds 12 and 13; every fourth an
-# elbow swing, every fifth plant a corner) that once passed a limit or settled late: fast elbow swings (the heavy
-# corner's shoulder thrown past its limit two samples on: the moves' effect on a vertex
-# is linear about the current state), a plan over rows the full working set could not
-# take, a capped plan past the increment box; (initial, target, inertia, payload kg,
-# noise rad, seed)
+# elbow swing, every fifth plant a corner) that once passed a limit or settled late: fast
+# elbow swings (the heavy corner's shoulder thrown past its limit two samples on: the
+# moves' effect on a vertex is linear about the current state), a plan over rows the full
+# working set could not take, a capped plan past the increment box; (initial, target,
+# inertia, payload kg, noise rad, seed)
 BATTERY = [
     ((-0.2852, -2.5216), (-0.4511, 3.1351), 1.3, 1.0, 5e-4, 59),
     ((0.9474, 2.5116), (0.1302, -2.9649), 0.7969, 0.276, 5e-4, 75),
