@@ -272,3 +272,23 @@ def test_a_row_json_cannot_hold_is_one_line_not_a_traceback(tmp_path: Path) -> N
         journal.append({"case": 1, "robust": object()})
     journal.close()
     assert (tmp_path / "journal.jsonl").read_bytes() == b""
+
+
+def test_a_report_that_fails_is_one_line_and_the_same_command_finishes(capsys, monkeypatch) -> None:
+    import refgov.sweep.report as report
+
+    Path("r.toml").write_text(ROBUST_AXIS)
+    argv = ["sweep", "r.toml", "--out", "out", "--workers", "1"]
+    real = report.write_report
+
+    def broken(out, spec):
+        raise TypeError("a report bug")
+
+    monkeypatch.setattr(report, "write_report", broken)
+    code, _, err = call(argv, capsys)
+    assert code == 2 and err.splitlines()[-1].startswith("refgov: error: out/summary.md"), err
+    assert "TypeError: a report bug" in err and "Traceback" not in err
+    monkeypatch.setattr(report, "write_report", real)
+    code, stdout, err = call(argv, capsys)
+    assert code == 0 and "0 run now, 2 from the journal" in stdout, err
+    assert Path("out/summary.md").is_file()

@@ -142,6 +142,11 @@ BAD_MIXTURES = [
     ("[[vary.payload_kg.mixture]]\npayload_kg = { uniform = [0, 1] }\n", "names its column"),
     ("[[vary.pose.mixture]]\npayload_kg = { uniform = [0, -1] }\n", "vary.pose[1].payload_kg"),
     ("[[vary.pose.mixture]]\npayload_kg = { choice = [-1.0] }\n", "vary.pose[1] = "),
+    (
+        "[[vary.pose.mixture]]\ntarget_rad = { uniform = [[0, 0], [1, 1]] }\n"
+        "[[vary.pose.mixture]]\ntarget_rad = { choice = [1.0] }\n",
+        "different types or shapes",
+    ),
 ]
 
 

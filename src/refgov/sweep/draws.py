@@ -223,6 +223,13 @@ def _mixture(key: str, params: Any, fields: set[str]) -> Distribution:
             )
         by_field = {d.field: d for d in c.fields}  # one column order for every component
         ordered.append(Component(c.name, c.weight, tuple(by_field[f] for f in first)))
+    for k, field in enumerate(first):  # one column type: the same shape in every component
+        shapes = {_shape(v) for c in ordered for v in c.fields[k].representatives()}
+        if len(shapes) > 1:
+            raise ConfigError(
+                f"spec vary.{key}: its components draw {field} of different types or "
+                "shapes: expected one (e.g. two angles in each)"
+            )
     return Distribution(key, "mixture", components=tuple(ordered))
 
 

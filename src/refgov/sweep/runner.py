@@ -17,7 +17,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from refgov.errors import ConfigError, OutputError
+from refgov.errors import ConfigError, OutputError, RefgovError
 from refgov.sweep.backends import LocalBackend, SweepAbortedError, default_workers
 from refgov.sweep.journal import (
     JOURNAL_FILE,
@@ -25,6 +25,7 @@ from refgov.sweep.journal import (
     RESULTS_FILE,
     RUNS_DIR,
     SPEC_FILE,
+    SUMMARY_FILE,
     Journal,
     clear,
     lock,
@@ -180,6 +181,22 @@ def _state(
         "finished": finished,
         "failed": errors,
     }
+
+
+def _report(out: Path, spec: SweepSpec) -> None:
+    """The summary and figures; a failure is one line (the table is complete)."""
+    from refgov.sweep.report import write_report
+
+    try:
+        write_report(out, spec)
+    except RefgovError:
+        raise
+    except Exception as exc:
+        first = (str(exc).strip().splitlines() or [""])[0]
+        raise OutputError(
+            f"{out / SUMMARY_FILE}: not written ({type(exc).__name__}: {first}); the table "
+            f"{out / RESULTS_FILE} is complete, and the same command tries the report again"
+        ) from exc
 
 
 def _pending(spec: SweepSpec, journal: Journal) -> Iterator[Case]:
@@ -351,9 +368,7 @@ def _run(
     t2 = time.perf_counter()
     write_results(journal.rows, out / RESULTS_FILE, spec.varied)
     if report:
-        from refgov.sweep.report import write_report
-
-        write_report(out, spec)
+        _report(out, spec)
     from refgov import __version__
 
     write_state(out, _state(spec, __version__, finished=True, errors=journal.errors))
