@@ -176,21 +176,19 @@ def _step_times(spec: SweepSpec, path: Path, facts: Facts, staging: Path) -> lis
     return lines
 
 
-def _field_table(labels: list[str], stats: list[dict[str, Any]]) -> list[str]:
-    lines = [
-        "| bin | cases | failed | joint limit passed | worst joint [rad] "
-        "| commanded torque over | worst [N m] | QP failure or fallback "
-        "| settling median [s] (settled) | IAE median [rad s] | final error median [rad] |",
-        "|---|---|---|---|---|---|---|---|---|---|---|",
-    ]
+def _field_table(labels: list[str], stats: list[dict[str, Any]], governor: bool) -> list[str]:
+    heads = ["bin", "cases", "failed", "joint limit passed", "worst joint [rad]",
+             "commanded torque over", "worst [N m]"]  # fmt: skip
+    heads += ["QP failure or fallback"] if governor else []
+    heads += ["settling median [s] (settled)", "IAE median [rad s]", "final error median [rad]"]
+    lines = ["| " + " | ".join(heads) + " |", "|" + "---|" * len(heads)]
     for label, s in zip(labels, stats, strict=True):
-        lines.append(
-            f"| `{label}` | {s['cases']} | {s['failed']} | {_of(s['joint_n'], s['ran'])} "
-            f"| {_g(s['joint_worst'])} | {_of(s['torque_n'], s['ran'])} "
-            f"| {_g(s['torque_worst'])} | {_of(s['troubled_n'], s['ran'])} "
-            f"| {_g(s['settling_median'])} ({s['settled_n']} of {s['ran']}) "
-            f"| {_g(s['iae_median'])} | {_g(s['final_error_median'])} |"
-        )
+        cells = [f"`{label}`", str(s["cases"]), str(s["failed"]), _of(s["joint_n"], s["ran"])]
+        cells += [_g(s["joint_worst"]), _of(s["torque_n"], s["ran"]), _g(s["torque_worst"])]
+        cells += [_of(s["troubled_n"], s["ran"])] if governor else []
+        cells += [f"{_g(s['settling_median'])} ({s['settled_n']} of {s['ran']})"]
+        cells += [_g(s["iae_median"]), _g(s["final_error_median"])]
+        lines.append("| " + " | ".join(cells) + " |")
     return lines
 
 
@@ -206,7 +204,7 @@ def _by_field(spec: SweepSpec, path: Path, facts: Facts, staging: Path) -> list[
             field_figure(panel, stats, staging / f"{panel.stem}.png", facts.governor)
             lines += ["", f"### {panel.title}", ""]
             lines += [f"![{panel.title}]({FIGURES_DIR}/{panel.stem}.png)", ""]
-            lines += _field_table(panel.labels, stats)
+            lines += _field_table(panel.labels, stats, facts.governor)
     return lines
 
 
@@ -273,7 +271,7 @@ def _worst_cases(spec: SweepSpec, facts: Facts) -> list[str]:
         order = np.argsort(-np.where(ok & (v > 0), v, -np.inf), kind="stable")
         picked += [int(i) for i in order[:N_WORST] if ok[i] and v[i] > 0 and int(i) not in picked]
     picked += [int(i) for i in np.flatnonzero(facts.diverged & ok)[:N_WORST] if i not in picked]
-    fallbacks = facts.counters.get("fallbacks", np.zeros(facts.n))
+    fallbacks = facts.counters.get("fallbacks", np.full(facts.n, np.nan))
     if not picked:
         lines.append("No case passed a limit or diverged.")
     else:
