@@ -276,7 +276,11 @@ def _check_loopback_only(procs: list[subprocess.Popen[bytes]], nworkers: int) ->
 def dask_cluster(tmp_path_factory):
     folder = tmp_path_factory.mktemp("dask")
     address, procs = _cluster(folder, [], nworkers=2)
-    _check_loopback_only(procs, nworkers=2)
+    try:
+        _check_loopback_only(procs, nworkers=2)
+    except BaseException:
+        _stop(procs)
+        raise
     yield address, procs[1]
     _stop(procs)
 
