@@ -13,6 +13,7 @@ import pytest
 from hypothesis import strategies as st
 
 from refgov.cli import main
+from refgov.supervisors import build_governor
 
 PAPER_LO_RAD = np.array([-0.4363323129985824, -2.9670597283903604])  # the paper's Table 1
 PAPER_HI_RAD = np.array([1.0471975511965976, 2.9670597283903604])
@@ -79,6 +80,21 @@ def motions():
     return spec_strategy(study("battery"), ["motion"]).map(
         lambda v: (v["initial_rad"], v["target_rad"])
     )
+
+
+def governor_with(solve=None, holder: dict | None = None):
+    """A supervisor factory: the scenario's governor, its QP solver replaced by ``solve``
+    (``solve(P, q, G, h, solver) -> QPResult``) when given, kept in ``holder["gov"]``."""
+
+    def factory(config, arm, reference):
+        gov = build_governor(config, arm, reference)
+        if solve is not None:
+            gov.chain.solve = solve
+        if holder is not None:
+            holder["gov"] = gov
+        return gov
+
+    return factory
 
 
 def call(argv, capsys):
