@@ -12,13 +12,11 @@ from __future__ import annotations
 import json
 import types
 import typing
-from typing import TYPE_CHECKING, Any
+from collections.abc import Sequence
+from typing import Any
 
 from refgov.errors import ConfigError, RefgovError
-from refgov.sweep.draws import is_number
-
-if TYPE_CHECKING:
-    from refgov.sweep.spec import SweepSpec
+from refgov.sweep.draws import Distribution, is_number
 
 
 def field_types() -> dict[str, Any]:
@@ -149,29 +147,30 @@ def _check_base(base: dict[str, Any]) -> None:
     raise ConfigError(f"spec [base]: {error}") from None
 
 
-def check_spec_values(spec: SweepSpec) -> None:
-    """Types, then a RunConfig validated against its arm at every representative value.
+def check_spec_values(base: dict[str, Any], vary: Sequence[Distribution]) -> None:
+    """Types, then a RunConfig validated against its arm at every representative value
+    of a spec's ``[base]`` and ``[vary]``.
 
     Every key at its first assignment together, then each key through all of its
     assignments (uniform: both ends; normal: the mean; choice and grid: every value; a
     mixture: each component) with the others at their first.
     """
     hints = field_types()
-    for key, value in spec.base.items():
+    for key, value in base.items():
         check_type(f"base.{key}", key, value, hints)
-    options = {d.field: d.assignments() for d in spec.vary}
+    options = {d.field: d.assignments() for d in vary}
     for where_values in options.values():
         for where, values in where_values:
             for field, value in values.items():
                 # a mixture's component: vary.KEY[NAME].FIELD
                 label = f"{where.split(']')[0]}].{field}" if "[" in where else where
                 check_type(label, field, value, hints)
-    _check_base(spec.base)
+    _check_base(base)
     check = _arm_checker()
     first = {key: opts[0][1] for key, opts in options.items()}
 
     def merged(values: dict[str, dict[str, Any]]) -> dict[str, Any]:
-        out = dict(spec.base)
+        out = dict(base)
         for v in values.values():
             out.update(v)
         return out

@@ -240,7 +240,7 @@ def parse_spec(text: str, source: str = "spec") -> SweepSpec:
             f"spec cases = {cases} times {spec.combinations} grid combinations: "
             f"expected at most {MAX_CASES} cases"
         )
-    check_spec_values(spec)
+    check_spec_values(spec.base, spec.vary)
     return spec
 
 
