@@ -13,11 +13,13 @@ from typing import Any
 import numpy as np
 
 from refgov.arm import DEFAULT_MODEL, Arm
+from refgov.collision import DEFAULT_MIN_DISTANCE_M
 from refgov.defaults import PAPER_DEFAULTS, VECTOR_FIELDS, resolve
 from refgov.errors import ConfigError
 from refgov.limits import check_given
 from refgov.pd import PDMode
 from refgov.scenarios import Scenario, get_scenario
+from refgov.speed_limits import check_velocity_given
 from refgov.uncertainty import UncertaintySet
 
 __all__ = [
@@ -174,6 +176,14 @@ class RunConfig:
         torque_limit_nm: joint torque limits, N m (one for all joints or one per joint),
             for a model that states none, or tighter than the model's; never looser
             (refused). None (default): the model's (:mod:`refgov.limits`).
+        velocity_limit_rad_s: joint speed limits, rad/s (one for all joints or one per
+            joint; inf: none on that joint), kept by the constrained governor at every
+            physics step. None (default): the model's custom numeric
+            ``refgov_velocity_limit``, else none (:mod:`refgov.speed_limits`).
+        min_distance_m: the distance the constrained governor keeps between every geom
+            pair the arm can bring into contact (:mod:`refgov.collision`), m.
+        collision_constraints: keep that distance (default True, where the model has
+            such pairs); False leaves contacts to the plant (they are still measured).
     """
 
     scenario: str = "pd-unconstrained"
@@ -204,10 +214,26 @@ class RunConfig:
     extra: dict[str, Any] = field(default_factory=dict)
     keyframe: str | None = None
     torque_limit_nm: tuple[float, ...] | None = None
+    velocity_limit_rad_s: tuple[float, ...] | None = None
+    min_distance_m: float = DEFAULT_MIN_DISTANCE_M
+    collision_constraints: bool = True
 
     def __post_init__(self) -> None:
         get_scenario(self.scenario)
         object.__setattr__(self, "torque_limit_nm", check_given(self.torque_limit_nm))
+        object.__setattr__(
+            self, "velocity_limit_rad_s", check_velocity_given(self.velocity_limit_rad_s)
+        )
+        distance = self.min_distance_m
+        if isinstance(distance, bool) or not isinstance(distance, int | float | np.floating):
+            raise ConfigError(f"min distance {distance!r} m: expected a distance >= 0 in m")
+        if not (np.isfinite(distance) and distance >= 0):
+            raise ConfigError(f"min distance {distance!r} m: expected a distance >= 0 in m")
+        object.__setattr__(self, "min_distance_m", float(distance))
+        if not isinstance(self.collision_constraints, bool | np.bool_):
+            raise ConfigError(
+                f"collision_constraints={self.collision_constraints!r}: expected True or False"
+            )
         if self.keyframe is not None and not (isinstance(self.keyframe, str) and self.keyframe):
             raise ConfigError(f"keyframe {self.keyframe!r}: expected a keyframe name")
         paper = self.model == DEFAULT_MODEL

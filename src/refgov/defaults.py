@@ -36,6 +36,7 @@ import numpy as np
 
 from refgov.arm import Arm
 from refgov.errors import ConfigError, ModelError
+from refgov.speed_limits import velocity_limits
 
 
 class Resolvable(Protocol):
@@ -209,4 +210,7 @@ def resolve(config: C, arm: Arm) -> C:
             values[name] = default_move(arm, np.asarray(initial))
         else:
             values[name] = generic(name, arm)
+    if "velocity_limit_rad_s" in config.__dataclass_fields__:  # the run's, else the model's
+        speed = velocity_limits(arm, getattr(config, "velocity_limit_rad_s", None))
+        return replace(config, **values, velocity_limit_rad_s=speed)
     return replace(config, **values)

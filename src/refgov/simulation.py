@@ -21,6 +21,7 @@ import numpy as np
 
 from refgov.arm import Arm, limited_arm, load_arm, varied_arm
 from refgov.baselines.explicit_governor import check_config as check_erg
+from refgov.collision import CollisionPairs, ContactMonitor
 from refgov.config import RunConfig, resolve, substeps_per_sample
 from refgov.defaults import PAPER_INITIAL_RAD, PAPER_TARGET_RAD
 from refgov.errors import ConfigError
@@ -37,7 +38,7 @@ from refgov.supervisors import (
     TrajectorySupervisor,
     build_supervisor,
 )
-from refgov.validation import check_integrator, check_start
+from refgov.validation import check_clear_start, check_integrator, check_start
 
 __all__ = [
     "PAPER_INITIAL_RAD",
@@ -126,6 +127,8 @@ def validate(config: RunConfig, arm: Arm) -> tuple[Reference, int, int]:
     elif config.scenario_spec.governor is not None:
         check_solver(config.solver)
         check_integrator(arm)
+        if config.scenario_spec.governor == "constrained" and config.collision_constraints:
+            check_clear_start(CollisionPairs(arm), np.asarray(config.initial_rad))
     return reference, substeps, steps
 
 
@@ -203,6 +206,8 @@ def run(
     # The applied torque is qfrc_actuator, the actuator force on each joint after every
     # clamp MuJoCo applies (actuator_force does not show a joint's actuatorfrcrange).
     qpos_v, qvel_v, force_v = data.qpos, data.qvel, data.qfrc_actuator
+    pairs = CollisionPairs(plant_arm)
+    monitor = ContactMonitor(pairs, plant.model, data) if len(pairs) else None
     with control_callback(plant.pd_callback(pd)):
         for k in range(steps):
             tk = k * h
@@ -220,6 +225,8 @@ def run(
                 pd.set_reference(*layer.update(tk, qm, qdm))
                 q_ref[k : k + n_sub] = pd.q_ref  # held until the next update
             plant.step()
+            if monitor is not None:
+                monitor.observe()
             tau_cmd[k] = pd.last_torque
             tau_applied[k] = force_v if contiguous else force_v[dof_ids]
             if data.time < tk:
@@ -249,6 +256,14 @@ def run(
         governor=layer.summary(),
         joint_margin_rad=JOINT_MARGIN_RAD,
     )
+    if config.velocity_limit_rad_s is not None:  # the keys only where a run has the limit
+        speed = np.asarray(config.velocity_limit_rad_s)
+        metrics["velocity_limit_rad_s"] = [float(v) if np.isfinite(v) else None for v in speed]
+        metrics["velocity_violation_rad_s"] = [
+            float(v) for v in np.maximum(np.abs(qd).max(axis=0) - speed, 0.0)
+        ]
+    if monitor is not None:  # the keys only where the model has collision geometry
+        metrics.update(monitor.metrics())
     metrics["method"] = label if label is not None else config.scenario
     metrics["diverged"] = diverged_at is not None
     metrics["diverged_at_s"] = None if diverged_at is None else float(t[-1])

@@ -85,6 +85,9 @@ def governor_settings(config: RunConfig) -> GovernorSettings:
             config.extra.get("coulomb_deadband_rad_s", COULOMB_DEADBAND_RAD_S)
         ),
         robust=config.robust,
+        velocity_limit_rad_s=config.velocity_limit_rad_s,
+        collisions=config.collision_constraints,
+        min_distance_m=config.min_distance_m,
     )
 
 

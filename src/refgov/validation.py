@@ -1,11 +1,14 @@
 """Checks of a run's settings against its arm that are not about counts or defaults:
-where the arm starts, and whether the governor can linearise the model's integrator."""
+where the arm starts (inside its enforced ranges, clear of contact), and whether the
+governor can linearise the model's integrator."""
 
 from __future__ import annotations
 
 import mujoco
+import numpy as np
 
 from refgov.arm import Arm
+from refgov.collision import CollisionPairs
 from refgov.errors import ConfigError
 
 START_TOLERANCE_RAD = 1e-6
@@ -51,4 +54,24 @@ def check_integrator(arm: Arm) -> None:
             f"integrator {name} of {arm.path.name}: the governor linearises with "
             "mjd_transitionFD/mjd_inverseFD, which support only "
             f"{', '.join(GOVERNOR_INTEGRATORS)} (PD-only scenarios run with any integrator)"
+        )
+
+
+def check_clear_start(pairs: CollisionPairs, initial: np.ndarray) -> None:
+    """Refuse a start whose geoms touch (a pair the arm can bring into contact at a
+    distance <= 0): the constrained governor keeps the pairs apart, and no plan can undo
+    a contact it starts in. A start closer than the minimum distance but clear is
+    allowed (the governor lets no pair come closer).
+
+    Raises:
+        ConfigError: naming the pair and its distance.
+    """
+    if not len(pairs) or not np.all(np.isfinite(initial)):
+        return
+    distances = pairs.distances(initial)
+    p = int(np.argmin(distances))
+    if distances[p] <= 0.0:
+        raise ConfigError(
+            f"the start puts {pairs.pair_names(p)} in contact (distance {distances[p]:.3g} m): "
+            "expected a start clear of contact (or --no-collision-constraints)"
         )

@@ -32,6 +32,7 @@ import mujoco
 import numpy as np
 
 from refgov.arm import Arm
+from refgov.collision import CollisionPairs
 from refgov.governor.terminal import TerminalSet
 from refgov.pd import PDGains, PDLayer, PDMode
 
@@ -39,6 +40,7 @@ __all__ = [
     "JOINT_MARGIN_RAD",
     "MATCH_TOL",
     "TORQUE_MARGIN_FRACTION",
+    "VELOCITY_MARGIN_FRACTION",
     "Certificate",
     "Certification",
     "Certifier",
@@ -49,6 +51,9 @@ JOINT_MARGIN_RAD = 1e-5
 
 TORQUE_MARGIN_FRACTION = 1e-5
 """A certified plan keeps this fraction of every torque limit free at every physics step."""
+
+VELOCITY_MARGIN_FRACTION = 1e-5
+"""A certified plan keeps this fraction of every joint speed limit free at every step."""
 
 BRAKE_SAMPLES = 20
 """Samples of the braking tail, at most, after the horizon (the plan's own samples)."""
@@ -171,6 +176,9 @@ class Certifier:
         horizon: most samples simulated.
         plants: other plants to certify on (the uncertainty set's member vertices).
         noise: (nx,) the declared measurement noise's SIGMAS standard deviations.
+        velocity_limit: (n,) the joint speed limits, rad/s (inf: none); None: none.
+        collision: the geom pairs that must stay ``min_distance_m`` apart; None: none.
+        min_distance_m: the minimum distance between them, m.
     """
 
     arm: Arm
@@ -182,15 +190,26 @@ class Certifier:
     horizon: int
     plants: list[Arm] = field(default_factory=list)
     noise: np.ndarray | None = None
+    velocity_limit: np.ndarray | None = None
+    collision: CollisionPairs | None = None
+    min_distance_m: float = 0.0
 
     def __post_init__(self) -> None:
         arm = self.arm
         self._pd = PDLayer(arm, self.gains, self.mode, coulomb_deadband=self.coulomb_deadband)
-        nominal = arm.new_model()
+        nominal = self._watched(arm.new_model())
         self._plants = [_Plant(nominal, mujoco.MjData(nominal))]
         for plant in self.plants:
-            model, ctrl = plant.new_model(), arm.new_model()
+            model, ctrl = self._watched(plant.new_model()), arm.new_model()
             self._plants.append(_Plant(model, mujoco.MjData(model), ctrl, mujoco.MjData(ctrl)))
+        self._qd_max = (
+            None
+            if self.velocity_limit is None
+            else np.asarray(self.velocity_limit, dtype=float) * (1.0 - VELOCITY_MARGIN_FRACTION)
+        )
+        pairs = [] if self.collision is None else self.collision.pairs.tolist()
+        self._pairs = {(int(a), int(b)): k for k, (a, b) in enumerate(pairs)}
+        self._floor = np.full(len(pairs), self.min_distance_m)  # this certification's
         self._zero = np.zeros(arm.n)
         self._mass = np.zeros((nominal.nv, nominal.nv))
         self._q_hi = arm.joint_limits_rad[:, 1] - JOINT_MARGIN_RAD
@@ -198,6 +217,17 @@ class Certifier:
         self._tau = arm.torque_limits_nm * (1.0 - TORQUE_MARGIN_FRACTION)
         if self.noise is None:
             self.noise = np.zeros(2 * arm.n)
+
+    def _watched(self, model: mujoco.MjModel) -> mujoco.MjModel:
+        """``model`` with every pair closer than the minimum distance in its contacts
+        (module docstring); ``model`` itself without collision checking."""
+        if self.collision is None or not len(self.collision):
+            return model
+        d = self.min_distance_m
+        model.geom_gap[:] += d
+        model.pair_gap[:] += d
+        model.opt.disableflags |= int(mujoco.mjtDisableBit.mjDSBL_MIDPHASE)
+        return model
 
     @property
     def noise_sigmas(self) -> np.ndarray:
@@ -244,6 +274,8 @@ class Certifier:
         with np.errstate(invalid="ignore"):
             self._q_hi = np.fmax(lim[:, 1] - JOINT_MARGIN_RAD, x0[:n])
             self._q_lo = np.fmin(lim[:, 0] + JOINT_MARGIN_RAD, x0[:n])
+        self._floor[:] = self.min_distance_m  # lowered below for pairs that start closer
+        self._first = True
         used: list[np.ndarray] = []
         braking = not len(refs)  # no plan: brake from the start
         failure: tuple[str, int] | None = None  # the first broken limit, when collecting
@@ -267,12 +299,12 @@ class Certifier:
                 break
             used.append(ref)
             for p, plant in enumerate(plants):
-                q, tau, coulomb, x_end = self._sample(plant, ref)
+                q, qd, tau, coulomb, x_end, near = self._sample(plant, ref)
                 simulated += m
                 states[p, i + 1] = x_end
                 if not braking:
                     outputs[p].append(np.concatenate((q, tau - coulomb), axis=1))
-                broken = self._broken(q, tau) if failure is None else ""
+                broken = self._broken(q, tau, qd, near) if failure is None else ""
                 if broken and not collect:
                     return Certification(None, broken, i, _stack(outputs, m, n), simulated)
                 if broken:
@@ -337,8 +369,9 @@ class Certifier:
         plant.data.qpos[arm.qpos_ids] = x0[:n]
         plant.data.qvel[arm.dof_ids] = x0[n:]
 
-    def _broken(self, q: np.ndarray, tau: np.ndarray) -> str:
-        """'' when every physics step keeps its limits, else which one broke."""
+    def _broken(self, q: np.ndarray, tau: np.ndarray, qd: np.ndarray, near: str = "") -> str:
+        """'' when every physics step keeps its limits, else which one broke (``near``:
+        the sample's closest pair under the minimum distance, from :meth:`_sample`)."""
         over_q = np.maximum(q - self._q_hi, self._q_lo - q)
         over_tau = np.abs(tau) - self._tau
         if np.any(over_q > 0.0):
@@ -347,13 +380,44 @@ class Certifier:
         if np.any(over_tau > 0.0):
             j = int(np.argmax(over_tau.max(axis=0)))
             return f"{self.arm.joint_names[j]} torque {float(over_tau[:, j].max()):.3g} N m over"
-        return ""
+        if self._qd_max is not None:
+            over_qd = np.abs(qd) - self._qd_max
+            if np.any(over_qd > 0.0):
+                j = int(np.argmax(over_qd.max(axis=0)))
+                return (
+                    f"{self.arm.joint_names[j]} {float(over_qd[:, j].max()):.3g} rad/s over its "
+                    "speed limit"
+                )
+        return near
+
+    def _near(self, data: mujoco.MjData) -> tuple[float, int]:
+        """(the largest shortfall under its floor, its pair) over the contacts of the
+        last collision detection: a checked pair closer than its floor, or in an acting
+        contact; (0, -1) when none. At a certification's first physics step a pair
+        already closer than the minimum distance gets its distance there as its floor."""
+        worst, which = 0.0, -1
+        contact = data.contact
+        for k in range(data.ncon):
+            pair = self._pairs.get((int(contact.geom1[k]), int(contact.geom2[k])))
+            if pair is None:
+                continue
+            dist = float(contact.dist[k])
+            if self._first and dist < self._floor[pair]:
+                self._floor[pair] = dist
+                continue
+            short = self._floor[pair] - dist
+            if int(contact.exclude[k]) == 0:  # acting: the geoms touch
+                short = max(short, 1e-12)
+            if short > worst:
+                worst, which = short, pair
+        return worst, which
 
     def _sample(
         self, plant: _Plant, ref: np.ndarray
-    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        """One sample holding ``ref``: the joint angles (m, n), the commanded torques
-        (m, n) and their Coulomb term (m, n) at each physics step, and the end state."""
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, str]:
+        """One sample holding ``ref``: the joint angles and speeds (m, n), the commanded
+        torques (m, n) and their Coulomb term (m, n) at each physics step, the end
+        state, and '' or the closest pair under the minimum distance."""
         arm, pd = self.arm, self._pd
         n, m = arm.n, self.substeps
         model, data = plant.model, plant.data
@@ -363,8 +427,15 @@ class Certifier:
         qd = np.empty((m, n))
         tau = np.empty((m, n))
         qpos_ids, dof_ids, act, gear = arm.qpos_ids, arm.dof_ids, arm.actuator_ids, arm.gear
+        watch = bool(self._pairs)
+        worst, which = 0.0, -1
         for j in range(m):
             mujoco.mj_step1(model, data)
+            if watch and data.ncon:
+                short, pair = self._near(data)
+                if short > worst:
+                    worst, which = short, pair
+            self._first = False
             q[j] = data.qpos[qpos_ids]
             qd[j] = data.qvel[dof_ids]
             if cmodel is not None and cdata is not None:  # the PD computes on its own model
@@ -380,7 +451,13 @@ class Certifier:
         band = pd.coulomb_deadband
         coulomb = arm.coulomb_nm * np.where(np.abs(qd) > band, np.sign(qd), 0.0)
         end = np.concatenate((data.qpos[qpos_ids], data.qvel[dof_ids]))
-        return q, tau, coulomb, end
+        near = ""
+        if which >= 0 and self.collision is not None:
+            near = (
+                f"{self.collision.pair_names(which)} {worst:.3g} m closer than "
+                f"{self.min_distance_m:g} m"
+            )
+        return q, qd, tau, coulomb, end, near
 
 
 def _stack(outputs: list[list[np.ndarray]], m: int, n: int) -> tuple[np.ndarray, ...]:

@@ -1,7 +1,11 @@
 """Constraints of the governor's QP, as objects that return ``(G, h)`` with G z <= h.
 
 Each output constraint bounds one predicted output channel (joint angle or PD torque) at
-chosen physics steps of the horizon. The QP does not carry every physics step: the
+chosen physics steps of the horizon. A *derived* bound (:attr:`OutputBound.derived`)
+bounds a channel the prediction does not output but the bound computes from it, after
+the models' outputs: the joint speeds (:class:`VelocityBound`, from the predicted
+states) and the distances between geoms (:mod:`refgov.governor.distance`, from the
+predicted angles). The QP does not carry every physics step: the
 governor keeps a working set of rows and adds the rows a candidate plan violates
 (:mod:`refgov.governor.qp`). Rows are scaled to be dimensionless (torque rows by the
 torque limit), so that one slack and one tolerance fit all of them.
@@ -9,7 +13,8 @@ torque limit), so that one slack and one tolerance fit all of them.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
+from typing import Any, ClassVar
 
 import numpy as np
 
@@ -34,6 +39,7 @@ class OutputBound:
     lo: np.ndarray
     hi: np.ndarray
     scale: np.ndarray
+    derived: ClassVar[bool] = False
     _col_channel: np.ndarray = field(init=False, repr=False, compare=False)
     _col_factor: np.ndarray = field(init=False, repr=False, compare=False)
     _col_h: np.ndarray = field(init=False, repr=False, compare=False)
@@ -55,8 +61,15 @@ class OutputBound:
 
     @property
     def kind(self) -> str:
-        """``"joint"`` or ``"torque"`` (a vertex model's bound is named ``kind@s``)."""
+        """``"joint"``, ``"torque"``, ``"velocity"`` or ``"distance"`` (a vertex model's
+        bound is named ``kind@s``)."""
         return self.name.partition("@")[0]
+
+    @property
+    def rows_version(self) -> int:
+        """Changes when the rows of the same (i, j, col) change on the same prediction
+        (a distance row linearised again); 0 for the linear bounds."""
+        return 0
 
     @property
     def model(self) -> int:
@@ -143,6 +156,96 @@ def torque_limits(
         lo=-bound,
         hi=bound.copy(),
         scale=limit_nm.copy(),
+    )
+
+
+VELOCITY_MARGIN = 0.02
+"""Fraction of each joint's speed limit the rows hold back: the prediction's states are
+the linearisation's, without the Coulomb friction that the certification simulates."""
+
+
+def _nominal(prediction: Any) -> Prediction:
+    """The nominal model's prediction of a view (a MultiPrediction's first model)."""
+    models = getattr(prediction, "models", None)
+    return models[0] if models else prediction
+
+
+@dataclass(frozen=True)
+class VelocityBound(OutputBound):
+    """|qdot_c(i, j)| <= limit (1 - :data:`VELOCITY_MARGIN`) at any physics step of the
+    horizon, on the nominal model's predicted states (a derived bound: its channels
+    follow the models' outputs).
+
+    The predicted joint speed inside sample i is the state rows of Z^j carrying xa_i,
+    qdot(i, j) = Zj[j, n + c] xa_i (+ j/m of the disturbance estimate), affine in z.
+
+    Attributes:
+        limit_rad_s: (n,) the speed limits themselves (inf: none on that joint).
+    """
+
+    limit_rad_s: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    derived: ClassVar[bool] = True
+
+    def joint(self, col: np.ndarray) -> np.ndarray:
+        """The joint of each column (see :meth:`OutputBound.excess`)."""
+        return self._col_channel[col] - int(self.channels[0])
+
+    def values(self, prediction: Any, xa: np.ndarray, outputs: np.ndarray) -> np.ndarray:
+        """(m, n, Np) the nominal model's joint speeds at every physics step of plan
+        ``xa`` (the nominal's rows first); the current speed (0, 0) reads as the next
+        step's: no reference changes it."""
+        nominal = _nominal(prediction)
+        n, m, Np = nominal.n, nominal.substeps, nominal.horizon
+        Zv = nominal.intra()[:, n : 2 * n, :]  # (m, n, k)
+        k = Zv.shape[2]
+        V = np.dot(Zv.reshape(m * n, k), xa[:k, :Np]).reshape(m, n, Np)
+        if nominal.v.any():
+            V += (np.arange(m) / m)[:, None, None] * nominal.v[None, n:, None]
+        V[0, :, 0] = V[1, :, 0]
+        return V
+
+    def rows(
+        self, prediction: Prediction, i: np.ndarray, j: np.ndarray, col: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """(G, h) for the selected (i, j, col), col as in :meth:`excess`."""
+        nominal = _nominal(prediction)
+        n, m = nominal.n, nominal.substeps
+        h_rows = nominal.intra()[j, n + self.joint(col), :]  # (rows, k)
+        g = np.einsum("rk,kr->r", h_rows, nominal.XA0[:, i])
+        if nominal.v.any():
+            g = g + (j / m) * nominal.v[n + self.joint(col)]
+        G = np.einsum("rk,krz->rz", h_rows, nominal.SA[:, i, :])
+        f = self._col_factor[col]
+        G *= f[:, None]
+        return G, self._col_h[col] - f * g
+
+    def at_start(self, qd: np.ndarray) -> VelocityBound:
+        """This step's bound: a joint already faster than the margined bound (but within
+        its limit) keeps its own speed as the bound, as a joint inside its margin does
+        (:meth:`refgov.governor.refinement.Refiner.start_step`)."""
+        limit = self.limit_rad_s
+        speed = np.abs(qd)
+        hi = np.where(speed > limit, self.hi, np.minimum(np.maximum(self.hi, speed), limit))
+        if np.array_equal(hi, self.hi):
+            return self
+        return replace(self, hi=hi, lo=-hi)
+
+
+def velocity_limits(
+    limit_rad_s: np.ndarray, first_channel: int, margin: float = VELOCITY_MARGIN
+) -> VelocityBound:
+    """|qdot| <= limit (1 - margin) on every joint, as channels ``first_channel + [0, n)``;
+    a joint without a limit (inf) has no rows."""
+    limit = np.asarray(limit_rad_s, dtype=float)
+    n = limit.size
+    bound = limit * (1.0 - margin)
+    return VelocityBound(
+        name="velocity",
+        channels=np.arange(n) + first_channel,
+        lo=-bound,
+        hi=bound.copy(),
+        scale=np.where(np.isfinite(limit), limit, 1.0),
+        limit_rad_s=limit.copy(),
     )
 
 

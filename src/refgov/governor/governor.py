@@ -25,12 +25,13 @@ are :class:`~refgov.governor.robust.RobustModels`.
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
 
 from refgov.arm import Arm
+from refgov.collision import CollisionPairs
 from refgov.errors import ConfigError
 from refgov.governor.certified import CertifiedPlans
 from refgov.governor.certify import Certifier
@@ -40,8 +41,10 @@ from refgov.governor.constraints import (
     OutputBound,
     joint_limits,
     torque_limits,
+    velocity_limits,
 )
 from refgov.governor.cost import TrackingCost
+from refgov.governor.distance import DistanceBound, distance_limits
 from refgov.governor.fallback import FallbackChain
 from refgov.governor.free_response import SKIP_FRACTION, FreeResponse, nominal_plan
 from refgov.governor.linearization import Linearizer
@@ -111,6 +114,7 @@ class Governor:
     x_pred: np.ndarray | None = field(init=False, default=None)
     last_plan: Plan | None = field(init=False, default=None)
     certified: CertifiedPlans | None = field(init=False, default=None)
+    distance: DistanceBound | None = field(init=False, default=None, repr=False)
     log: GovernorLog = field(init=False, default_factory=GovernorLog)
     last_step: StepContext | None = field(init=False, default=None, repr=False)
 
@@ -129,6 +133,10 @@ class Governor:
         noise = (0.0, 0.0) if s.robust is None else (s.robust.noise_q_rad, s.robust.noise_qd_rad_s)
         self.noise_sigmas = SIGMAS * np.repeat(np.asarray(noise), n)  # (nx,) on [q; qdot]
         self.robust_models = RobustModels.build(self.arm, self.kp, self.kd, s, self.noise_sigmas)
+        pairs = CollisionPairs(self.arm) if s.constrained and s.collisions else None
+        pairs = pairs if pairs is not None and len(pairs) else None
+        if pairs is not None:
+            self.distance = distance_limits(pairs, s.min_distance_m, 0)
         self.refiner = self._new_refiner()
         margin_nm = TORQUE_MARGIN * self.arm.torque_limits_nm
         if s.prediction == "nsl":
@@ -163,7 +171,16 @@ class Governor:
         )
         self.v = np.zeros(2 * n)
         if s.constrained and s.prediction == "nsl" and PDMode(s.pd_mode) is PDMode.PHYSICS:
-            terminal = TerminalSet(self.arm, self.kp, self.kd)
+            speed = None if s.velocity_limit_rad_s is None else np.asarray(s.velocity_limit_rad_s)
+            checked = None if pairs is None else CollisionPairs(self.arm)
+            terminal = TerminalSet(
+                self.arm,
+                self.kp,
+                self.kd,
+                velocity_limit=speed,
+                collision=checked,
+                min_distance_m=s.min_distance_m,
+            )
             certifier = Certifier(
                 arm=self.arm,
                 gains=PDGains(self.kp, self.kd),
@@ -174,6 +191,9 @@ class Governor:
                 horizon=s.horizon,
                 plants=[v.plant for v in self.vertices],
                 noise=self.noise_sigmas,
+                velocity_limit=speed,
+                collision=checked,
+                min_distance_m=s.min_distance_m,
             )
             self.certified = CertifiedPlans(
                 certifier, self.chain, self.robust_models, self.log, s.control_horizon
@@ -189,13 +209,21 @@ class Governor:
         """The working set over the nominal's rows and those of the member vertices
         (model s of the view: the s-th member)."""
         n, s = self.arm.n, self.settings
-        bounds = []
+        bounds: list[OutputBound] = []
         if s.constrained:
             for model in range(1 + len(self.members)):
                 bounds.append(joint_limits(n, self.arm.joint_limits_rad, model=model))
                 bounds.append(
                     torque_limits(n, self.arm.torque_limits_nm, self.arm.coulomb_nm, model=model)
                 )
+            # the derived bounds (the nominal's speeds and distances) after every model
+            first = 2 * n * (1 + len(self.members))
+            if s.velocity_limit_rad_s is not None:
+                bounds.append(velocity_limits(np.asarray(s.velocity_limit_rad_s), first))
+                first += n
+            if self.distance is not None:
+                k = self.distance.channels.size
+                bounds.append(replace(self.distance, channels=np.arange(k) + first))
         return Refiner(n, bounds, self.increment, self.arm.joint_limits_rad)
 
     # ------------------------------------------------------------------ the step
@@ -217,7 +245,7 @@ class Governor:
             self.refiner = self._new_refiner()  # the rows of the vertices now members
 
         lin = self.linearizer.linearize(x, self.r_prev)
-        self.refiner.start_step(q, shrink(self.noise_sigmas, lin, 1 + len(self.members)))
+        self.refiner.start_step(q, shrink(self.noise_sigmas, lin, 1 + len(self.members)), qd)
         log.drift_log.append((lin.closed, lin.torque))  # fresh arrays, never written
         ctx = StepContext(
             t_s=t_s,
@@ -249,6 +277,9 @@ class Governor:
                 log.nsl_log.append(self.free_response.apply(prediction, lin, z_nominal))
             else:
                 z_nominal = np.zeros(prediction.nz)
+            if self.distance is not None and self.distance.model is not None and finite:
+                # the distance rows are linearised along the nominal plan
+                self.distance.model.nominal = prediction.outputs_by_step(z_nominal)[:, :n, :]
             if robust is not None:
                 robust.multi = (
                     robust.vertex_predictions(

@@ -44,6 +44,11 @@ sample, and the verification of the next sample (the applied one a step later), 
 half of it, so that a plan the QP puts on its rows passes the check with room to spare;
 with the same room in both the re-solves need not converge (see M-017)."""
 
+STATE_KINDS = ("joint", "velocity", "distance")
+"""Bounds on the state (not the torque): their value at the current physics step (sample
+0, step 0) is the measured one, which no reference changes, and the relaxed stage leaves
+out their first sample's rows."""
+
 MAX_ROWS = 600
 """Most output rows in one QP (bounded work): a candidate that would need more keeps the
 worst rows only. The paper's transients and an arm resting on a limit need far fewer
@@ -72,8 +77,10 @@ class Refiner:
         self.joint_limits_rad = joint_limits_rad
         self.base_bounds = list(bounds)
         self.bounds = self.base_bounds
-        joints = [b.channels for b in self.base_bounds if b.kind == "joint"]
+        # the state's channels: the current value (0, 0) is fixed (see STATE_KINDS)
+        joints = [b.channels for b in self.base_bounds if b.kind in STATE_KINDS]
         self.joint_channels = np.concatenate(joints) if joints else None
+        self.derived = any(b.derived for b in self.base_bounds)
         # output channel -> (bound, its column for the upper side, its channel count)
         self.channel_col = {
             int(c): (b.name, int(c - b.channels[0]), int(b.channels.size))
@@ -94,7 +101,9 @@ class Refiner:
         self._row_cache: dict[str, Any] = {}
 
     # ------------------------------------------------------------------ the bounds
-    def start_step(self, q: np.ndarray, shrink: np.ndarray | None = None) -> None:
+    def start_step(
+        self, q: np.ndarray, shrink: np.ndarray | None = None, qd: np.ndarray | None = None
+    ) -> None:
         """This step's bounds: the base bounds, or the joint bounds relaxed to the arm,
         and every bound tightened by ``shrink`` (per output channel, in its unit: the
         measurement noise's effect, :mod:`refgov.governor.uncertainty`).
@@ -105,11 +114,22 @@ class Refiner:
         min(max(hi - margin, q), hi): never past the real limit. An arm past its limit
         gets the margined bound (the relaxed stage drops its first sample's rows): a
         bound at the limit itself would hold it there, stuck in its stiction band
-        (see M-027).
+        (see M-027). Likewise a joint faster than its speed rows' bound (``qd``) and a
+        pair of geoms closer than its distance rows' bound, each within its real limit.
         """
         inside = self._joint_box is None or all(
             lo <= qi <= hi for qi, (lo, hi) in zip(q.tolist(), self._joint_box, strict=True)
         )
+        starts = {}
+        if self.derived:  # the speed and distance bounds at this step's state
+            for bound in self.base_bounds:
+                if bound.kind == "velocity" and qd is not None:
+                    starts[bound.name] = bound.at_start(qd)
+                elif bound.kind == "distance":
+                    starts[bound.name] = bound.at_start(q)
+            inside = inside and all(
+                starts[b.name] is b for b in self.base_bounds if b.name in starts
+            )
         if inside and shrink is None:
             if self.bounds is not self.base_bounds:
                 self.bounds = self.base_bounds
@@ -118,6 +138,9 @@ class Refiner:
             return
         out = []
         for bound in self.base_bounds:
+            if bound.derived:
+                out.append(starts.get(bound.name, bound))
+                continue
             hi, lo = bound.hi, bound.lo
             if shrink is not None:
                 cut = shrink[bound.channels]
@@ -183,7 +206,9 @@ class Refiner:
     def drop_first_sample_joint_rows(self) -> None:
         """The relaxed stage: no joint rows at the first sample (the next Ts), which the
         reference can barely influence."""
-        names = [b.name for b in self.bounds if b.kind == "joint" and b.name in self.working.rows]
+        names = [
+            b.name for b in self.bounds if b.kind in STATE_KINDS and b.name in self.working.rows
+        ]
         if names:
             working = WorkingSet(dict(self.working.rows))
             for name in names:
@@ -230,7 +255,7 @@ class Refiner:
         replaced working set starts the cache afresh.
         """
         rows = self.working.get(bound.name)
-        key = (id(prediction), prediction.version, id(self.working), bound.name)
+        key = (id(prediction), prediction.version, id(self.working), bound.name, bound.rows_version)
         cached = self._row_cache.get(bound.name)
         if cached is not None and cached[0] == key and cached[1] <= len(rows):
             _, done, G, h = cached
@@ -292,6 +317,9 @@ class Refiner:
         if not self.bounds:
             return violated, added
         Y = prediction.outputs_by_step(z, xa)  # (m, ny, Np)
+        if self.derived:  # the speeds and distances, after every model's outputs
+            parts = [b.values(prediction, xa, Y) for b in self.bounds if b.derived]
+            Y = np.concatenate((Y, *parts), axis=1)
         # the current angle y(0, 0) cannot be changed by any reference: leave it out (of
         # every model), and a worst step found there is its next one (same value)
         jc = self.joint_channels
@@ -416,7 +444,7 @@ class Refiner:
             keep[bound.name] = rows[near[chosen]] if chosen else rows[:0]
         self.working = self.working.shifted(keep)
         for bound in self.bounds:
-            joint = self.working.rows.get(bound.name) if bound.kind == "joint" else None
+            joint = self.working.rows.get(bound.name) if bound.kind in STATE_KINDS else None
             if joint is not None and joint.size:
                 # (0, 0) is the next step's current angle: no reference can change it
                 self.working.rows[bound.name] = joint[~((joint[:, 0] == 0) & (joint[:, 1] == 0))]

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+from refgov.collision import DEFAULT_MIN_DISTANCE_M
 from refgov.config import check_deadline_ms, check_prediction
 from refgov.errors import ConfigError
 from refgov.governor.qp import check_weights
@@ -37,6 +38,12 @@ class GovernorSettings:
             closed loop (:mod:`refgov.governor.simulate`).
         robust: the plants to keep the limits for (:class:`refgov.uncertainty.UncertaintySet`);
             None (default): the nominal governor.
+        velocity_limit_rad_s: (n,) joint speed limits kept at every physics step (inf:
+            none on that joint); None (default): no speed limit.
+        collisions: keep every geom pair the arm can bring into contact
+            ``min_distance_m`` apart (where the model has such pairs); False: no
+            distance rows and no distance check.
+        min_distance_m: that distance, m.
     """
 
     sample_time_s: float = 0.05
@@ -54,6 +61,9 @@ class GovernorSettings:
     pd_mode: str = "physics"
     coulomb_deadband_rad_s: float = COULOMB_DEADBAND_RAD_S
     robust: UncertaintySet | None = None
+    velocity_limit_rad_s: tuple[float, ...] | None = None
+    collisions: bool = True
+    min_distance_m: float = DEFAULT_MIN_DISTANCE_M
 
     def __post_init__(self) -> None:
         if not 0.0 <= self.disturbance_gain <= 1.0:

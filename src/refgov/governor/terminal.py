@@ -29,7 +29,13 @@ the samples miss, and the tests check the bound against dense sampling.
 A set of levels c keeps every limit (:meth:`TerminalSet.holds`) when each c_i is within
 the joint-limit level Kp_i dist_i^2 / 2 (dist_i the distance from r_i to its nearer joint
 limit, less :data:`JOINT_MARGIN_RAD`, at most :data:`MAX_ERROR_RAD`) and the torque bound
-keeps every limit (less :data:`TORQUE_MARGIN_FRACTION`). A state x is in the terminal set
+keeps every limit (less :data:`TORQUE_MARGIN_FRACTION`); where the run has them, each
+speed bound W_i = sqrt(2 c_i) within the joint's speed limit, and every geom pair the arm
+can bring into contact clear of the minimum distance over the set's error box: a pair's
+distance at r, less sum_i L_pi E_i (its levers times the error bounds,
+:class:`refgov.collision.CollisionPairs`: how far the box can move it), at least the
+minimum distance. That is conservative: the levers bound the distance's rate at every
+configuration. A state x is in the terminal set
 of r (:meth:`TerminalSet.contains`) when the level set through it, c_i = V_i(x) /
 (1 - :data:`SHRINK`), keeps every limit: it is invariant, holds x, and its bounds hold.
 
@@ -50,6 +56,7 @@ import mujoco
 import numpy as np
 
 from refgov.arm import Arm
+from refgov.collision import CollisionPairs
 
 __all__ = [
     "JOINT_MARGIN_RAD",
@@ -104,16 +111,22 @@ class TerminalSet:
         lm: (n, n, n) lm[j, i, k] bounds |dM_ji/dq_k| (with :data:`SAFETY`).
         lg: (n, n) lg[j, k] bounds |dg_j/dq_k|.
         gamma: (n, n, n) gamma[j, i, k] bounds |Gamma_jik|, the Christoffel symbols.
+        velocity_limit: (n,) the joint speed limits, rad/s (inf: none); None: none.
+        collision: the geom pairs that must stay ``min_distance_m`` apart; None: none.
+        min_distance_m: the minimum distance between them, m.
     """
 
     arm: Arm
     kp: np.ndarray
     kd: np.ndarray
     seed: int = 0
+    velocity_limit: np.ndarray | None = None
+    collision: CollisionPairs | None = None
+    min_distance_m: float = 0.0
     lm: np.ndarray = field(init=False)
     lg: np.ndarray = field(init=False)
     gamma: np.ndarray = field(init=False)
-    _cache: dict[bytes, tuple[np.ndarray, np.ndarray, np.ndarray] | None] = field(
+    _cache: dict[bytes, tuple[np.ndarray, ...] | None] = field(
         init=False, default_factory=dict, repr=False
     )
 
@@ -185,9 +198,10 @@ class TerminalSet:
         c, a, b = self._terms(*self.mass_gravity(r), np.asarray(levels, dtype=float))
         return c + a.sum(axis=1) + b.sum(axis=(1, 2))
 
-    def _at(self, r: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
-        """(M(r), g(r), the joint-limit levels) of reference ``r``; None when r is not
-        inside its joint limits (less the margin). Cached per reference."""
+    def _at(self, r: np.ndarray) -> tuple[np.ndarray, ...] | None:
+        """(M(r), g(r), the joint-limit levels, the pairs' distances at r) of reference
+        ``r``; None when r is not inside its joint limits (less the margin). Cached per
+        reference."""
         key = r.tobytes()
         if key not in self._cache:
             if len(self._cache) >= CACHE_SIZE:
@@ -200,7 +214,15 @@ class TerminalSet:
                 self._cache[key] = None
             else:
                 joint = 0.5 * self.kp * np.minimum(dist, MAX_ERROR_RAD) ** 2
-                self._cache[key] = (*self.mass_gravity(r), joint)
+                if self.velocity_limit is not None:  # W_i = sqrt(2 c_i) within the limit
+                    speed = np.asarray(self.velocity_limit, dtype=float)
+                    joint = np.minimum(joint, 0.5 * (speed * (1.0 - TORQUE_MARGIN_FRACTION)) ** 2)
+                pairs = (
+                    self.collision.distances(r)
+                    if self.collision is not None and len(self.collision)
+                    else np.zeros(0)
+                )
+                self._cache[key] = (*self.mass_gravity(r), joint, pairs)
         return self._cache[key]
 
     def holds(self, r: np.ndarray, energy: np.ndarray) -> bool:
@@ -210,10 +232,14 @@ class TerminalSet:
         at = self._at(np.asarray(r, dtype=float))
         if at is None:
             return False
-        mass, grav, joint = at
+        mass, grav, joint, pairs = at
         levels = np.asarray(energy, dtype=float) / (1.0 - SHRINK)
         if np.any(levels > joint):
             return False
+        if pairs.size and self.collision is not None:  # the error box clear of every pair
+            error = np.sqrt(2.0 * levels / self.kp)
+            if np.any(pairs - np.dot(self.collision.levers, error) < self.min_distance_m):
+                return False
         c, a, b = self._terms(mass, grav, levels)
         bound = c + a.sum(axis=1) + b.sum(axis=(1, 2))
         return bool(np.all(bound <= self.arm.torque_limits_nm * (1.0 - TORQUE_MARGIN_FRACTION)))

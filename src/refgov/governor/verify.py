@@ -237,7 +237,7 @@ class PlanVerifier:
             y[:, n:] = self.linearizer.torques(states, refs)
         worst = -np.inf
         for bound in ctx.refiner.bounds:
-            if not bound.nominal:
+            if not bound.nominal or bound.derived:  # outputs only: y holds no speeds
                 continue
             excess = bound.excess(y.max(axis=0)[:, None], y.min(axis=0)[:, None])
             worst = max(worst, float(excess.max()))
@@ -258,7 +258,7 @@ class PlanVerifier:
         joint row."""
         worst = -np.inf
         for bound in refiner.bounds:
-            if not bound.nominal:
+            if not bound.nominal or bound.derived:  # outputs only: y holds no speeds
                 continue
             if bound.kind == "joint" and skip_first:
                 continue

@@ -1,0 +1,292 @@
+"""The distance rows: every geom pair the arm can bring into contact stays at least the
+minimum distance apart at every physics step of the prediction (:class:`DistanceBound`).
+
+A pair's distance d_p(q) is MuJoCo's (``mj_geomDistance``, :mod:`refgov.collision`),
+nonlinear in the joint angles. The rows are its linearisation on the predicted angles,
+
+    d_p(q(i, j)) ~= d_p(qc_i) + J_p(qc_i) (q(i, j) - qc_i) >= d_min + margin,
+
+qc_i the angles at the middle of sample i of the nominal plan
+(its error inside a sample is second order in the sample's motion, which the margin
+covers; the certification checks the real distance at every physics step), or where a
+violating candidate's segment from it meets the bound (:class:`DistanceModel`). q(i, j) is
+the prediction's angle output, so the nonlinear corrections of the angles (the simulated
+samples of the verification and the certification) carry into the distance rows.
+
+The screening is cheap where the arm is far: a pair's distance changes by at most
+sum_i L[p, i] |dq_i| (the levers of :class:`refgov.collision.CollisionPairs`), so from
+the distances at the current state a (pair, sample) whose angles stay close enough is
+clear without a MuJoCo call. Only the others are evaluated, at the sample's middle,
+with their gradient, and the sample's physics steps read the linearisation there.
+
+Pairs that can never come near are left out of the rows (still certified): those whose
+distance at the middle of the joint ranges, less the most the joints can move them over
+the ranges (levers x half ranges), stays above the rows' bound.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field, replace
+from typing import Any, ClassVar
+
+import numpy as np
+
+from refgov.collision import FAR_M, CollisionPairs
+from refgov.governor.constraints import OutputBound, _nominal
+from refgov.governor.prediction import Prediction
+
+__all__ = ["DISTANCE_MARGIN_M", "DistanceBound", "DistanceModel", "distance_limits"]
+
+DISTANCE_MARGIN_M = 2e-3
+"""The rows' back-off from the minimum distance, m: the linearisation's error inside a
+sample and the unmodelled friction's effect on the angles."""
+
+CLEAR_M = 1e-3
+"""A (pair, sample) whose lower bound is this far above the rows' bound is clear."""
+
+SEEN_M = 1e-4
+"""A candidate this far under the rows' bound is a violation the row must see."""
+
+BISECTIONS = 8
+"""Bisection steps toward the bound between a safe point and a violating candidate."""
+
+
+@dataclass(eq=False)
+class DistanceModel:
+    """The pairs' distances along one step's candidates (shared by a step's bounds).
+
+    A row of pair p in sample i is linearised where its plan was safe: at the nominal
+    plan's angles in the middle of sample i (the previous plan one sample on, which
+    kept every row), else, once a candidate passes the bound there and that
+    linearisation does not see it, at the point between the two where the distance
+    reaches the bound (bisection): the row then cuts the candidate off, tangent to the
+    bound (as a sequential QP does). Each change bumps :attr:`version`, so the rows
+    are built again.
+
+    Attributes:
+        collision: the arm's pairs, levers and MuJoCo distances.
+        rows: indices into ``collision.pairs`` of the pairs with rows.
+        q0, d0: this step's angles and those pairs' distances there.
+        nominal: (m, n, Np) the nominal plan's angles this step (None: hold the angles).
+        table: (pair, sample) -> (d, gradient (n,), q (n,)) the rows' linearisations.
+        version: bumped whenever ``table`` changes an entry a row may use.
+        evaluations: distance evaluations (with their gradient) so far.
+    """
+
+    collision: CollisionPairs
+    rows: np.ndarray
+    q0: np.ndarray | None = None
+    d0: np.ndarray | None = None
+    nominal: np.ndarray | None = None
+    table: dict[tuple[int, int], tuple[float, np.ndarray, np.ndarray]] = field(default_factory=dict)
+    version: int = 0
+    evaluations: int = 0
+
+    @property
+    def levers(self) -> np.ndarray:
+        return self.collision.levers[self.rows]
+
+    def start(self, q: np.ndarray) -> np.ndarray:
+        """A new step at angles ``q``: the distances there (P,); the old linearisations go."""
+        self.q0 = np.asarray(q, dtype=float).copy()
+        self.collision.set_configuration(self.q0)
+        self.d0 = np.array([self.collision.distance(int(p)) for p in self.rows])
+        self.table = {}
+        self.nominal = None
+        self.version += 1
+        return self.d0
+
+    def _at(self, p: int, q: np.ndarray) -> tuple[float, np.ndarray, np.ndarray]:
+        """Row pair p's distance and gradient at ``q`` (sets the configuration)."""
+        self.collision.set_configuration(q)
+        pair = int(self.rows[p])
+        d = self.collision.distance(pair)
+        self.evaluations += 1
+        return d, self.collision.gradient(pair, d), np.asarray(q, dtype=float).copy()
+
+    def _safe_point(self, i: int) -> np.ndarray:
+        if self.nominal is not None:
+            return self.nominal[self.nominal.shape[0] // 2, :, i]
+        if self.q0 is None:
+            raise ValueError("DistanceModel.start must come first")
+        return self.q0
+
+    def entry(self, p: int, i: int) -> tuple[float, np.ndarray, np.ndarray]:
+        """The linearisation of row pair p for sample i (the nominal's when none yet)."""
+        found = self.table.get((p, i))
+        if found is None:
+            found = self._at(p, self._safe_point(i))
+            self.table[(p, i)] = found
+        return found
+
+    def _boundary(self, p: int, i: int, lo: float, q_bad: np.ndarray) -> None:
+        """Linearise pair p of sample i where the distance reaches ``lo`` between the
+        safe point and ``q_bad`` (at the safe point when that is not safe either)."""
+        q_safe = self._safe_point(i)
+        d_safe = self.entry(p, i)[0]
+        entry = self.table[(p, i)]
+        if d_safe > lo:
+            a, b = 0.0, 1.0  # d(a) > lo >= d(b) along q_safe + s (q_bad - q_safe)
+            pair = int(self.rows[p])
+            for _ in range(BISECTIONS):
+                s = 0.5 * (a + b)
+                self.collision.set_configuration(q_safe + s * (q_bad - q_safe))
+                if self.collision.distance(pair) > lo:
+                    a = s
+                else:
+                    b = s
+            entry = self._at(p, q_safe + a * (q_bad - q_safe))
+        self.table[(p, i)] = entry
+        self.version += 1
+
+    def sample_values(self, Q: np.ndarray, lo: np.ndarray) -> np.ndarray:
+        """(m, P, Np) the pairs' distances (or lower bounds, where clear) at every
+        physics step of the angles ``Q`` (m, n, Np); ``lo`` (P,) the rows' bounds.
+
+        A violated (pair, sample) whose row would not see the violation is linearised
+        again on the bound (:meth:`_boundary`)."""
+        if self.q0 is None or self.d0 is None:
+            raise ValueError("DistanceModel.start must come first")
+        m = Q.shape[0]
+        levers = self.levers
+        reach = np.abs(Q - self.q0[None, :, None]).max(axis=0)  # (n, Np)
+        bound = self.d0[:, None] - np.dot(levers, reach)  # (P, Np)
+        out = np.repeat(bound[None], m, axis=0)
+        near = bound < lo[:, None] + CLEAR_M
+        if not near.any():
+            return out
+        middle = m // 2
+        last: dict[int, tuple[np.ndarray, float]] = {}  # pair -> its last evaluation
+        for i in np.flatnonzero(near.any(axis=0)).tolist():
+            qc = Q[middle, :, i]
+            spread = np.abs(Q[:, :, i] - qc[None, :]).max(axis=0)  # (n,)
+            placed = False
+            for p in np.flatnonzero(near[:, i]).tolist():
+                seen = last.get(p)
+                if seen is not None:  # clear by the last evaluation, moved to here
+                    clear = seen[1] - float(np.dot(levers[p], np.abs(qc - seen[0]) + spread))
+                    if clear >= lo[p] + CLEAR_M:
+                        out[:, p, i] = clear
+                        continue
+                if not placed:
+                    self.collision.set_configuration(qc)
+                    placed = True
+                pair = int(self.rows[p])
+                d = self.collision.distance(pair, FAR_M)
+                last[p] = (qc, d)
+                clear = d - float(np.dot(levers[p], spread))
+                if clear >= lo[p] + CLEAR_M:
+                    out[:, p, i] = clear
+                    continue
+                gradient = self.collision.gradient(pair, d)
+                self.evaluations += 1
+                values = d + np.dot(Q[:, :, i] - qc[None, :], gradient)
+                out[:, p, i] = values
+                if values.min() >= lo[p] - SEEN_M:
+                    continue
+                d_r, g_r, q_r = self.entry(p, i)  # the row's own view of this candidate
+                placed = False  # entry() may have moved the configuration
+                if (d_r + np.dot(Q[:, :, i] - q_r[None, :], g_r)).min() >= lo[p] - SEEN_M:
+                    self._boundary(p, i, float(lo[p]), qc)
+        return out
+
+
+@dataclass(frozen=True)
+class DistanceBound(OutputBound):
+    """d_p(q(i, j)) >= d_min + :data:`DISTANCE_MARGIN_M` for the row pairs, at any physics
+    step of the horizon, on the nominal model's predicted angles (a derived bound;
+    module docstring). Only the lower side binds (``hi`` is +inf).
+
+    Attributes:
+        model: the step's distances and linearisations.
+        min_distance_m: the distance itself.
+    """
+
+    model: DistanceModel | None = None
+    min_distance_m: float = 0.0
+    derived: ClassVar[bool] = True
+
+    @property
+    def rows_version(self) -> int:
+        return 0 if self.model is None else self.model.version
+
+    def _pair(self, col: np.ndarray) -> np.ndarray:
+        return self._col_channel[col] - int(self.channels[0])
+
+    def values(self, prediction: Any, xa: np.ndarray, outputs: np.ndarray) -> np.ndarray:
+        """(m, P, Np) the row pairs' distances at every physics step of the plan whose
+        nominal outputs (angles first) are ``outputs`` (m, ny, Np)."""
+        if self.model is None:
+            raise ValueError("a DistanceBound needs its DistanceModel")
+        n = _nominal(prediction).n
+        return self.model.sample_values(outputs[:, :n, :], self.lo)
+
+    def rows(
+        self, prediction: Prediction, i: np.ndarray, j: np.ndarray, col: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """(G, h) for the selected (i, j, col): the linearised distance on the predicted
+        angles (:meth:`DistanceModel.entry`)."""
+        if self.model is None:
+            raise ValueError("a DistanceBound needs its DistanceModel")
+        n = _nominal(prediction).n
+        r = len(i)
+        angles = np.tile(np.arange(n), r)
+        g_q, G_q = prediction.rows(np.repeat(i, n), np.repeat(j, n), angles)
+        g_q, G_q = g_q.reshape(r, n), G_q.reshape(r, n, -1)
+        pairs = self._pair(col)
+        lin = [
+            self.model.entry(int(p), int(s))
+            for p, s in zip(pairs.tolist(), i.tolist(), strict=True)
+        ]
+        d = np.array([e[0] for e in lin])
+        grad = np.array([e[1] for e in lin]).reshape(r, n)
+        qc = np.array([e[2] for e in lin]).reshape(r, n)
+        g = d + np.einsum("rn,rn->r", grad, g_q - qc)  # the distance at z = 0
+        G = np.einsum("rn,rnz->rz", grad, G_q)
+        f = self._col_factor[col]
+        G *= f[:, None]
+        return G, self._col_h[col] - f * g
+
+    def at_start(self, q: np.ndarray) -> DistanceBound:
+        """This step's bound: the distances at ``q``; a pair already inside the rows'
+        margin (but not closer than the minimum distance) keeps its own distance as the
+        bound, as a joint inside its margin does."""
+        if self.model is None:
+            raise ValueError("a DistanceBound needs its DistanceModel")
+        d0 = self.model.start(q)
+        real = self.min_distance_m
+        lo = np.where(d0 < real, self.lo, np.maximum(np.minimum(self.lo, d0), real))
+        if np.array_equal(lo, self.lo):
+            return self
+        return replace(self, lo=lo)
+
+
+def distance_limits(
+    collision: CollisionPairs, min_distance_m: float, first_channel: int
+) -> DistanceBound | None:
+    """The distance rows of the pairs that can come within the rows' bound in the joint
+    ranges, as channels ``first_channel + [0, P)``; None when no pair can."""
+    arm = collision.arm
+    lim = arm.joint_limits_rad
+    finite = np.isfinite(lim).all(axis=1)
+    middle = np.where(finite, lim.mean(axis=1), 0.0)
+    half = np.where(finite, 0.5 * (lim[:, 1] - lim[:, 0]), np.inf)
+    lo_m = min_distance_m + DISTANCE_MARGIN_M
+    if not len(collision):
+        return None
+    d_mid = collision.distances(middle, distmax=1e3)
+    with np.errstate(invalid="ignore"):  # 0 * inf: a joint that does not move the pair
+        reach = np.nansum(np.where(collision.levers > 0, collision.levers * half, 0.0), axis=1)
+    rows = np.flatnonzero(~(d_mid - reach >= lo_m + CLEAR_M))
+    if not rows.size:
+        return None
+    k = rows.size
+    return DistanceBound(
+        name="distance",
+        channels=np.arange(k) + first_channel,
+        lo=np.full(k, lo_m),
+        hi=np.full(k, np.inf),
+        scale=np.ones(k),
+        model=DistanceModel(collision, rows),
+        min_distance_m=float(min_distance_m),
+    )
