@@ -25,6 +25,7 @@ their gradient in q from the two nearest points and ``mj_jac``.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import mujoco
@@ -137,6 +138,10 @@ class CollisionPairs:
         self._jacp = np.zeros((3, model.nv))
         self._jacq = np.zeros((3, model.nv))
         self._fromto = np.zeros(6)
+        self._placed: object = None
+        self._geoms = [(int(a), int(b), int(body[a]), int(body[b])) for a, b in self.pairs.tolist()]
+        dof = self.arm.dof_ids
+        self._dof = None if np.array_equal(dof, np.arange(model.nv)) else dof
 
     def __len__(self) -> int:
         return len(self.pairs)
@@ -174,19 +179,22 @@ class CollisionPairs:
         a, b = (int(g) for g in self.pairs[p])
         return f"geoms {_geom_name(model, a)} and {_geom_name(model, b)}"
 
-    def set_configuration(self, q: np.ndarray) -> None:
-        """Place the arm at joint angles ``q`` (kinematics on the private data)."""
+    def set_configuration(self, q: np.ndarray, key: object = None) -> None:
+        """Place the arm at joint angles ``q`` (kinematics on the private data). With a
+        ``key``, nothing is done when the last placement had the same key (the caller's
+        promise that ``q`` is the same)."""
+        if key is not None and key == self._placed:
+            return
         self._data.qpos[self.arm.qpos_ids] = q
         mujoco.mj_kinematics(self._model, self._data)
         mujoco.mj_comPos(self._model, self._data)  # the Jacobians need cdof
+        self._placed = key
 
     def distance(self, p: int, distmax: float = FAR_M) -> float:
         """Pair p's signed distance at the configuration set last, m (``distmax`` for
         pairs farther than it)."""
-        a, b = self.pairs[p]
-        return float(
-            mujoco.mj_geomDistance(self._model, self._data, int(a), int(b), distmax, self._fromto)
-        )
+        a, b = self._geoms[p][:2]
+        return float(mujoco.mj_geomDistance(self._model, self._data, a, b, distmax, self._fromto))
 
     def distances(self, q: np.ndarray, distmax: float = FAR_M) -> np.ndarray:
         """(P,) every pair's signed distance at joint angles ``q``, m."""
@@ -198,22 +206,21 @@ class CollisionPairs:
         just returned (its nearest points are the last ones computed): the unit
         direction between the nearest points times the difference of their Jacobians."""
         model, data = self._model, self._data
-        a, b = (int(g) for g in self.pairs[p])
-        p1, p2 = self._fromto[:3].copy(), self._fromto[3:].copy()
-        gap = p2 - p1
-        length = float(np.linalg.norm(gap))
+        a, b, body_a, body_b = self._geoms[p]
+        fromto = self._fromto
+        gap = fromto[3:] - fromto[:3]
+        length = math.sqrt(float(np.dot(gap, gap)))
         if length < 1e-12:  # touching: the direction from the geoms' centres
             gap = data.geom_xpos[b] - data.geom_xpos[a]
-            length = float(np.linalg.norm(gap))
+            length = math.sqrt(float(np.dot(gap, gap)))
             if length < 1e-12:
                 return np.zeros(self.arm.n)
-        normal = gap / length
-        if distance < 0 and length >= 1e-12:  # in penetration the points cross over
-            normal = -normal
-        mujoco.mj_jac(model, data, self._jacp, None, p1, int(model.geom_bodyid[a]))
-        mujoco.mj_jac(model, data, self._jacq, None, p2, int(model.geom_bodyid[b]))
-        dof = self.arm.dof_ids
-        return np.dot(normal, self._jacq[:, dof] - self._jacp[:, dof])
+        elif distance < 0:  # in penetration the nearest points cross over
+            length = -length
+        mujoco.mj_jac(model, data, self._jacp, None, fromto[:3], body_a)
+        mujoco.mj_jac(model, data, self._jacq, None, fromto[3:], body_b)
+        row = np.dot(gap, self._jacq - self._jacp) / length
+        return row if self._dof is None else row[self._dof]
 
 
 def _geom_name(model: mujoco.MjModel, g: int) -> str:

@@ -5,7 +5,11 @@ The governor keeps the last plan certified on the nonlinear closed loop
 it only once certified: its moves followed by its last reference held; else its first
 move followed by the braking tail; else its moves scaled back toward the certified plan
 (:data:`SCALES`). A plan the certification rejects has its models corrected to the
-simulated plants and the hard QP solved again, at most :data:`CERTIFY_ROUNDS` times. When
+simulated plants and the hard QP solved again, at most :data:`CERTIFY_ROUNDS` times (on
+an arm with speed limits or collision geometry, a re-solve that fails leaves the
+scaled-back moves of the plan at hand: there the QP's model of the speeds and distances
+is further from the plant's, and a step at rest that falls back to its certified plan
+meets the same plan again at the next). When
 none is certified the step applies the certified plan one sample on (``certified`` event,
 ``certified_fallback_steps``); when there is none (an arm that started past a limit, or
 whose state left the certificate), the braking tail from the measured state, once
@@ -97,18 +101,20 @@ class CertifiedPlans:
         held = self.held(x, first=not log.t_log)
         plants = [0, *(1 + k for k in members)]
         reason = ""
+        scaled_only = False  # a re-solve failed: the plan's scaled-back moves are left
         for round_ in range(CERTIFY_ROUNDS + 1):
+            last_round = scaled_only or round_ == CERTIFY_ROUNDS
             refs = r_prev + np.cumsum(plan.z.reshape(nu, n), axis=0)
             base = _padded(held.refs, nu) if held is not None else np.repeat(r_prev[None], nu, 0)
             if held is not None and np.allclose(refs, base, rtol=0.0, atol=SAME_PLAN_RAD):
                 self.certificate = held
                 return plan
-            variants = [(refs, 1.0), (refs[:1], 1.0)]
-            if round_ == CERTIFY_ROUNDS:
+            variants = [] if scaled_only else [(refs, 1.0), (refs[:1], 1.0)]
+            if last_round:
                 variants += [(base + a * (refs - base), a) for a in SCALES]
             full: Certification | None = None
             for k, (variant, scale) in enumerate(variants):
-                collect = k == 0 and round_ < CERTIFY_ROUNDS
+                collect = k == 0 and not last_round
                 result = _finish(self.certifier.certify(x, variant, plants, collect=collect))
                 log.certified_physics_steps += result.simulated
                 if result.certificate is not None:
@@ -116,9 +122,9 @@ class CertifiedPlans:
                 full = full or result
             if full is None:  # pragma: no cover - there is always a variant
                 break
-            reason = full.reason
+            reason = reason if scaled_only else full.reason
             own = plan.source in (PlanSource.QP, PlanSource.CLOSED_FORM)
-            if round_ == CERTIFY_ROUNDS or not full.outputs[0].shape[2] or not own:
+            if last_round or not full.outputs[0].shape[2] or not own:
                 break
             # the models of the simulated samples made the nonlinear plants', then the
             # hard QP again (a vertex's model is the set's view's, its members in order)
@@ -127,6 +133,9 @@ class CertifiedPlans:
             for model, outputs in zip(models, full.outputs, strict=False):
                 _correct(model, plan.z, outputs[:, :, : model.horizon])
             again = self.chain.resolve(ctx, plan.prediction, P, qv, box, last)
+            if again is None and self.certifier.extra_limits:
+                scaled_only = True
+                continue
             if again is None:
                 break
             plan = again

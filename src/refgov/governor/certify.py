@@ -218,6 +218,11 @@ class Certifier:
         if self.noise is None:
             self.noise = np.zeros(2 * arm.n)
 
+    @property
+    def extra_limits(self) -> bool:
+        """Whether it checks joint speeds or distances between geoms too."""
+        return self._qd_max is not None or bool(self._pairs)
+
     def _watched(self, model: mujoco.MjModel) -> mujoco.MjModel:
         """``model`` with every pair closer than the minimum distance in its contacts
         (module docstring); ``model`` itself without collision checking."""

@@ -31,11 +31,17 @@ from typing import Any, ClassVar
 
 import numpy as np
 
-from refgov.collision import FAR_M, CollisionPairs
+from refgov.collision import CollisionPairs
 from refgov.governor.constraints import OutputBound, _nominal
 from refgov.governor.prediction import Prediction
 
-__all__ = ["DISTANCE_MARGIN_M", "DistanceBound", "DistanceModel", "distance_limits"]
+__all__ = [
+    "DISTANCE_MARGIN_M",
+    "DistanceBound",
+    "DistanceModel",
+    "distance_limits",
+    "middle_angles",
+]
 
 DISTANCE_MARGIN_M = 2e-3
 """The rows' back-off from the minimum distance, m: the linearisation's error inside a
@@ -46,6 +52,11 @@ CLEAR_M = 1e-3
 
 SEEN_M = 1e-4
 """A candidate this far under the rows' bound is a violation the row must see."""
+
+REUSE_RAD = 1e-2
+"""A candidate's sample middle this close (rad, every joint) to its row's linearisation
+point reads its distances from that linearisation (the error is second order in the
+distance: below 1e-4 m on the shipped arms' links)."""
 
 BISECTIONS = 8
 """Bisection steps toward the bound between a safe point and a violating candidate."""
@@ -67,7 +78,8 @@ class DistanceModel:
         collision: the arm's pairs, levers and MuJoCo distances.
         rows: indices into ``collision.pairs`` of the pairs with rows.
         q0, d0: this step's angles and those pairs' distances there.
-        nominal: (m, n, Np) the nominal plan's angles this step (None: hold the angles).
+        nominal: (n, Np) the nominal plan's angles at the middle of each sample this
+            step (None: the current angles).
         table: (pair, sample) -> (d, gradient (n,), q (n,)) the rows' linearisations.
         version: bumped whenever ``table`` changes an entry a row may use.
         evaluations: distance evaluations (with their gradient) so far.
@@ -96,9 +108,12 @@ class DistanceModel:
         self.version += 1
         return self.d0
 
-    def _at(self, p: int, q: np.ndarray) -> tuple[float, np.ndarray, np.ndarray]:
-        """Row pair p's distance and gradient at ``q`` (sets the configuration)."""
-        self.collision.set_configuration(q)
+    def _at(
+        self, p: int, q: np.ndarray, key: object = None
+    ) -> tuple[float, np.ndarray, np.ndarray]:
+        """Row pair p's distance and gradient at ``q`` (sets the configuration; ``key``:
+        see :meth:`refgov.collision.CollisionPairs.set_configuration`)."""
+        self.collision.set_configuration(q, key)
         pair = int(self.rows[p])
         d = self.collision.distance(pair)
         self.evaluations += 1
@@ -106,7 +121,7 @@ class DistanceModel:
 
     def _safe_point(self, i: int) -> np.ndarray:
         if self.nominal is not None:
-            return self.nominal[self.nominal.shape[0] // 2, :, i]
+            return self.nominal[:, i]
         if self.q0 is None:
             raise ValueError("DistanceModel.start must come first")
         return self.q0
@@ -115,7 +130,7 @@ class DistanceModel:
         """The linearisation of row pair p for sample i (the nominal's when none yet)."""
         found = self.table.get((p, i))
         if found is None:
-            found = self._at(p, self._safe_point(i))
+            found = self._at(p, self._safe_point(i), ("nominal", id(self.nominal), self.version, i))
             self.table[(p, i)] = found
         return found
 
@@ -143,51 +158,47 @@ class DistanceModel:
         """(m, P, Np) the pairs' distances (or lower bounds, where clear) at every
         physics step of the angles ``Q`` (m, n, Np); ``lo`` (P,) the rows' bounds.
 
-        A violated (pair, sample) whose row would not see the violation is linearised
-        again on the bound (:meth:`_boundary`)."""
+        A (pair, sample) is clear by the levers from the current state's distances, or
+        from its row's linearisation point (the nominal plan's, computed once a step).
+        Else its physics steps read the row's linearisation, where that finds a
+        violation (the row then joins and sees it) or the candidate's middle lies within
+        :data:`REUSE_RAD` of the row's point; else MuJoCo's distance at the middle and
+        its linearisation there. A violated (pair, sample) whose row would not see the
+        violation is linearised again on the bound (:meth:`_boundary`)."""
         if self.q0 is None or self.d0 is None:
             raise ValueError("DistanceModel.start must come first")
         m = Q.shape[0]
         levers = self.levers
-        reach = np.abs(Q - self.q0[None, :, None]).max(axis=0)  # (n, Np)
-        bound = self.d0[:, None] - np.dot(levers, reach)  # (P, Np)
+        Qc = Q[m // 2]  # (n, Np)
+        spread = np.abs(Q - Qc[None]).max(axis=0)  # (n, Np)
+        bound = self.d0[:, None] - np.dot(levers, np.abs(Q - self.q0[None, :, None]).max(axis=0))
         out = np.repeat(bound[None], m, axis=0)
         near = bound < lo[:, None] + CLEAR_M
-        if not near.any():
-            return out
-        middle = m // 2
-        last: dict[int, tuple[np.ndarray, float]] = {}  # pair -> its last evaluation
-        for i in np.flatnonzero(near.any(axis=0)).tolist():
-            qc = Q[middle, :, i]
-            spread = np.abs(Q[:, :, i] - qc[None, :]).max(axis=0)  # (n,)
-            placed = False
-            for p in np.flatnonzero(near[:, i]).tolist():
-                seen = last.get(p)
-                if seen is not None:  # clear by the last evaluation, moved to here
-                    clear = seen[1] - float(np.dot(levers[p], np.abs(qc - seen[0]) + spread))
-                    if clear >= lo[p] + CLEAR_M:
-                        out[:, p, i] = clear
-                        continue
-                if not placed:
-                    self.collision.set_configuration(qc)
-                    placed = True
+        collision = self.collision
+        for p, i in zip(*(a.tolist() for a in np.nonzero(near)), strict=True):
+            qc = Qc[:, i]
+            d_r, g_r, q_r = self.entry(p, i)
+            moved = np.abs(qc - q_r)
+            clear = d_r - float(np.dot(levers[p], moved + spread[:, i]))
+            if clear >= lo[p] + CLEAR_M:
+                out[:, p, i] = clear
+                continue
+            values = d_r + np.dot(Q[:, :, i] - q_r[None, :], g_r)  # the row's own view
+            if values.min() >= lo[p] - SEEN_M and float(moved.max()) > REUSE_RAD:
+                # the row sees no violation, but the candidate is far from its point
+                collision.set_configuration(qc)
                 pair = int(self.rows[p])
-                d = self.collision.distance(pair, FAR_M)
-                last[p] = (qc, d)
-                clear = d - float(np.dot(levers[p], spread))
-                if clear >= lo[p] + CLEAR_M:
-                    out[:, p, i] = clear
+                d = collision.distance(pair)
+                reach = float(np.dot(levers[p], spread[:, i]))
+                if d - reach >= lo[p] + CLEAR_M:  # the sample is clear around its middle
+                    out[:, p, i] = d - reach
                     continue
-                gradient = self.collision.gradient(pair, d)
+                gradient = collision.gradient(pair, d)
                 self.evaluations += 1
                 values = d + np.dot(Q[:, :, i] - qc[None, :], gradient)
-                out[:, p, i] = values
-                if values.min() >= lo[p] - SEEN_M:
-                    continue
-                d_r, g_r, q_r = self.entry(p, i)  # the row's own view of this candidate
-                placed = False  # entry() may have moved the configuration
-                if (d_r + np.dot(Q[:, :, i] - q_r[None, :], g_r)).min() >= lo[p] - SEEN_M:
+                if values.min() < lo[p] - SEEN_M:  # a violation the row would not see
                     self._boundary(p, i, float(lo[p]), qc)
+            out[:, p, i] = values
         return out
 
 
@@ -290,3 +301,17 @@ def distance_limits(
         model=DistanceModel(collision, rows),
         min_distance_m=float(min_distance_m),
     )
+
+
+def middle_angles(prediction: Prediction, z: np.ndarray) -> np.ndarray:
+    """(n, Np) the predicted angles at the middle physics step of each sample of plan
+    ``z`` (the state rows of Z^j, angle corrections included)."""
+    n, m = prediction.n, prediction.substeps
+    j = m // 2
+    xa = prediction.augmented(z)[:, : prediction.horizon]
+    Q = np.dot(prediction.intra()[j, :n, :], xa)
+    if prediction.v.any():
+        Q += (j / m) * prediction.v[:n, None]
+    if prediction.offset is not None:
+        Q += prediction.offset[j, :n, :]
+    return Q

@@ -44,7 +44,7 @@ from refgov.governor.constraints import (
     velocity_limits,
 )
 from refgov.governor.cost import TrackingCost
-from refgov.governor.distance import DistanceBound, distance_limits
+from refgov.governor.distance import DistanceBound, distance_limits, middle_angles
 from refgov.governor.fallback import FallbackChain
 from refgov.governor.free_response import SKIP_FRACTION, FreeResponse, nominal_plan
 from refgov.governor.linearization import Linearizer
@@ -279,7 +279,7 @@ class Governor:
                 z_nominal = np.zeros(prediction.nz)
             if self.distance is not None and self.distance.model is not None and finite:
                 # the distance rows are linearised along the nominal plan
-                self.distance.model.nominal = prediction.outputs_by_step(z_nominal)[:, :n, :]
+                self.distance.model.nominal = middle_angles(prediction, z_nominal)
             if robust is not None:
                 robust.multi = (
                     robust.vertex_predictions(
