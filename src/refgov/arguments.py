@@ -12,6 +12,7 @@ import sys
 from collections.abc import Sequence
 from typing import NoReturn
 
+from refgov.collision import DEFAULT_MIN_DISTANCE_M
 from refgov.errors import ConfigError
 from refgov.scenarios import SCENARIOS
 
@@ -167,10 +168,31 @@ def build_parser() -> Parser:
         "model that states none, or tighter than the model's (never looser)",
     )
     run.add_argument(
+        "--velocity-limit",
+        default=None,
+        metavar="RAD_S",
+        help="joint speed limit in rad/s, one value for all joints or one per joint (inf: "
+        "none on that joint), kept by the constrained governor (default: the model's "
+        "refgov_velocity_limit, else none)",
+    )
+    run.add_argument(
+        "--min-distance",
+        default=None,
+        metavar="M",
+        help="distance in m the constrained governor keeps between every pair of geoms the "
+        f"arm can bring into contact (default {DEFAULT_MIN_DISTANCE_M:g})",
+    )
+    run.add_argument(
+        "--no-collision-constraints",
+        action="store_true",
+        help="leave contacts to the plant: the governor keeps no distance between geoms "
+        "(contacts are still measured: contact_steps, min_distance_m)",
+    )
+    run.add_argument(
         "--strict",
         action="store_true",
         help="exit 1 when the run exceeded a limit (torque commanded over its limit, a joint "
-        "past its range), after writing the run directory",
+        "past its range or over its speed limit, a contact), after writing the run directory",
     )
     run.add_argument("--duration", default="5", help="simulated time in s (default 5)")
     run.add_argument("--out", default=None, help="run directory (default runs/<scenario>)")
@@ -307,6 +329,21 @@ def parse_torque_limit(flag: str, text: str) -> tuple[float, ...]:
     )
     if not all(v > 0 for v in limits):
         raise ConfigError(f"{flag} {text!r}: expected positive limits in N m")
+    return limits
+
+
+def parse_velocity_limit(flag: str, text: str) -> tuple[float, ...]:
+    """``--velocity-limit V`` or ``V1,V2,...``: positive speed limits in rad/s (``inf``:
+    none on that joint)."""
+    try:
+        limits = tuple(float(p.strip()) for p in text.split(","))
+    except ValueError:
+        raise ConfigError(
+            f"{flag} {text!r}: expected one speed limit in rad/s for all joints or one per "
+            "joint, comma-separated, e.g. 2.62 or 2.62,2.62,5.26"
+        ) from None
+    if not all(v > 0 for v in limits):  # nan fails too
+        raise ConfigError(f"{flag} {text!r}: expected positive speed limits in rad/s")
     return limits
 
 

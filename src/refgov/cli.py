@@ -24,6 +24,7 @@ from refgov.arguments import (
     parse_seed,
     parse_torque_limit,
     parse_values,
+    parse_velocity_limit,
 )
 from refgov.display import number, values
 from refgov.errors import ConfigError, OutputError, RefgovError
@@ -100,6 +101,17 @@ def _cmd_run(args: argparse.Namespace) -> int:
         noise_qd_rad_s=parse_amount("--noise-qd", args.noise_qd, "standard deviation >= 0 rad/s"),
         seed=parse_seed(args.seed),
         torque_limit_nm=vector("--torque-limit", args.torque_limit, parse_torque_limit),
+        velocity_limit_rad_s=vector("--velocity-limit", args.velocity_limit, parse_velocity_limit),
+        collision_constraints=not args.no_collision_constraints,
+        **(
+            {}
+            if args.min_distance is None
+            else {
+                "min_distance_m": parse_amount(
+                    "--min-distance", args.min_distance, "distance >= 0 m"
+                )
+            }
+        ),
         extra=parse_erg(
             args.scenario,
             {
@@ -113,6 +125,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
     arm = load_arm(config.model)
     validate(config, arm)  # every bad-input error before anything touches the disk
     _notes(arm)
+    _constraint_notes(config, arm)
     out = Path(args.out) if args.out else Path("runs") / config.scenario
     with staged(out) as staging:
         result = run(config, arm)
@@ -138,6 +151,35 @@ def _cmd_run(args: argparse.Namespace) -> int:
     return 0
 
 
+def _constraint_notes(config: object, arm: object) -> None:
+    """One stderr line on what the constrained governor keeps beyond the joint and
+    torque limits: the geom pairs that can touch (or that it ignores them) and the
+    speed limits, where the run has them."""
+    from refgov.collision import CollisionPairs
+    from refgov.config import RunConfig, resolve
+
+    if not isinstance(config, RunConfig) or config.scenario_spec.governor != "constrained":
+        return
+    pairs = len(CollisionPairs(arm))  # type: ignore[arg-type]
+    if pairs and config.collision_constraints:
+        sys.stderr.write(
+            f"refgov: note: keeping the {pairs} geom pairs the arm can bring into contact at "
+            f"least {number(config.min_distance_m)} m apart (--no-collision-constraints: off)\n"
+        )
+    elif pairs:
+        sys.stderr.write(
+            f"refgov: note: collision constraints off (--no-collision-constraints): the "
+            f"governor ignores the {pairs} geom pairs the arm can bring into contact "
+            "(contacts are measured)\n"
+        )
+    speed = resolve(config, arm).velocity_limit_rad_s  # type: ignore[arg-type]
+    if speed is not None:
+        source = "--velocity-limit" if config.velocity_limit_rad_s else "the model's"
+        sys.stderr.write(
+            f"refgov: note: keeping the joint speeds within {values(speed)} rad/s ({source})\n"
+        )
+
+
 def summary(m: dict) -> list[str]:
     """The lines ``refgov run`` prints under its first, from a run's metrics.
 
@@ -158,6 +200,11 @@ def summary(m: dict) -> list[str]:
         ("settled at [s]", values(m["settled_at_s"], none="never")),
         ("final error [rad]", values(m["final_settling_error_rad"])),
     ]
+    if "velocity_violation_rad_s" in m:
+        rows.append(("speed violation [rad/s]", values(m["velocity_violation_rad_s"])))
+    if "contact_steps" in m:
+        rows.append(("contact steps", str(m["contact_steps"])))
+        rows.append(("closest geoms [m]", number(m["min_distance_m"], none="> 1")))
     lines = [f"  {label:<29}{text}" for label, text in rows]
     if m.get("diverged"):
         lines.append(f"  DIVERGED at t = {number(m['diverged_at_s'])} s")

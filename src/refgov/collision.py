@@ -255,9 +255,8 @@ class ContactMonitor:
         if data.ncon:
             contact = data.contact
             for k in range(data.ncon):
-                if int(contact.exclude[k]) == 0 and (
-                    (int(contact.geom1[k]), int(contact.geom2[k])) in self._known
-                ):
+                g1, g2 = int(contact.geom1[k]), int(contact.geom2[k])
+                if int(contact.exclude[k]) == 0 and (min(g1, g2), max(g1, g2)) in self._known:
                     self.contact_steps += 1
                     break
         # each distance up to the closest so far: a farther pair ends early

@@ -28,9 +28,10 @@ Cases: the paper's step; a target outside the joint range; a target near the q2 
 an elbow swing from one side of its range to the other (where the single-point
 linearisation breaks the torque limit and MPC-NSL does not); the plant's inertia +-30 %
 against the nominal model used by the PD layer and the governors; a 1 kg payload at the
-tip; measurement noise on q and qdot (seeded); and the shipped 6- and 7-DOF arms (gravity,
+tip; measurement noise on q and qdot (seeded); the shipped 6- and 7-DOF arms (gravity,
 Menagerie parameters) on a move from ``home`` that drives their shoulders into their
-torque limits.
+torque limits; and the 7-DOF arm in front of a table, asked for a pose inside the table
+top (PD alone and the baselines, which know nothing of the table, hit it).
 """
 
 from __future__ import annotations
@@ -109,6 +110,17 @@ CASES: tuple[Case, ...] = (
             "model": "panda",
             "keyframe": "home",
             "target_rad": (2.5, 1.5, 0.0, -1.0, 0.0, 1.571, -0.785),
+        },
+        True,
+    ),
+    Case(
+        "panda-table",
+        "the Panda-class arm in front of a table (models/panda_table.xml), from home to a "
+        "pose 4 cm into the table top",
+        {
+            "model": "panda_table",
+            "keyframe": "home",
+            "target_rad": (0.0, 1.0, 0.0, -0.87079, 0.0, 1.97079, -0.7853),
         },
         True,
     ),
@@ -234,6 +246,21 @@ COLUMNS: tuple[tuple[str, str, str], ...] = (
 )
 
 
+EXTRA_COLUMNS: tuple[tuple[str, str, str], ...] = (
+    # shown for a case whose runs have the key (a speed limit, collision geometry)
+    ("velocity_violation_rad_s", "speed violation [rad/s]", "{:.3g}"),
+    ("contact_steps", "contact steps", "{:d}"),
+    ("min_distance_m", "closest geoms [m]", "{:.4f}"),
+)
+
+
+def case_columns(runs: list[dict[str, Any]]) -> tuple[tuple[str, str, str], ...]:
+    """The report's columns for a case: :data:`COLUMNS`, then each of
+    :data:`EXTRA_COLUMNS` that one of its runs' metrics has."""
+    extra = tuple(c for c in EXTRA_COLUMNS if any(c[0] in m for m in runs))
+    return COLUMNS + extra
+
+
 def format_value(value: Any, fmt: str) -> str:
     """One table cell: per-joint lists joined with ' / ', None as '-'."""
     if value is None:
@@ -256,15 +283,16 @@ def step_ms(metrics: dict[str, Any]) -> str:
 
 
 def table(out: Path, case: Case, methods: tuple[Method, ...]) -> list[str]:
-    """Markdown table of one case, every cell read from the runs' metrics.json."""
-    header = "| method | " + " | ".join(h for _, h, _ in COLUMNS) + " | step median [ms] |"
-    sep = "|" + "---|" * (len(COLUMNS) + 2)
+    """Markdown table of one case, every cell read from the runs' metrics.json (a key a
+    run lacks, where another run of the case has it, is ``-``)."""
+    ran = [m for m in methods if m.runs_on(case)]
+    runs = [load_metrics(out, case.name, method.name) for method in ran]
+    columns = case_columns(runs)
+    header = "| method | " + " | ".join(h for _, h, _ in columns) + " | step median [ms] |"
+    sep = "|" + "---|" * (len(columns) + 2)
     lines = [header, sep]
-    for method in methods:
-        if not method.runs_on(case):
-            continue
-        m = load_metrics(out, case.name, method.name)
-        cells = [format_value(m[key], fmt) for key, _, fmt in COLUMNS]
+    for method, m in zip(ran, runs, strict=True):
+        cells = [format_value(m.get(key), fmt) for key, _, fmt in columns]
         lines.append(f"| {method.name} | " + " | ".join(cells) + f" | {step_ms(m)} |")
     return lines
 

@@ -403,7 +403,8 @@ class Certifier:
         worst, which = 0.0, -1
         contact = data.contact
         for k in range(data.ncon):
-            pair = self._pairs.get((int(contact.geom1[k]), int(contact.geom2[k])))
+            g1, g2 = int(contact.geom1[k]), int(contact.geom2[k])
+            pair = self._pairs.get((g1, g2) if g1 < g2 else (g2, g1))
             if pair is None:
                 continue
             dist = float(contact.dist[k])
