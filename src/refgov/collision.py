@@ -203,8 +203,9 @@ class CollisionPairs:
 
     def gradient(self, p: int, distance: float) -> np.ndarray:
         """(n,) dd_p/dq at the configuration set last, whose distance :meth:`distance`
-        just returned (its nearest points are the last ones computed): the unit
-        direction between the nearest points times the difference of their Jacobians."""
+        just returned below its ``distmax`` (its nearest points are the last ones
+        computed): the unit direction between the nearest points times the difference
+        of their Jacobians."""
         model, data = self._model, self._data
         a, b, body_a, body_b = self._geoms[p]
         fromto = self._fromto
