@@ -209,6 +209,10 @@ class Certifier:
         )
         pairs = [] if self.collision is None else self.collision.pairs.tolist()
         self._pairs = {(int(a), int(b)): k for k, (a, b) in enumerate(pairs)}
+        ngeom = arm.model.ngeom
+        self._pair_of = np.full((ngeom, ngeom), -1, dtype=int)  # (g1 < g2) -> pair
+        for (a, b), k in self._pairs.items():
+            self._pair_of[a, b] = k
         self._floor = np.full(len(pairs), self.min_distance_m)  # this certification's
         self._zero = np.zeros(arm.n)
         self._mass = np.zeros((nominal.nv, nominal.nv))
@@ -400,23 +404,20 @@ class Certifier:
         last collision detection: a checked pair closer than its floor, or in an acting
         contact; (0, -1) when none. At a certification's first physics step a pair
         already closer than the minimum distance gets its distance there as its floor."""
-        worst, which = 0.0, -1
         contact = data.contact
-        for k in range(data.ncon):
-            g1, g2 = int(contact.geom1[k]), int(contact.geom2[k])
-            pair = self._pairs.get((g1, g2) if g1 < g2 else (g2, g1))
-            if pair is None:
-                continue
-            dist = float(contact.dist[k])
-            if self._first and dist < self._floor[pair]:
-                self._floor[pair] = dist
-                continue
-            short = self._floor[pair] - dist
-            if int(contact.exclude[k]) == 0:  # acting: the geoms touch
-                short = max(short, 1e-12)
-            if short > worst:
-                worst, which = short, pair
-        return worst, which
+        g1, g2 = contact.geom1, contact.geom2
+        pair = self._pair_of[np.minimum(g1, g2), np.maximum(g1, g2)]
+        watched = pair >= 0
+        if not watched.any():
+            return 0.0, -1
+        pair, dist = pair[watched], contact.dist[watched]
+        if self._first:  # pairs that start closer may not get closer
+            np.minimum.at(self._floor, pair, dist)
+        short = self._floor[pair] - dist
+        acting = contact.exclude[watched] == 0  # the geoms touch
+        short = np.where(acting, np.maximum(short, 1e-12), short)
+        k = int(np.argmax(short))
+        return (float(short[k]), int(pair[k])) if short[k] > 0.0 else (0.0, -1)
 
     def _sample(
         self, plant: _Plant, ref: np.ndarray

@@ -80,8 +80,7 @@ class DistanceModel:
         q0, d0: this step's angles and those pairs' distances there.
         nominal: (n, Np) the nominal plan's angles at the middle of each sample this
             step (None: the current angles).
-        table: (pair, sample) -> (d, gradient (n,), q (n,)) the rows' linearisations.
-        version: bumped whenever ``table`` changes an entry a row may use.
+        version: bumped whenever a row's linearisation changes.
         evaluations: distance evaluations (with their gradient) so far.
     """
 
@@ -90,9 +89,12 @@ class DistanceModel:
     q0: np.ndarray | None = None
     d0: np.ndarray | None = None
     nominal: np.ndarray | None = None
-    table: dict[tuple[int, int], tuple[float, np.ndarray, np.ndarray]] = field(default_factory=dict)
     version: int = 0
     evaluations: int = 0
+    # per (pair, sample): the nominal's evaluation (safe_*) and the rows' linearisation
+    _safe: tuple[np.ndarray, np.ndarray, np.ndarray] | None = field(default=None, repr=False)
+    _row: tuple[np.ndarray, np.ndarray, np.ndarray] | None = field(default=None, repr=False)
+    _have: np.ndarray | None = field(default=None, repr=False)
 
     @property
     def levers(self) -> np.ndarray:
@@ -103,21 +105,21 @@ class DistanceModel:
         self.q0 = np.asarray(q, dtype=float).copy()
         self.collision.set_configuration(self.q0)
         self.d0 = np.array([self.collision.distance(int(p)) for p in self.rows])
-        self.table = {}
         self.nominal = None
+        self._have = None
         self.version += 1
         return self.d0
 
-    def _at(
-        self, p: int, q: np.ndarray, key: object = None
-    ) -> tuple[float, np.ndarray, np.ndarray]:
-        """Row pair p's distance and gradient at ``q`` (sets the configuration; ``key``:
-        see :meth:`refgov.collision.CollisionPairs.set_configuration`)."""
-        self.collision.set_configuration(q, key)
-        pair = int(self.rows[p])
-        d = self.collision.distance(pair)
-        self.evaluations += 1
-        return d, self.collision.gradient(pair, d), np.asarray(q, dtype=float).copy()
+    def _tables(self, horizon: int) -> None:
+        if self._have is not None and self._have.shape[1] == horizon:
+            return
+        P, n = len(self.rows), self.collision.arm.n
+
+        def table() -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+            return np.zeros((P, horizon)), np.zeros((P, horizon, n)), np.zeros((P, horizon, n))
+
+        self._safe, self._row = table(), table()
+        self._have = np.zeros((P, horizon), dtype=bool)
 
     def _safe_point(self, i: int) -> np.ndarray:
         if self.nominal is not None:
@@ -126,20 +128,41 @@ class DistanceModel:
             raise ValueError("DistanceModel.start must come first")
         return self.q0
 
-    def entry(self, p: int, i: int) -> tuple[float, np.ndarray, np.ndarray]:
-        """The linearisation of row pair p for sample i (the nominal's when none yet)."""
-        found = self.table.get((p, i))
-        if found is None:
-            found = self._at(p, self._safe_point(i), ("nominal", id(self.nominal), self.version, i))
-            self.table[(p, i)] = found
-        return found
+    def _evaluate(self, p: int, q: np.ndarray, key: object = None) -> tuple[float, np.ndarray]:
+        """Row pair p's distance and gradient at ``q`` (``key``: see
+        :meth:`refgov.collision.CollisionPairs.set_configuration`)."""
+        self.collision.set_configuration(q, key)
+        pair = int(self.rows[p])
+        d = self.collision.distance(pair)
+        self.evaluations += 1
+        return d, self.collision.gradient(pair, d)
+
+    def entries(
+        self, pairs: np.ndarray, samples: np.ndarray, horizon: int
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The rows' linearisations (d (K,), gradient (K, n), point (K, n)) of the
+        (pair, sample) given, the nominal's where none was made yet."""
+        self._tables(horizon)
+        if self._have is None or self._safe is None or self._row is None:  # pragma: no cover
+            raise RuntimeError("the linearisation tables are missing")
+        missing = ~self._have[pairs, samples]
+        if missing.any():
+            todo = sorted(set(zip(samples[missing].tolist(), pairs[missing].tolist(), strict=True)))
+            for i, p in todo:  # grouped by sample: one placement each
+                q = self._safe_point(i)
+                d, g = self._evaluate(p, q, ("nominal", id(self.nominal), self.version, i))
+                for table in (self._safe, self._row):
+                    table[0][p, i], table[1][p, i], table[2][p, i] = d, g, q
+                self._have[p, i] = True
+        d, g, q = self._row
+        return d[pairs, samples], g[pairs, samples], q[pairs, samples]
 
     def _boundary(self, p: int, i: int, lo: float, q_bad: np.ndarray) -> None:
         """Linearise pair p of sample i where the distance reaches ``lo`` between the
         safe point and ``q_bad`` (at the safe point when that is not safe either)."""
-        q_safe = self._safe_point(i)
-        d_safe = self.entry(p, i)[0]
-        entry = self.table[(p, i)]
+        if self._safe is None or self._row is None:  # pragma: no cover - after entries()
+            raise RuntimeError("the linearisation tables are missing")
+        q_safe, d_safe = self._safe[2][p, i], float(self._safe[0][p, i])
         if d_safe > lo:
             a, b = 0.0, 1.0  # d(a) > lo >= d(b) along q_safe + s (q_bad - q_safe)
             pair = int(self.rows[p])
@@ -150,8 +173,9 @@ class DistanceModel:
                     a = s
                 else:
                     b = s
-            entry = self._at(p, q_safe + a * (q_bad - q_safe))
-        self.table[(p, i)] = entry
+            q = q_safe + a * (q_bad - q_safe)
+            d, g = self._evaluate(p, q)
+            self._row[0][p, i], self._row[1][p, i], self._row[2][p, i] = d, g, q
         self.version += 1
 
     def sample_values(self, Q: np.ndarray, lo: np.ndarray) -> np.ndarray:
@@ -167,38 +191,42 @@ class DistanceModel:
         violation is linearised again on the bound (:meth:`_boundary`)."""
         if self.q0 is None or self.d0 is None:
             raise ValueError("DistanceModel.start must come first")
-        m = Q.shape[0]
+        m, _, horizon = Q.shape
         levers = self.levers
         Qc = Q[m // 2]  # (n, Np)
         spread = np.abs(Q - Qc[None]).max(axis=0)  # (n, Np)
         bound = self.d0[:, None] - np.dot(levers, np.abs(Q - self.q0[None, :, None]).max(axis=0))
         out = np.repeat(bound[None], m, axis=0)
-        near = bound < lo[:, None] + CLEAR_M
-        collision = self.collision
-        for p, i in zip(*(a.tolist() for a in np.nonzero(near)), strict=True):
-            qc = Qc[:, i]
-            d_r, g_r, q_r = self.entry(p, i)
-            moved = np.abs(qc - q_r)
-            clear = d_r - float(np.dot(levers[p], moved + spread[:, i]))
-            if clear >= lo[p] + CLEAR_M:
-                out[:, p, i] = clear
+        pairs, samples = np.nonzero(bound < lo[:, None] + CLEAR_M)
+        if not pairs.size:
+            return out
+        d_r, g_r, q_r = self.entries(pairs, samples, horizon)  # (K,), (K, n), (K, n)
+        qc = Qc[:, samples].T  # (K, n)
+        moved = np.abs(qc - q_r)
+        L = levers[pairs]
+        clear = d_r - np.einsum("kn,kn->k", L, moved + spread[:, samples].T)
+        steps = Q[:, :, samples].transpose(0, 2, 1)  # (m, K, n)
+        values = d_r[None, :] + np.einsum("mkn,kn->mk", steps - q_r[None], g_r)
+        bound_lo = lo[pairs]
+        sees = values.min(axis=0) < bound_lo - SEEN_M
+        far = moved.max(axis=1) > REUSE_RAD
+        out[:, pairs, samples] = np.where(clear >= bound_lo + CLEAR_M, clear[None, :], values)
+        # the row sees no violation, but the candidate is far from its point: MuJoCo's
+        for k in np.flatnonzero((clear < bound_lo + CLEAR_M) & ~sees & far).tolist():
+            p, i = int(pairs[k]), int(samples[k])
+            self.collision.set_configuration(qc[k])
+            pair = int(self.rows[p])
+            d = self.collision.distance(pair)
+            reach = float(np.dot(L[k], spread[:, i]))
+            if d - reach >= bound_lo[k] + CLEAR_M:  # the sample is clear around its middle
+                out[:, p, i] = d - reach
                 continue
-            values = d_r + np.dot(Q[:, :, i] - q_r[None, :], g_r)  # the row's own view
-            if values.min() >= lo[p] - SEEN_M and float(moved.max()) > REUSE_RAD:
-                # the row sees no violation, but the candidate is far from its point
-                collision.set_configuration(qc)
-                pair = int(self.rows[p])
-                d = collision.distance(pair)
-                reach = float(np.dot(levers[p], spread[:, i]))
-                if d - reach >= lo[p] + CLEAR_M:  # the sample is clear around its middle
-                    out[:, p, i] = d - reach
-                    continue
-                gradient = collision.gradient(pair, d)
-                self.evaluations += 1
-                values = d + np.dot(Q[:, :, i] - qc[None, :], gradient)
-                if values.min() < lo[p] - SEEN_M:  # a violation the row would not see
-                    self._boundary(p, i, float(lo[p]), qc)
-            out[:, p, i] = values
+            gradient = self.collision.gradient(pair, d)
+            self.evaluations += 1
+            truth = d + np.dot(steps[:, k] - qc[k][None, :], gradient)
+            out[:, p, i] = truth
+            if truth.min() < bound_lo[k] - SEEN_M:  # a violation the row would not see
+                self._boundary(p, i, float(bound_lo[k]), qc[k])
         return out
 
 
@@ -245,13 +273,8 @@ class DistanceBound(OutputBound):
         g_q, G_q = prediction.rows(np.repeat(i, n), np.repeat(j, n), angles)
         g_q, G_q = g_q.reshape(r, n), G_q.reshape(r, n, -1)
         pairs = self._pair(col)
-        lin = [
-            self.model.entry(int(p), int(s))
-            for p, s in zip(pairs.tolist(), i.tolist(), strict=True)
-        ]
-        d = np.array([e[0] for e in lin])
-        grad = np.array([e[1] for e in lin]).reshape(r, n)
-        qc = np.array([e[2] for e in lin]).reshape(r, n)
+        horizon = _nominal(prediction).horizon
+        d, grad, qc = self.model.entries(pairs, np.asarray(i), horizon)
         g = d + np.einsum("rn,rn->r", grad, g_q - qc)  # the distance at z = 0
         G = np.einsum("rn,rnz->rz", grad, G_q)
         f = self._col_factor[col]
