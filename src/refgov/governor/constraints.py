@@ -177,7 +177,9 @@ class VelocityBound(OutputBound):
     follow the models' outputs).
 
     The predicted joint speed inside sample i is the state rows of Z^j carrying xa_i,
-    qdot(i, j) = Zj[j, n + c] xa_i (+ j/m of the disturbance estimate), affine in z.
+    qdot(i, j) = Zj[j, n + c] xa_i (+ j/m of the disturbance estimate), affine in z, plus
+    the verification's correction where it simulated the sample
+    (``Prediction.velocity_offset``).
 
     Attributes:
         limit_rad_s: (n,) the speed limits themselves (inf: none on that joint).
@@ -201,6 +203,8 @@ class VelocityBound(OutputBound):
         V = np.dot(Zv.reshape(m * n, k), xa[:k, :Np]).reshape(m, n, Np)
         if nominal.v.any():
             V += (np.arange(m) / m)[:, None, None] * nominal.v[None, n:, None]
+        if nominal.velocity_offset is not None:
+            V += nominal.velocity_offset
         V[0, :, 0] = V[1, :, 0]
         return V
 
@@ -214,6 +218,8 @@ class VelocityBound(OutputBound):
         g = np.einsum("rk,kr->r", h_rows, nominal.XA0[:, i])
         if nominal.v.any():
             g = g + (j / m) * nominal.v[n + self.joint(col)]
+        if nominal.velocity_offset is not None:
+            g = g + nominal.velocity_offset[j, self.joint(col), i]
         G = np.einsum("rk,krz->rz", h_rows, nominal.SA[:, i, :])
         f = self._col_factor[col]
         G *= f[:, None]

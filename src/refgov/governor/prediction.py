@@ -93,6 +93,9 @@ class Prediction:
         Zj: (m, nx, k) the state rows of Z^j, j < m, that carry xa_i through sample i.
         H2_first: sample 0's output maps where some were relinearised at the states the
             verification simulated (:meth:`relinearize_first`); None: its segment's.
+        velocity_offset: (m, n, Np) added to the joint speeds that the speed rows read
+            (:class:`refgov.governor.constraints.VelocityBound`): the simulated samples'
+            speeds less the model's. None is zero.
 
     Methods that take a plan z also take ``xa``, the result of :meth:`augmented` for
     that z, so that one plan is propagated once.
@@ -116,6 +119,7 @@ class Prediction:
     Z: np.ndarray | None = None  # (k, k) one physics step with r held
     linear_enough: bool = False  # the free response found the linearisation exact enough
     version: int = 0  # bumped whenever ``offset`` changes (row caches key on it)
+    velocity_offset: np.ndarray | None = None  # (m, n, Np) added to the predicted speeds
 
     @property
     def nz(self) -> int:

@@ -26,12 +26,13 @@ from functools import partial
 import numpy as np
 
 from refgov.arm import Arm
+from refgov.governor.constraints import OutputBound
 from refgov.governor.linearization import Linearizer
 from refgov.governor.log import GovernorLog
 from refgov.governor.prediction import Prediction
 from refgov.governor.refinement import Refiner
 from refgov.governor.robust import RobustModels
-from refgov.governor.simulate import SampleSimulator, friction_bounds
+from refgov.governor.simulate import SAFETY, SampleSimulator, friction_bounds
 from refgov.governor.step import StepContext
 
 __all__ = ["MAX_RELINEARIZED", "NEXT_SAMPLE_CHECKS", "VERIFY_FRACTION", "PlanVerifier"]
@@ -99,9 +100,9 @@ class PlanVerifier:
            when that is off by more than the tolerance.
         2. The friction: where the predicted sample comes within
            :func:`refgov.governor.simulate.friction_bounds` of a joint or torque
-           bound, the sample is simulated on the nonlinear closed loop (the arm's model
-           with its friction, under the PD law) and its joint angles and torques replace
-           the model's.
+           bound (or of a speed bound, :meth:`near_speeds`), the sample is simulated on
+           the nonlinear closed loop (the arm's model with its friction, under the PD
+           law) and its joint angles, torques and speeds replace the model's.
 
         Corrections go into ``prediction.offset`` (sample 0), so that the model of the
         applied sample is the nonlinear one at this plan; the caller then screens the
@@ -116,7 +117,8 @@ class PlanVerifier:
         r0 = xa[nx : nx + n, 0]
         x0 = xa[:nx, 0]
         correction = np.zeros_like(y)
-        near = self.near_bounds(ctx, y)
+        speed_excess = -np.inf  # the simulated speeds' excess (with a speed limit)
+        near = self.near_bounds(ctx, y) or self.near_speeds(ctx, prediction, xa)
         # the free response found the linearisation exact enough along the nominal plan,
         # and this plan moves the reference as that one (to 1 mrad): no probe needed (its
         # error is second order in the difference)
@@ -169,6 +171,7 @@ class PlanVerifier:
                 prediction.relinearize_first(steps, np.asarray(maps))
                 y = prediction.sample_outputs(xa, 0)
                 correction[:, n:] = 0.0  # the model of sample 0 is the new one
+            speed_excess = self.correct_speeds(ctx, prediction, xa, qd_sim, both)
             # the samples after the simulated ones start where the plant will be
             prediction.shift_free(len(refs), x_end - xa[:nx, len(refs)])
             ctx.cost_stale = True
@@ -206,6 +209,8 @@ class PlanVerifier:
                         ctx.refiner, y1 + correction1, False, current=False, share=0.5
                     ),
                 )
+        if not skip_first:  # the relaxed stage has no speed rows in the applied sample
+            excess = max(excess, speed_excess)
         robust = self.robust
         if z is not None and robust is not None and robust.view(prediction) is not prediction:
             # the set's vertices
@@ -219,6 +224,49 @@ class PlanVerifier:
                 ),
             )
         return excess > 0.0
+
+    @staticmethod
+    def _speed_bound(ctx: StepContext) -> OutputBound | None:
+        return next((b for b in ctx.refiner.bounds if b.kind == "velocity"), None)
+
+    def near_speeds(self, ctx: StepContext, prediction: Prediction, xa: np.ndarray) -> bool:
+        """Whether the applied sample's predicted speeds come within what the unmodelled
+        friction can change over it (|M^-1| 2 fs Ts, times the friction bounds' safety
+        factor) of the speed rows' bound (then the sample is simulated); False without a
+        speed limit."""
+        bound = self._speed_bound(ctx)
+        if bound is None:
+            return False
+        n = self.arm.n
+        speeds = np.abs(prediction.sample_states(xa, 0)[1:, n:]).max(axis=0)
+        lin = ctx.lin
+        inv_mass = lin.inv_mass if lin.inv_mass is not None else np.linalg.inv(lin.T_r / self.kp)
+        slack = np.dot(np.abs(inv_mass), self.arm.coulomb_nm) * 2.0 * SAFETY * self.sample_time_s
+        return bool(np.any(speeds + slack > bound.hi))
+
+    def correct_speeds(
+        self,
+        ctx: StepContext,
+        prediction: Prediction,
+        xa: np.ndarray,
+        qd_sim: np.ndarray,
+        both: bool,
+    ) -> float:
+        """Make the simulated samples' speeds the speed rows' (``velocity_offset``); the
+        applied sample's largest excess over its bound beyond its room (rad/s; <= 0
+        passes, -inf without a speed limit)."""
+        bound = self._speed_bound(ctx)
+        if bound is None:
+            return -np.inf
+        n, m = self.arm.n, prediction.substeps
+        if prediction.velocity_offset is None:
+            prediction.velocity_offset = np.zeros((m, n, prediction.horizon))
+        for i in range(2 if both else 1):
+            model = prediction.sample_states(xa, i)[:, n:] + prediction.velocity_offset[:, :, i]
+            prediction.velocity_offset[:, :, i] += qd_sim[i * m : (i + 1) * m] - model
+        prediction.version += 1
+        up, _ = ctx.refiner.room(bound)
+        return float((np.abs(qd_sim[1:m]) - (bound.hi + up)).max())
 
     def first_sample_excess(self, ctx: StepContext, prediction: Prediction, z: np.ndarray) -> float:
         """Largest scaled excess of plan ``z`` over the output rows in its first sample
