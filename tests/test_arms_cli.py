@@ -106,10 +106,11 @@ def test_arms_lists_the_shipped_models(capsys):
     code, out, err = call(["arms"], capsys)
     assert code == 0 and err == ""
     rows = {line.split()[0]: line for line in out.splitlines()}
-    assert set(rows) == {"two_link_arm", "ur5e", "panda"}
+    assert set(rows) == {"two_link_arm", "ur5e", "panda", "panda_table"}
     assert "2 joints" in rows["two_link_arm"] and "(default)" in rows["two_link_arm"]
     assert "6 joints" in rows["ur5e"] and "UR5e" in rows["ur5e"]
     assert "7 joints" in rows["panda"] and "Panda" in rows["panda"]
+    assert "7 joints" in rows["panda_table"] and "table" in rows["panda_table"]
 
 
 def test_keyframe_gains_and_weights_on_the_panda(tmp_path, capsys):

@@ -191,6 +191,30 @@ def test_the_certification_rejects_a_plan_into_the_table_and_passes_one_above_it
     assert clear.certificate is not None, clear.reason
 
 
+def test_the_terminal_set_keeps_its_error_box_clear_of_the_table(table_pairs):
+    """A held reference 2 cm above the table: a state 1 mrad off it stays in the set,
+    one 30 mrad off on the shoulder (whose box the levers can carry 2.6 cm down) not,
+    though the joint and torque limits alone would keep it."""
+    from refgov.governor.terminal import TerminalSet
+
+    arm = table_pairs.arm
+    home = arm.keyframe_q("home")
+    into = np.asarray(INTO_TABLE)
+    a, b = 0.0, 1.0  # along home -> into the table, where the distance is 2 cm
+    for _ in range(30):
+        s = 0.5 * (a + b)
+        a, b = (s, b) if table_pairs.distances(home + s * (into - home)).min() > 0.02 else (a, s)
+    r = home + a * (into - home)
+    kp, kd = np.full(arm.n, 100.0), np.full(arm.n, 20.0)
+    plain = TerminalSet(arm, kp, kd)
+    watched = TerminalSet(arm, kp, kd, collision=CollisionPairs(arm), min_distance_m=0.01)
+    for off, inside in ((1e-3, True), (3e-2, False)):
+        x = np.concatenate((r, np.zeros(arm.n)))
+        x[1] += off
+        assert plain.contains(x, r)
+        assert watched.contains(x, r) == inside, off
+
+
 def test_a_start_in_contact_is_refused(table_pairs):
     arm = table_pairs.arm
     lo, hi = arm.joint_limits_rad.T

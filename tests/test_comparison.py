@@ -12,6 +12,7 @@ from refgov.comparison import (
     CASES,
     COLUMNS,
     METHODS,
+    case_columns,
     compare,
     format_value,
     load_metrics,
@@ -60,11 +61,13 @@ def test_report_and_figures_are_produced(study: Path) -> None:
 def test_every_table_value_comes_from_metrics_json(study: Path, tmp_path: Path) -> None:
     tables = _tables((study / "report.md").read_text())
     for case in NOMINAL:
-        for row in tables[case.name]:
-            metrics = load_metrics(study, case.name, row[0])
+        runs = [load_metrics(study, case.name, row[0]) for row in tables[case.name]]
+        columns = case_columns(runs)  # COLUMNS, and the speed and contact ones where measured
+        assert columns[: len(COLUMNS)] == COLUMNS
+        for row, metrics in zip(tables[case.name], runs, strict=True):
             assert metrics["method"] == row[0]
-            expected = [format_value(metrics[key], fmt) for key, _, fmt in COLUMNS]
-            assert row[1 : 1 + len(COLUMNS)] == expected
+            expected = [format_value(metrics.get(key), fmt) for key, _, fmt in columns]
+            assert row[1 : 1 + len(columns)] == expected
     # and the report follows the files: change one metrics.json, rebuild, see it move
     path = study / "runs" / "paper" / "scalar" / METRICS_FILE
     original = path.read_text()
@@ -85,7 +88,7 @@ def test_integrated_constrained_governor_has_no_violation_in_nominal_cases(study
     for case in NOMINAL:
         m = load_metrics(study, case.name, "governor-constrained")
         n = len(m["torque_limit_nm"])
-        assert n == {"ur5e": 6, "panda": 7}.get(case.name, 2)
+        assert n == {"ur5e": 6, "panda": 7, "panda-table": 7}.get(case.name, 2)
         assert m["torque_violation_nm"] == [0.0] * n, case.name
         assert m["joint_violation_rad"] == [0.0] * n, case.name
 
@@ -115,6 +118,19 @@ def test_two_compares_give_identical_tables_apart_from_timings(tmp_path: Path) -
         rows = _tables((out / "report.md").read_text())["paper"]
         reports.append([row[:-1] for row in rows])  # last column: governor step time (wall)
     assert reports[0] == reports[1]
+
+
+def test_the_table_case_pd_alone_hits_the_table_the_governor_keeps_off_it(study: Path) -> None:
+    """The compare case panda-table: the target is 4 cm into the table top."""
+    pd = load_metrics(study, "panda-table", "pd-unconstrained")
+    gov = load_metrics(study, "panda-table", "governor-constrained")
+    assert pd["contact_steps"] > 100 and pd["min_distance_m"] < 0.0
+    assert gov["contact_steps"] == 0 and gov["min_distance_m"] >= 0.01 - 1e-9
+    assert max(gov["torque_violation_nm"]) == 0.0 and max(gov["joint_violation_rad"]) == 0.0
+    report = (study / "report.md").read_text()
+    section = report.split("## panda-table")[1].split("## ")[0]
+    assert "contact steps" in section and "closest geoms [m]" in section
+    assert "contact steps" not in report.split("## panda-table")[0]  # only where measured
 
 
 def test_elbow_swing_shows_why_the_nonlinear_free_response_matters(study: Path) -> None:

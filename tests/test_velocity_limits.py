@@ -148,10 +148,11 @@ def test_the_terminal_set_holds_only_inside_the_speed_limit():
     limited = TerminalSet(arm, kp, kd, velocity_limit=speeds)
     r = np.asarray(resolve(RunConfig(model=FR3), arm).initial_rad)
     x = np.concatenate((r, np.zeros(7)))
-    x[7] = 0.9 * speeds[0] * np.sqrt(1 - SHRINK)  # a speed the set's bound keeps
-    assert limited.contains(x, r) == plain.contains(x, r)
-    x[7] = 1.01 * speeds[0]
-    assert not limited.contains(x, r)
+    # joint 7 (5.26 rad/s, the wrist's light link): the speed, not the torque, decides
+    x[13] = 0.9 * speeds[6] * np.sqrt(1 - SHRINK)
+    assert limited.contains(x, r) and plain.contains(x, r)
+    x[13] = 1.02 * speeds[6] * np.sqrt(1 - SHRINK)
+    assert plain.contains(x, r) and not limited.contains(x, r)
 
 
 def test_the_certification_rejects_a_plan_over_the_speed_limit():
