@@ -243,3 +243,34 @@ def test_the_cli_reports_the_speed_limit(tmp_path, capsys):
     metrics = json.loads((tmp_path / "r" / "metrics.json").read_text())
     assert metrics["velocity_limit_rad_s"][-1] is None  # inf: no limit on that joint
     assert len(metrics["velocity_violation_rad_s"]) == 7
+
+
+def test_compare_reports_the_speed_violation_where_a_case_sets_a_limit(tmp_path):
+    from refgov.comparison import METHODS, Case, compare, load_metrics
+
+    case = Case(
+        "fr3-speeds",
+        "FR3 with its data sheet speeds",
+        {
+            "model": FR3,
+            "velocity_limit_rad_s": FR3_SPEEDS_RAD_S,
+            "target_rad": (1.0, 0.0, 0.0, -1.57079, 0.0, 1.57079, -0.7853),  # home, joint 1 on
+        },
+        True,
+    )
+    methods = tuple(m for m in METHODS if m.name in ("pd-saturated", "governor-constrained"))
+    report = compare(tmp_path, cases=(case,), methods=methods, duration_s=0.5, recording=False)
+    lines = [line for line in report.read_text().splitlines() if line.startswith("| ")]
+    header = [c.strip() for c in lines[0].strip("|").split("|")]
+    column = header.index("speed violation [rad/s]")
+    for line in lines[1:]:
+        cells = [c.strip() for c in line.strip("|").split("|")]
+        metrics = load_metrics(tmp_path, case.name, cells[0])
+        shown = " / ".join(f"{v:.3g}" for v in metrics["velocity_violation_rad_s"])
+        assert cells[column] == shown
+    pd = load_metrics(tmp_path, case.name, "pd-saturated")
+    assert max(pd["velocity_violation_rad_s"]) > 0.1  # PD alone runs past the speeds
+    assert (
+        max(load_metrics(tmp_path, case.name, "governor-constrained")["velocity_violation_rad_s"])
+        == 0
+    )
