@@ -55,6 +55,10 @@ NON_DEFAULT: dict[str, Any] = {
     "robust": "inertia=0.8123456789012345:1.2,payload=0:0.5",
     "extra": {"disturbance_gain": 0.5},
     "keyframe": "home",
+    "torque_limit_nm": (200.5, 30.25),  # tighter than the paper arm's 225.2, 36.4 N m
+    "velocity_limit_rad_s": (2.5, 3.2345678901234567),
+    "min_distance_m": 0.023456789012345678,
+    "collision_constraints": False,
 }
 ALSO = {"robust": [{"inertia": [0.8123456789012345, 1.2], "noise_q": 5e-4}]}
 """Other forms of a value (an uncertainty set as a table of its fields)."""

@@ -34,8 +34,17 @@ CLI_FLAGS: dict[str, str] = {
     "noise_q_rad": "--noise-q",
     "noise_qd_rad_s": "--noise-qd",
     "seed": "--seed",
+    "torque_limit_nm": "--torque-limit",
+    "velocity_limit_rad_s": "--velocity-limit",
+    "min_distance_m": "--min-distance",
 }
 """RunConfig fields that ``refgov run`` takes as flags (besides the scenario)."""
+
+SWITCHES: dict[str, tuple[Any, str]] = {
+    "collision_constraints": (False, "--no-collision-constraints"),
+}
+"""RunConfig fields that ``refgov run`` sets by a flag without a value: (the value the
+flag gives, the flag)."""
 
 ALWAYS = ("target_rad", "initial_rad", "duration_s")
 """Flags written even at their default value, so the command reads on its own."""
@@ -116,7 +125,7 @@ def python_command(config: dict[str, Any], out: str | None = None) -> str:
 def cli_command(config: dict[str, Any], out: str | None = None) -> str | None:
     """``refgov run ...`` for ``config``, or None if a setting has no ``refgov run`` flag."""
     settings = _settings(config)
-    if any(k != "scenario" and k not in CLI_FLAGS for k in settings):
+    if any(k != "scenario" and k not in CLI_FLAGS and k not in SWITCHES for k in settings):
         return None
     parts = ["refgov", "run", shlex.quote(str(config.get("scenario", _defaults()["scenario"])))]
     for key, flag in CLI_FLAGS.items():
@@ -127,6 +136,9 @@ def cli_command(config: dict[str, Any], out: str | None = None) -> str | None:
             # --flag=VALUE: a negative angle list is not taken for an option
             text = str(int(value)) if key == "seed" else _flag_value(value)
             parts.append(f"{flag}={shlex.quote(text)}")
+    for key, (value, flag) in SWITCHES.items():
+        if key in settings and settings[key] == value:
+            parts.append(flag)
     if out is not None:
         parts.append(f"--out={shlex.quote(out)}")
     return " ".join(parts)
