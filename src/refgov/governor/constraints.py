@@ -164,17 +164,28 @@ VELOCITY_MARGIN = 0.02
 the linearisation's, without the Coulomb friction that the certification simulates."""
 
 
-def _nominal(prediction: Any) -> Prediction:
-    """The nominal model's prediction of a view (a MultiPrediction's first model)."""
+def model_of(prediction: Any, model: int = 0) -> Prediction:
+    """Model ``model``'s prediction of a view (a MultiPrediction's s-th model; 0 is the
+    nominal, the view itself when it is one prediction)."""
     models = getattr(prediction, "models", None)
-    return models[0] if models else prediction
+    if models:
+        return models[model]
+    if model:
+        raise ValueError(f"model {model} of a single prediction")
+    return prediction
+
+
+def model_xa(prediction: Any, xa: np.ndarray, model: int) -> np.ndarray:
+    """Model ``model``'s rows of a view's stacked plan ``xa`` (the nominal's first)."""
+    k = model_of(prediction, 0).XA0.shape[0]
+    return xa[model * k : (model + 1) * k]
 
 
 @dataclass(frozen=True)
 class VelocityBound(OutputBound):
     """|qdot_c(i, j)| <= limit (1 - :data:`VELOCITY_MARGIN`) at any physics step of the
-    horizon, on the nominal model's predicted states (a derived bound: its channels
-    follow the models' outputs).
+    horizon, on its model's predicted states (the nominal's, or a member vertex's as
+    ``velocity@s``; a derived bound: its channels follow the models' outputs).
 
     The predicted joint speed inside sample i is the state rows of Z^j carrying xa_i,
     qdot(i, j) = Zj[j, n + c] xa_i (+ j/m of the disturbance estimate), affine in z, plus
@@ -193,14 +204,15 @@ class VelocityBound(OutputBound):
         return self._col_channel[col] - int(self.channels[0])
 
     def values(self, prediction: Any, xa: np.ndarray, outputs: np.ndarray) -> np.ndarray:
-        """(m, n, Np) the nominal model's joint speeds at every physics step of plan
-        ``xa`` (the nominal's rows first); the current speed (0, 0) reads as the next
-        step's: no reference changes it."""
-        nominal = _nominal(prediction)
+        """(m, n, Np) its model's joint speeds at every physics step of the view's plan
+        ``xa``; the current speed (0, 0) reads as the next step's: no reference changes
+        it."""
+        nominal = model_of(prediction, self.model)
         n, m, Np = nominal.n, nominal.substeps, nominal.horizon
         Zv = nominal.intra()[:, n : 2 * n, :]  # (m, n, k)
         k = Zv.shape[2]
-        V = np.dot(Zv.reshape(m * n, k), xa[:k, :Np]).reshape(m, n, Np)
+        own = model_xa(prediction, xa, self.model)
+        V = np.dot(Zv.reshape(m * n, k), own[:, :Np]).reshape(m, n, Np)
         if nominal.v.any():
             V += (np.arange(m) / m)[:, None, None] * nominal.v[None, n:, None]
         if nominal.velocity_offset is not None:
@@ -212,7 +224,7 @@ class VelocityBound(OutputBound):
         self, prediction: Prediction, i: np.ndarray, j: np.ndarray, col: np.ndarray
     ) -> tuple[np.ndarray, np.ndarray]:
         """(G, h) for the selected (i, j, col), col as in :meth:`excess`."""
-        nominal = _nominal(prediction)
+        nominal = model_of(prediction, self.model)
         n, m = nominal.n, nominal.substeps
         h_rows = nominal.intra()[j, n + self.joint(col), :]  # (rows, k)
         g = np.einsum("rk,kr->r", h_rows, nominal.XA0[:, i])
@@ -238,15 +250,15 @@ class VelocityBound(OutputBound):
 
 
 def velocity_limits(
-    limit_rad_s: np.ndarray, first_channel: int, margin: float = VELOCITY_MARGIN
+    limit_rad_s: np.ndarray, first_channel: int, margin: float = VELOCITY_MARGIN, model: int = 0
 ) -> VelocityBound:
     """|qdot| <= limit (1 - margin) on every joint, as channels ``first_channel + [0, n)``;
-    a joint without a limit (inf) has no rows."""
+    a joint without a limit (inf) has no rows. ``model`` > 0: that vertex's speeds."""
     limit = np.asarray(limit_rad_s, dtype=float)
     n = limit.size
     bound = limit * (1.0 - margin)
     return VelocityBound(
-        name="velocity",
+        name="velocity" if model == 0 else f"velocity@{model}",
         channels=np.arange(n) + first_channel,
         lo=-bound,
         hi=bound.copy(),

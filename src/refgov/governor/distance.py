@@ -32,7 +32,7 @@ from typing import Any, ClassVar
 import numpy as np
 
 from refgov.collision import CollisionPairs
-from refgov.governor.constraints import OutputBound, _nominal
+from refgov.governor.constraints import OutputBound, model_of
 from refgov.governor.prediction import Prediction
 
 __all__ = [
@@ -236,45 +236,49 @@ class DistanceBound(OutputBound):
     step of the horizon, on the nominal model's predicted angles (a derived bound;
     module docstring). Only the lower side binds (``hi`` is +inf).
 
+    On the nominal model's predicted angles, or a member vertex's (``distance@s``,
+    with a model of its own: its nominal plan's angles differ).
+
     Attributes:
-        model: the step's distances and linearisations.
+        distances: the step's distances and linearisations.
         min_distance_m: the distance itself.
     """
 
-    model: DistanceModel | None = None
+    distances: DistanceModel | None = None
     min_distance_m: float = 0.0
     derived: ClassVar[bool] = True
 
     @property
     def rows_version(self) -> int:
-        return 0 if self.model is None else self.model.version
+        return 0 if self.distances is None else self.distances.version
 
     def _pair(self, col: np.ndarray) -> np.ndarray:
         return self._col_channel[col] - int(self.channels[0])
 
     def values(self, prediction: Any, xa: np.ndarray, outputs: np.ndarray) -> np.ndarray:
         """(m, P, Np) the row pairs' distances at every physics step of the plan whose
-        nominal outputs (angles first) are ``outputs`` (m, ny, Np)."""
-        if self.model is None:
+        view's outputs (each model's angles, then torques) are ``outputs`` (m, ny, Np)."""
+        if self.distances is None:
             raise ValueError("a DistanceBound needs its DistanceModel")
-        n = _nominal(prediction).n
-        return self.model.sample_values(outputs[:, :n, :], self.lo)
+        n = model_of(prediction).n
+        first = 2 * n * self.model
+        return self.distances.sample_values(outputs[:, first : first + n, :], self.lo)
 
     def rows(
         self, prediction: Prediction, i: np.ndarray, j: np.ndarray, col: np.ndarray
     ) -> tuple[np.ndarray, np.ndarray]:
-        """(G, h) for the selected (i, j, col): the linearised distance on the predicted
-        angles (:meth:`DistanceModel.entry`)."""
-        if self.model is None:
+        """(G, h) for the selected (i, j, col): the linearised distance on its model's
+        predicted angles (:meth:`DistanceModel.entries`)."""
+        if self.distances is None:
             raise ValueError("a DistanceBound needs its DistanceModel")
-        n = _nominal(prediction).n
+        own = model_of(prediction)
+        n = own.n
         r = len(i)
-        angles = np.tile(np.arange(n), r)
+        angles = np.tile(np.arange(n), r) + 2 * n * self.model
         g_q, G_q = prediction.rows(np.repeat(i, n), np.repeat(j, n), angles)
         g_q, G_q = g_q.reshape(r, n), G_q.reshape(r, n, -1)
         pairs = self._pair(col)
-        horizon = _nominal(prediction).horizon
-        d, grad, qc = self.model.entries(pairs, np.asarray(i), horizon)
+        d, grad, qc = self.distances.entries(pairs, np.asarray(i), own.horizon)
         g = d + np.einsum("rn,rn->r", grad, g_q - qc)  # the distance at z = 0
         G = np.einsum("rn,rnz->rz", grad, G_q)
         f = self._col_factor[col]
@@ -285,9 +289,9 @@ class DistanceBound(OutputBound):
         """This step's bound: the distances at ``q``; a pair already inside the rows'
         margin (but not closer than the minimum distance) keeps its own distance as the
         bound, as a joint inside its margin does."""
-        if self.model is None:
+        if self.distances is None:
             raise ValueError("a DistanceBound needs its DistanceModel")
-        d0 = self.model.start(q)
+        d0 = self.distances.start(q)
         real = self.min_distance_m
         lo = np.where(d0 < real, self.lo, np.maximum(np.minimum(self.lo, d0), real))
         if np.array_equal(lo, self.lo):
@@ -321,7 +325,7 @@ def distance_limits(
         lo=np.full(k, lo_m),
         hi=np.full(k, np.inf),
         scale=np.ones(k),
-        model=DistanceModel(collision, rows),
+        distances=DistanceModel(collision, rows),
         min_distance_m=float(min_distance_m),
     )
 

@@ -115,6 +115,7 @@ class Governor:
     last_plan: Plan | None = field(init=False, default=None)
     certified: CertifiedPlans | None = field(init=False, default=None)
     distance: DistanceBound | None = field(init=False, default=None, repr=False)
+    _distance_models: dict[int, Any] = field(init=False, default_factory=dict, repr=False)
     log: GovernorLog = field(init=False, default_factory=GovernorLog)
     last_step: StepContext | None = field(init=False, default=None, repr=False)
 
@@ -216,14 +217,28 @@ class Governor:
                 bounds.append(
                     torque_limits(n, self.arm.torque_limits_nm, self.arm.coulomb_nm, model=model)
                 )
-            # the derived bounds (the nominal's speeds and distances) after every model
+            # the derived bounds (each model's speeds and distances) after every output
             first = 2 * n * (1 + len(self.members))
-            if s.velocity_limit_rad_s is not None:
-                bounds.append(velocity_limits(np.asarray(s.velocity_limit_rad_s), first))
-                first += n
-            if self.distance is not None:
-                k = self.distance.channels.size
-                bounds.append(replace(self.distance, channels=np.arange(k) + first))
+            for model in range(1 + len(self.members)):
+                if s.velocity_limit_rad_s is not None:
+                    speed = np.asarray(s.velocity_limit_rad_s)
+                    bounds.append(velocity_limits(speed, first, model=model))
+                    first += n
+                if self.distance is not None and self.distance.distances is not None:
+                    k = self.distance.channels.size
+                    vertex = -1 if model == 0 else self.members[model - 1]
+                    distances = self._distance_models.setdefault(
+                        vertex, replace(self.distance.distances)
+                    )
+                    bounds.append(
+                        replace(
+                            self.distance,
+                            name="distance" if model == 0 else f"distance@{model}",
+                            channels=np.arange(k) + first,
+                            distances=distances,
+                        )
+                    )
+                    first += k
         return Refiner(n, bounds, self.increment, self.arm.joint_limits_rad)
 
     # ------------------------------------------------------------------ the step
@@ -277,9 +292,7 @@ class Governor:
                 log.nsl_log.append(self.free_response.apply(prediction, lin, z_nominal))
             else:
                 z_nominal = np.zeros(prediction.nz)
-            if self.distance is not None and self.distance.model is not None and finite:
-                # the distance rows are linearised along the nominal plan
-                self.distance.model.nominal = middle_angles(prediction, z_nominal)
+
             if robust is not None:
                 robust.multi = (
                     robust.vertex_predictions(
@@ -288,6 +301,13 @@ class Governor:
                     if finite
                     else None
                 )
+            if self.distance is not None and finite:
+                # each model's distance rows are linearised along its nominal plan
+                view = robust.multi if robust is not None and robust.multi is not None else None
+                for bound in self.refiner.base_bounds:
+                    if isinstance(bound, DistanceBound) and bound.distances is not None:
+                        own = prediction if view is None else view.models[bound.model]
+                        bound.distances.nominal = middle_angles(own, z_nominal)
             q_des = self.reference.positions(t_s + s.sample_time_s * np.arange(0, s.horizon + 1))
             if robust is not None and s.constrained:
                 q_des = robust.admissible(q_des)
