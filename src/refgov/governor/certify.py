@@ -284,6 +284,7 @@ class Certifier:
             self._q_hi = np.fmax(lim[:, 1] - JOINT_MARGIN_RAD, x0[:n])
             self._q_lo = np.fmin(lim[:, 0] + JOINT_MARGIN_RAD, x0[:n])
         self._floor[:] = self.min_distance_m  # lowered below for pairs that start closer
+        self._floor_max = self.min_distance_m
         self._first = True
         used: list[np.ndarray] = []
         braking = not len(refs)  # no plan: brake from the start
@@ -405,14 +406,18 @@ class Certifier:
         contact; (0, -1) when none. At a certification's first physics step a pair
         already closer than the minimum distance gets its distance there as its floor."""
         contact = data.contact
+        dist = contact.dist
+        if not self._first and dist.min() >= self._floor_max and contact.exclude.all():
+            return 0.0, -1  # every contact in the gap and beyond every floor: none short
         g1, g2 = contact.geom1, contact.geom2
         pair = self._pair_of[np.minimum(g1, g2), np.maximum(g1, g2)]
         watched = pair >= 0
         if not watched.any():
             return 0.0, -1
-        pair, dist = pair[watched], contact.dist[watched]
+        pair, dist = pair[watched], dist[watched]
         if self._first:  # pairs that start closer may not get closer
             np.minimum.at(self._floor, pair, dist)
+            self._floor_max = float(self._floor.max())
         short = self._floor[pair] - dist
         acting = contact.exclude[watched] == 0  # the geoms touch
         short = np.where(acting, np.maximum(short, 1e-12), short)
