@@ -1,10 +1,10 @@
-"""The governor's bounded step: the solve cap, the real-time budget (``deadline_ms``)
-between solves and the fallback it then applies, and a non-finite prediction.
+"""The governor's bounded step: the solve cap, the budget (``work_budget`` counted,
+``deadline_ms`` on the clock) and a non-finite prediction.
 
-A step never makes more QP solves than ``MAX_SOLVES``, whatever its value; with a
-deadline it stops solving before a solve that would end past the budget and applies,
-of its candidates, the one least over the rows in the sample it applies; a prediction
-that overflows holds the reference with its own event (no solve, no shifted plan).
+A step never makes more QP solves than ``MAX_SOLVES``, whatever its value; with a budget
+a step does what fits and the planning goes on over the next steps, which apply the
+certified plan meanwhile; a prediction that overflows holds the reference with its own
+event (no solve, no shifted plan).
 
 The deadline is measured on a clock that only advances with the solves (10 ms each),
 so that which steps run out of time does not depend on the machine's load.
@@ -18,15 +18,15 @@ import types
 import numpy as np
 import pytest
 
+import refgov.governor.budget as budget_module
 import refgov.governor.fallback as fallback_module
 import refgov.governor.governor as governor_module
 import refgov.governor.step as step_module
 from helpers import governor_with
-from refgov.governor.fallback import FallbackChain
+from refgov.governor.budget import Budget
 from refgov.governor.governor import Governor
 from refgov.governor.linearization import Linearizer
 from refgov.governor.solver import solve_qp
-from refgov.governor.verify import PlanVerifier
 from refgov.simulation import RunConfig, run
 
 # the elbow driven against its upper limit: many steps need 4 to 12 solves (measured)
@@ -72,54 +72,87 @@ def test_no_step_makes_more_solves_than_the_cap(monkeypatch, cap):
     assert {kind for _, kind, _ in capped} <= {"shifted", "hold"}
 
 
-def test_the_deadline_stops_a_step_between_solves(monkeypatch):
-    """25 ms per step, 10 ms per solve: a step makes at most two solves (the third
-    would end at 30 ms), and a step that needed more is a deadline step."""
-    config = RunConfig("governor-constrained", duration_s=1.0, deadline_ms=25.0, **CASE)
-    unlimited, needed = _counting_run(monkeypatch, dataclasses.replace(config, deadline_ms=None))
-    assert max(needed.values()) > 2
-    result, per_step = _counting_run(monkeypatch, config, solve_s=0.010)
-    assert max(per_step.values()) <= 2, per_step
+def _units_per_step(monkeypatch, config: RunConfig) -> tuple[object, list[int]]:
+    """Run ``config``; return (result, units of work done in each governor step)."""
+    per_step: list[int] = []
+    charge = Budget.charge
+    start = Budget.start
+
+    def spy_start(self, started_s):
+        per_step.append(0)
+        return start(self, started_s)
+
+    def spy_charge(self, work, duration_ms):
+        per_step[-1] += work.units
+        return charge(self, work, duration_ms)
+
+    monkeypatch.setattr(Budget, "start", spy_start)
+    monkeypatch.setattr(Budget, "charge", spy_charge)
+    return run(config), per_step
+
+
+@pytest.mark.parametrize("budget", [0, 1, 3, 10])
+def test_a_work_budget_caps_every_steps_units_and_the_certified_plan_runs_meanwhile(
+    monkeypatch, budget
+):
+    """With a work budget no step does more units than the budget; the planning that
+    does not fit goes on over the next steps, which apply the certified plan one sample
+    on; the limits hold; and the same config gives the same run (no wall clock)."""
+    config = RunConfig("governor-constrained", duration_s=1.0, work_budget=budget, **CASE)
+    result, per_step = _units_per_step(monkeypatch, config)
+    assert per_step and max(per_step) <= budget, per_step
     gov = result.metrics["governor"]
-    assert gov["deadline_steps"] >= 1
-    assert gov["fallbacks"].get("deadline", 0) == gov["deadline_steps"]
-    # the first step that needed three solves is cut (the run is the same up to it)
-    first = min(k for k, c in needed.items() if c > 2)
-    t_first = result.supervisor.t_log[first]
-    deadline_times = [t for t, kind, _ in result.supervisor.events if kind == "deadline"]
-    assert deadline_times and deadline_times[0] == t_first
-    assert unlimited.metrics["governor"]["deadline_steps"] == 0
+    assert gov["held_steps"] > 0  # planning spread over steps: the certified plan meanwhile
+    assert gov["uncertified_steps"] == 0
+    assert max(result.metrics["torque_violation_nm"]) == 0.0
+    assert max(result.metrics["joint_violation_rad"]) == 0.0
+    again = run(config)
+    np.testing.assert_array_equal(again.q, result.q)
+    if budget == 0:  # no work at all: the arm holds its initial pose
+        np.testing.assert_array_equal(result.q_ref, np.broadcast_to(result.q[0], result.q.shape))
 
 
-def test_the_deadline_fallback_is_the_least_over_the_rows(monkeypatch):
-    """Of the candidates (this step's last QP solution, the shifted previous plan,
-    holding the reference) the applied one is the least over the rows in its next
-    sample, and the choice matters: the candidates differ."""
-    choices: list[tuple[list[float], float]] = []
-    excess = PlanVerifier.first_sample_excess
-    deadline_plan = FallbackChain._deadline_plan
-    seen: list[tuple[np.ndarray, float]] = []
+def test_a_bigger_work_budget_tracks_better():
+    """The budget buys tracking: the IAE falls as the budget grows, to the unlimited
+    governor's (the same plans, planned in one step)."""
+    iae = []
+    for budget in (2, 10, 40, None):
+        result = run(RunConfig("governor-constrained", duration_s=2.0, work_budget=budget))
+        iae.append(sum(result.metrics["iae_rad_s"]))
+    assert iae[0] > iae[1] > iae[2] >= iae[3] * (1 - 1e-9), iae
 
-    def spy_excess(self, ctx, prediction, z):
-        value = excess(self, ctx, prediction, z)
-        seen.append((z.copy(), value))
-        return value
 
-    def spy_plan(self, ctx, prediction, last, stage):
-        seen.clear()
-        plan = deadline_plan(self, ctx, prediction, last, stage)
-        applied = [value for z, value in seen if np.array_equal(z, plan.z)]
-        choices.append(([value for _, value in seen], min(applied)))
-        return plan
+def test_the_deadline_pauses_the_planning_between_units(monkeypatch):
+    """On a clock that advances only with the QP solves (10 ms each) and a 25 ms
+    budget, no step runs a solve that would end past the budget once it has done a
+    unit, and the planning goes on over the next steps."""
+    clock = [0.0]
 
-    monkeypatch.setattr(PlanVerifier, "first_sample_excess", spy_excess)
-    monkeypatch.setattr(FallbackChain, "_deadline_plan", spy_plan)
+    def counting(P, q, G, h, solver):
+        clock[0] += 0.010
+        return dataclasses.replace(solve_qp(P, q, G, h, solver), solve_ms=10.0)
+
+    fake = types.SimpleNamespace(perf_counter=lambda: clock[0])
+    for module in (governor_module, budget_module, step_module, fallback_module):
+        monkeypatch.setattr(module, "time", fake)
+    starts: list[float] = []
+    start = Budget.start
+
+    def spy_start(self, started_s):
+        starts.append(started_s)
+        return start(self, started_s)
+
+    monkeypatch.setattr(Budget, "start", spy_start)
     config = RunConfig("governor-constrained", duration_s=1.0, deadline_ms=25.0, **CASE)
-    _counting_run(monkeypatch, config, solve_s=0.010)
-    assert choices
-    for values, applied in choices:
-        assert applied == min(values), (values, applied)
-    assert any(max(values) > min(values) for values, _ in choices)
+    result = run(config, supervisor=governor_with(counting))
+    ends = [*starts[1:], clock[0]]
+    spent = [1e3 * (b - a) for a, b in zip(starts, ends, strict=True)]
+    # a step's first unit always runs (so that a long one cannot starve the planning);
+    # past it, nothing that would end beyond the budget
+    assert max(spent) <= 25.0 + 10.0 + 1e-9, spent
+    gov = result.metrics["governor"]
+    assert gov["deadline_steps"] > 0 and gov["held_steps"] > 0
+    assert max(result.metrics["torque_violation_nm"]) == 0.0
 
 
 # the held step's overflowed prediction is still propagated for the logged prediction

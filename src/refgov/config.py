@@ -28,6 +28,7 @@ __all__ = [
     "RunConfig",
     "check_deadline_ms",
     "check_prediction",
+    "check_work_budget",
     "increment_bound",
     "resolve",
     "substeps_per_sample",
@@ -85,6 +86,14 @@ def check_deadline_ms(value: float | None) -> None:
         raise ConfigError(f"deadline {value!r} ms: expected a positive time in ms")
     if not (np.isfinite(value) and value > 0):
         raise ConfigError(f"deadline {value!r} ms: expected a positive time in ms")
+
+
+def check_work_budget(value: object) -> None:
+    """Raise :class:`ConfigError` unless ``value`` is None or a whole number of units >= 0."""
+    if value is None:
+        return
+    if isinstance(value, bool) or not isinstance(value, int | np.integer) or value < 0:
+        raise ConfigError(f"work budget {value!r}: expected a whole number of units >= 0")
 
 
 def check_extra(extra: object) -> dict[str, Any]:
@@ -164,7 +173,11 @@ class RunConfig:
             response, moves linearised along it, the applied sample verified; default)
             or ``"point"`` (one linearisation at the current state for the whole horizon).
         deadline_ms: the governor's real-time budget per step, ms; None (default) for
-            none. A step that would exceed it applies its best fallback and is counted.
+            none. The planning that does not fit goes on over the next steps, and the
+            steps apply the certified plan meanwhile (:mod:`refgov.governor.budget`).
+        work_budget: the governor's budget per step in units of work (a QP solve, a
+            simulated sample of one plant, a linearisation with its prediction): the
+            same code path as ``deadline_ms`` with a deterministic outcome; None for none.
         robust: the uncertainty set the governor keeps its limits for: an
             :class:`refgov.uncertainty.UncertaintySet`, its ``--robust`` text
             (``"inertia=0.7:1.3,payload=0:1,noise_q=5e-4"``) or a dict of its fields; None
@@ -200,6 +213,7 @@ class RunConfig:
     seed: int = 0
     prediction: str = "nsl"
     deadline_ms: float | None = None
+    work_budget: int | None = None
     robust: UncertaintySet | str | dict[str, Any] | None = None
     extra: dict[str, Any] = field(default_factory=dict)
     keyframe: str | None = None
@@ -263,6 +277,7 @@ class RunConfig:
         object.__setattr__(self, "robust", UncertaintySet.coerce(self.robust))
         check_prediction(self.prediction)
         check_deadline_ms(self.deadline_ms)
+        check_work_budget(self.work_budget)
         if self.max_increment_rad is not None and not (
             np.isfinite(self.max_increment_rad) and self.max_increment_rad > 0
         ):

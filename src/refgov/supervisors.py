@@ -80,6 +80,7 @@ def governor_settings(config: RunConfig) -> GovernorSettings:
         closed_form=bool(config.extra.get("closed_form", True)),
         prediction=config.prediction,
         deadline_ms=config.deadline_ms,
+        work_budget=config.work_budget,
         pd_mode=config.pd_mode,
         coulomb_deadband_rad_s=float(
             config.extra.get("coulomb_deadband_rad_s", COULOMB_DEADBAND_RAD_S)

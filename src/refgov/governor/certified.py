@@ -18,9 +18,11 @@ from __future__ import annotations
 
 from collections.abc import Generator
 from dataclasses import dataclass, field, replace
+from enum import StrEnum
 
 import numpy as np
 
+from refgov.governor.budget import Work
 from refgov.governor.certify import Certificate, Certification, Certifier
 from refgov.governor.fallback import FallbackChain
 from refgov.governor.log import EventKind, GovernorLog
@@ -30,16 +32,60 @@ from refgov.governor.robust import RobustModels, model_view
 from refgov.governor.step import StepContext
 from refgov.governor.uncertainty import MultiPrediction
 
-__all__ = ["CERTIFY_ROUNDS", "SAME_PLAN_RAD", "SCALES", "CertifiedPlans"]
+__all__ = [
+    "BUDGET_ROUNDS",
+    "CERTIFY_ROUNDS",
+    "SAME_PLAN_RAD",
+    "SCALES",
+    "Admission",
+    "CertifiedPlans",
+    "Outcome",
+]
 
 CERTIFY_ROUNDS = 3
-"""Re-solves of a step whose plan the certification rejects, its models corrected each time."""
+"""Re-solves of a step whose plan the certification rejects, its models corrected each
+time; :data:`BUDGET_ROUNDS` for a governor with a budget."""
+
+BUDGET_ROUNDS = 1
+"""The re-solves of a budgeted governor (its planning time is the budget's)."""
 
 SCALES = (0.5, 0.25)
 """The fractions of a rejected plan's moves, from the certified plan, tried in turn."""
 
 SAME_PLAN_RAD = 1e-9
 """A step's plan this close to the certified plan one sample on is that plan."""
+
+
+class Outcome(StrEnum):
+    """What the admission of a step's plan found."""
+
+    SAME = "same"  # the step's plan is the certified plan one sample on
+    OWN = "own"  # the step's plan, certified
+    SCALED = "scaled"  # the step's plan scaled back toward the certified one, certified
+    HELD = "held"  # not certified: the certified plan one sample on
+    BRAKING = "braking"  # not certified, no certified plan: the braking tail, certified
+    UNCERTIFIED = "uncertified"  # nothing certified: the step's plan, unchecked
+
+
+@dataclass(frozen=True)
+class Admission:
+    """The plan to apply, the certificate that comes with it, and how they were found.
+
+    Attributes:
+        plan: the plan to apply.
+        certificate: its certificate (None when uncertified).
+        outcome: what the admission found.
+        detail: why (the certification's reason, for an event).
+        simulated: physics steps the certification simulated.
+        by_terminal_sets: the certificate needed no simulation.
+    """
+
+    plan: Plan
+    certificate: Certificate | None
+    outcome: Outcome
+    detail: str = ""
+    simulated: int = 0
+    by_terminal_sets: bool = False
 
 
 @dataclass(eq=False)
@@ -50,8 +96,11 @@ class CertifiedPlans:
         certifier: the certification on the nonlinear closed loop.
         chain: the QP stages (their hard QP solves a corrected model again).
         robust: the set's models (their vertex predictions are corrected too).
-        log: where the certification's counts and events go.
+        log: where the certification's counts and events go (:meth:`record`).
         control_horizon: Nu.
+        rounds: the re-solves of a rejected plan (:data:`CERTIFY_ROUNDS`).
+        collect: samples simulated past a rejected plan's first broken one, to correct
+            its model there too (the certifier's ``collect``).
         certificate: the certified plan applied at the last step (None before the
             first step, or when none was).
     """
@@ -61,6 +110,8 @@ class CertifiedPlans:
     robust: RobustModels | None
     log: GovernorLog
     control_horizon: int
+    rounds: int = CERTIFY_ROUNDS
+    collect: int = 0
     certificate: Certificate | None = field(default=None, init=False)
 
     def held(self, x: np.ndarray, first: bool) -> Certificate | None:
@@ -78,7 +129,7 @@ class CertifiedPlans:
             return None
         return held
 
-    def admit(
+    def admission(
         self,
         ctx: StepContext,
         x: np.ndarray,
@@ -88,37 +139,47 @@ class CertifiedPlans:
         box: tuple[np.ndarray, np.ndarray],
         last: Plan | None,
         members: tuple[int, ...],
-    ) -> Plan:
-        """The plan to apply at this step (see the module docstring), the certificate
-        kept for the next; ``plan`` is the step's own, ``last`` the previous step's."""
-        log = self.log
+        held: Certificate | None,
+    ) -> Generator[Work, None, Admission]:
+        """What to apply from state ``x`` (see the module docstring): ``plan`` is the
+        step's own, ``last`` the previous step's, ``held`` the certified plan one sample
+        on (:meth:`held`). Announces each unit of work; changes no state but the
+        prediction's corrections (:meth:`record` keeps the outcome)."""
         r_prev = plan.prediction.r_prev
         n, nu = r_prev.size, self.control_horizon
-        held = self.held(x, first=not log.t_log)
         plants = [0, *(1 + k for k in members)]
         reason = ""
-        for round_ in range(CERTIFY_ROUNDS + 1):
+        simulated = 0
+        rounds = self.rounds
+        for round_ in range(rounds + 1):
             refs = r_prev + np.cumsum(plan.z.reshape(nu, n), axis=0)
             base = _padded(held.refs, nu) if held is not None else np.repeat(r_prev[None], nu, 0)
             if held is not None and np.allclose(refs, base, rtol=0.0, atol=SAME_PLAN_RAD):
-                self.certificate = held
-                return plan
+                return Admission(plan, held, Outcome.SAME, simulated=simulated)
             variants = [(refs, 1.0), (refs[:1], 1.0)]
-            if round_ == CERTIFY_ROUNDS:
+            if round_ == rounds:
                 variants += [(base + a * (refs - base), a) for a in SCALES]
             full: Certification | None = None
             for k, (variant, scale) in enumerate(variants):
-                collect = k == 0 and round_ < CERTIFY_ROUNDS
-                result = _finish(self.certifier.certify(x, variant, plants, collect=collect))
-                log.certified_physics_steps += result.simulated
-                if result.certificate is not None:
-                    return self._adopt(ctx, plan, result, scale, r_prev)
+                collect = self.collect if k == 0 and round_ < rounds else 0
+                result = yield from self.certifier.certify(x, variant, plants, collect=collect)
+                simulated += result.simulated
+                certificate = result.certificate
+                if certificate is not None and scale == 1.0:
+                    return Admission(
+                        plan, certificate, Outcome.OWN, "", simulated, result.simulated == 0
+                    )
+                if certificate is not None:
+                    moves = certificate.moves(r_prev, nu)
+                    scaled = replace(plan, z=moves, source=PlanSource.SCALED, xa=None)
+                    detail = f"the {plan.how} plan scaled by {scale:g}"
+                    return Admission(scaled, certificate, Outcome.SCALED, detail, simulated)
                 full = full or result
             if full is None:  # pragma: no cover - there is always a variant
                 break
             reason = full.reason
             own = plan.source in (PlanSource.QP, PlanSource.CLOSED_FORM)
-            if round_ == CERTIFY_ROUNDS or not full.outputs[0].shape[2] or not own:
+            if round_ == rounds or not full.outputs[0].shape[2] or not own:
                 break
             # the models of the simulated samples made the nonlinear plants', then the
             # hard QP again (a vertex's model is the set's view's, its members in order)
@@ -126,55 +187,46 @@ class CertifiedPlans:
             models = view.models if isinstance(view, MultiPrediction) else [view]
             for model, outputs in zip(models, full.outputs, strict=False):
                 _correct(model, plan.z, outputs[:, :, : model.horizon])
-            again = self.chain.resolve(ctx, plan.prediction, P, qv, box, last)
+            again = yield from self.chain.resolve(ctx, plan.prediction, P, qv, box, last)
             if again is None:
                 break
             plan = again
         if held is not None:
-            log.certified_fallback_steps += 1
-            log.event(
-                ctx.t_s,
-                EventKind.CERTIFIED,
-                f"the {plan.how} plan is not certified ({reason}): the certified plan",
-            )
-            self.certificate = held
-            return Plan(held.moves(r_prev, nu), plan.prediction, PlanSource.CERTIFIED, 0, 0)
-        stop = _finish(self.certifier.certify(x, np.zeros((0, n)), plants))
-        log.certified_physics_steps += stop.simulated
+            moves = held.moves(r_prev, nu)
+            detail = f"the {plan.how} plan is not certified ({reason}): the certified plan"
+            applied = Plan(moves, plan.prediction, PlanSource.CERTIFIED, 0, 0)
+            return Admission(applied, held, Outcome.HELD, detail, simulated)
+        stop = yield from self.certifier.certify(x, np.zeros((0, n)), plants)
+        simulated += stop.simulated
         if stop.certificate is not None:  # no certified plan left: brake where it is
-            log.certified_fallback_steps += 1
-            log.event(
-                ctx.t_s,
-                EventKind.CERTIFIED,
+            detail = (
                 f"the {plan.how} plan is not certified ({reason}) and no certified plan "
-                "covers the state: braking",
+                "covers the state: braking"
             )
-            self.certificate = stop.certificate
             moves = stop.certificate.moves(r_prev, nu)
-            return Plan(moves, plan.prediction, PlanSource.CERTIFIED, 0, 0)
-        log.uncertified_steps += 1
-        log.event(ctx.t_s, EventKind.UNCERTIFIED, f"no certified plan ({reason})")
-        self.certificate = None
-        return plan
+            applied = Plan(moves, plan.prediction, PlanSource.CERTIFIED, 0, 0)
+            return Admission(applied, stop.certificate, Outcome.BRAKING, detail, simulated)
+        detail = f"no certified plan ({reason})"
+        return Admission(plan, None, Outcome.UNCERTIFIED, detail, simulated)
 
-    def _adopt(
-        self, ctx: StepContext, plan: Plan, result: Certification, scale: float, r_prev: np.ndarray
-    ) -> Plan:
-        """Keep ``result``'s certificate; the plan to apply (``plan``, or its moves
-        scaled back when the certificate is of a scaled variant)."""
-        certificate = result.certificate
-        if certificate is None:  # pragma: no cover - called with a certificate
-            raise ValueError("no certificate to adopt")
+    def record(self, t_s: float, admission: Admission) -> None:
+        """The admission applied at ``t_s``: keep its certificate, count and log it."""
         log = self.log
-        self.certificate = certificate
-        log.certified_steps += 1
-        log.chain_certified_steps += result.simulated == 0
-        if scale == 1.0:
-            return plan
-        log.scaled_steps += 1
-        log.event(ctx.t_s, EventKind.SCALED, f"the {plan.how} plan scaled by {scale:g}")
-        moves = certificate.moves(r_prev, self.control_horizon)
-        return replace(plan, z=moves, source=PlanSource.SCALED, xa=None)
+        self.certificate = admission.certificate
+        log.certified_physics_steps += admission.simulated
+        outcome = admission.outcome
+        if outcome in (Outcome.OWN, Outcome.SCALED):
+            log.certified_steps += 1
+            log.chain_certified_steps += admission.by_terminal_sets
+        if outcome is Outcome.SCALED:
+            log.scaled_steps += 1
+            log.event(t_s, EventKind.SCALED, admission.detail)
+        elif outcome in (Outcome.HELD, Outcome.BRAKING):
+            log.certified_fallback_steps += 1
+            log.event(t_s, EventKind.CERTIFIED, admission.detail)
+        elif outcome is Outcome.UNCERTIFIED:
+            log.uncertified_steps += 1
+            log.event(t_s, EventKind.UNCERTIFIED, admission.detail)
 
 
 def _padded(refs: np.ndarray, count: int) -> np.ndarray:
@@ -191,12 +243,3 @@ def _correct(prediction: Prediction, z: np.ndarray, outputs: np.ndarray) -> None
         prediction.offset = np.zeros((prediction.substeps, 2 * prediction.n, prediction.horizon))
     prediction.offset[:, :, :count] += outputs - model
     prediction.version += 1
-
-
-def _finish(job: Generator[None, None, Certification]) -> Certification:
-    """Run a certification to its end."""
-    while True:
-        try:
-            next(job)
-        except StopIteration as done:
-            return done.value

@@ -20,7 +20,8 @@ declared measurement noise, inside the envelope of the plants it was simulated o
 once in the terminal set, when the measured state is in it.
 
 The simulation is done sample by sample: :meth:`Certifier.certify` is a generator that
-yields after each sample, so that the governor can spread it over its budget.
+announces each sample before simulating it, so that a budgeted governor can spread it
+over its steps (:mod:`refgov.governor.budget`).
 """
 
 from __future__ import annotations
@@ -32,6 +33,7 @@ import mujoco
 import numpy as np
 
 from refgov.arm import Arm
+from refgov.governor.budget import Work
 from refgov.governor.terminal import TerminalSet
 from refgov.pd import PDGains, PDLayer, PDMode
 
@@ -209,14 +211,16 @@ class Certifier:
         x0: np.ndarray,
         refs: np.ndarray,
         members: list[int] | None = None,
-        collect: bool = False,
-    ) -> Generator[None, None, Certification]:
+        collect: int = 0,
+    ) -> Generator[Work, None, Certification]:
         """Simulate ``refs`` (L, n) from ``x0``, then the braking tail, on the plants
         ``members`` (0 the nominal, k the k-th of :attr:`plants`; default all), one
-        sample at a time (yielding after each); the :class:`Certification` is the
-        generator's return value. With ``collect``, a plan that breaks a limit is
-        simulated on along itself (its last reference held, to the horizon), so that its
-        outputs cover the samples after the first broken one too. No references (L = 0):
+        sample at a time (each announced as :class:`~refgov.governor.budget.Work`, one
+        unit per plant, before it is simulated); the :class:`Certification` is the
+        generator's return value. With ``collect`` > 0, a plan that breaks a limit is
+        simulated on along itself (its last reference held) for that many samples past
+        the first broken one, within the horizon, so that its outputs cover the samples
+        after it too. No references (L = 0):
         the braking tail from the start.
 
         After the plan's L samples it holds the plan's last reference, as the plan does,
@@ -249,7 +253,7 @@ class Certifier:
         failure: tuple[str, int] | None = None  # the first broken limit, when collecting
         end = self.horizon + BRAKE_SAMPLES
         for i in range(end + 1):
-            if failure is not None and i >= self.horizon:
+            if failure is not None and i >= min(self.horizon, failure[1] + 1 + collect):
                 break
             if i >= len(refs) and failure is None:  # past the plan: hold for ever if safe
                 now = states[:, i]
@@ -265,6 +269,7 @@ class Certifier:
                 ref = refs[min(i, len(refs) - 1)]
             if i == end:
                 break
+            yield Work("sample", len(plants))
             used.append(ref)
             for p, plant in enumerate(plants):
                 q, tau, coulomb, x_end = self._sample(plant, ref)
@@ -277,7 +282,6 @@ class Certifier:
                     return Certification(None, broken, i, _stack(outputs, m, n), simulated)
                 if broken:
                     failure = (broken, i)
-            yield
         if failure is not None:
             return Certification(None, failure[0], failure[1], _stack(outputs, m, n), simulated)
         return Certification(
@@ -287,6 +291,19 @@ class Certifier:
             _stack(outputs, m, n),
             simulated,
         )
+
+    def advance(
+        self, x0: np.ndarray, refs: np.ndarray, samples: int
+    ) -> Generator[Work, None, np.ndarray]:
+        """The nominal plant's state ``samples`` samples on from ``x0`` under the plan
+        ``refs`` (L, n; the last held), announcing each sample."""
+        plant = self._plants[0]
+        self._start(plant, x0)
+        x = np.asarray(x0, dtype=float)
+        for i in range(samples):
+            yield Work("sample")
+            _, _, _, x = self._sample(plant, refs[min(i, len(refs) - 1)])
+        return x
 
     def _issue(
         self,

@@ -23,9 +23,10 @@ barely move: typically the arm creeping over the margin at rest), then to the so
 then to holding the reference. Each is counted and logged with its time, and whichever
 it is, the plan applied is certified on the nonlinear closed loop first
 (:mod:`refgov.governor.certified`). The work of a step is bounded: at most
-``MAX_SOLVES`` QP solves, at most ``MAX_ROWS`` output rows per QP, and, with
-``deadline_ms`` set, the step stops solving when its budget is spent and applies the best
-fallback (counted in ``deadline_steps``).
+``MAX_SOLVES`` QP solves and at most ``MAX_ROWS`` output rows per QP; each solve is
+announced as a unit of work (:class:`~refgov.governor.budget.Work`) before it is done, so
+that a budgeted governor can pause the chain between solves and go on at its next step
+(:mod:`refgov.governor.budget`).
 
 The chain's collaborators are explicit: the verifier, the cost, the set's models, the
 log, and the QP solver (``solve``, :func:`refgov.governor.solver.solve_qp` by default: a
@@ -36,7 +37,7 @@ test may inject another); what a step computes comes in its
 from __future__ import annotations
 
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Generator
 from dataclasses import dataclass, replace
 from enum import StrEnum
 from typing import Any
@@ -45,6 +46,7 @@ import numpy as np
 from scipy.linalg.lapack import dposv
 
 from refgov.arm import Arm
+from refgov.governor.budget import Work
 from refgov.governor.constraints import IncrementBound
 from refgov.governor.cost import TrackingCost
 from refgov.governor.log import EventKind, GovernorLog
@@ -54,7 +56,7 @@ from refgov.governor.qp import assemble
 from refgov.governor.robust import RobustModels, model_view
 from refgov.governor.settings import GovernorSettings
 from refgov.governor.solver import QPResult, solve_qp
-from refgov.governor.step import DeadlineReached, StepContext
+from refgov.governor.step import StepContext, finish
 from refgov.governor.verify import PlanVerifier
 
 __all__ = [
@@ -124,6 +126,9 @@ Solve = Callable[[Any, np.ndarray, Any, np.ndarray, str], QPResult]
 Step = tuple[Plan, float, float]
 """(plan, build ms, solve ms)."""
 
+SOLVE = Work("solve")
+"""The unit of a QP solve (with its screening and verification)."""
+
 
 @dataclass(eq=False)
 class FallbackChain:
@@ -153,7 +158,7 @@ class FallbackChain:
     def stages(self) -> tuple[Stage, ...]:
         return ROBUST_STAGES if self.robust is not None else STAGES
 
-    def plan(
+    def steps(
         self,
         ctx: StepContext,
         prediction: Prediction,
@@ -161,19 +166,17 @@ class FallbackChain:
         qv: np.ndarray,
         box: tuple[np.ndarray, np.ndarray],
         last: Plan | None,
-    ) -> Step:
-        """Closed form, hard and fallback QP stages, shifted plan, hold. Returns (plan,
-        build ms, solve ms); ``last`` is the previous step's plan."""
+    ) -> Generator[Work, None, Step]:
+        """Closed form, hard and fallback QP stages, shifted plan, hold, announcing each
+        solve (:class:`~refgov.governor.budget.Work`) before it is done; returns (plan,
+        build ms, solve ms). ``last`` is the previous step's plan."""
         log = self.log
         t_s = ctx.t_s
         build_ms = 0.0
         solve_ms = 0.0
         ctx.candidate = None
-        deadline = self.settings.deadline_ms
-        if deadline is not None and ctx.elapsed_ms() >= deadline:
-            log.deadline_steps += 1
-            return self._deadline_plan(ctx, prediction, last, "prediction"), build_ms, solve_ms
         if self.settings.closed_form:
+            yield SOLVE
             tb = time.perf_counter()
             plan = self._closed_form(ctx, prediction, P, qv)
             build_ms += (time.perf_counter() - tb) * 1e3
@@ -183,14 +186,9 @@ class FallbackChain:
         ctx.refiner.seed_jump_rows(prediction)
         reason = "hard and soft QP failed"
         for stage in self.stages:
-            try:
-                plan, b_ms, s_ms, result = self._refine(ctx, prediction, P, qv, box, last, stage)
-            except DeadlineReached as late:
-                build_ms += late.build_ms
-                solve_ms += late.solve_ms
-                log.deadline_steps += 1
-                plan = self._deadline_plan(ctx, prediction, last, stage.source.value)
-                return plan, build_ms, solve_ms
+            plan, b_ms, s_ms, result = yield from self._refine(
+                ctx, prediction, P, qv, box, last, stage
+            )
             build_ms += b_ms
             solve_ms += s_ms
             if plan is not None:
@@ -213,6 +211,18 @@ class FallbackChain:
         log.event(t_s, EventKind.HOLD, f"{reason}, no plan to shift")
         return Plan(np.zeros(nz), prediction, PlanSource.HOLD, 0, 0), build_ms, solve_ms
 
+    def plan(
+        self,
+        ctx: StepContext,
+        prediction: Prediction,
+        P: np.ndarray,
+        qv: np.ndarray,
+        box: tuple[np.ndarray, np.ndarray],
+        last: Plan | None,
+    ) -> Step:
+        """:meth:`steps` run to its end."""
+        return finish(self.steps(ctx, prediction, P, qv, box, last))
+
     def resolve(
         self,
         ctx: StepContext,
@@ -221,14 +231,11 @@ class FallbackChain:
         qv: np.ndarray,
         box: tuple[np.ndarray, np.ndarray],
         last: Plan | None,
-    ) -> Plan | None:
+    ) -> Generator[Work, None, Plan | None]:
         """The hard QP again, on a prediction whose model was corrected (the
         certification's rounds): its plan, or None when it fails or the step's solves
         are spent (no fallback stage, no event)."""
-        try:
-            plan, _, _, _ = self._refine(ctx, prediction, P, qv, box, last, STAGES[0])
-        except DeadlineReached:
-            return None
+        plan, _, _, _ = yield from self._refine(ctx, prediction, P, qv, box, last, STAGES[0])
         return plan
 
     def screen(
@@ -283,9 +290,9 @@ class FallbackChain:
         box: tuple[np.ndarray, np.ndarray],
         last: Plan | None,
         stage: Stage,
-    ) -> tuple[Plan | None, float, float, QPResult | None]:
-        """Solve with the working set, add violated rows, verify, repeat. None if a solve
-        fails (or the step's solve budget is spent).
+    ) -> Generator[Work, None, tuple[Plan | None, float, float, QPResult | None]]:
+        """Solve with the working set, add violated rows, verify, repeat (announcing each
+        solve). None if a solve fails (or the step's solves are spent).
 
         ``stage.skip_first`` leaves out the joint rows of the first sample (the next Ts),
         which the reference can barely influence: the relaxed stage of the chain.
@@ -304,7 +311,7 @@ class FallbackChain:
         for refinement in range(MAX_REFINEMENTS + 1):
             if ctx.solves >= MAX_SOLVES:
                 return None, build_ms, solve_ms, result
-            self._check_deadline(ctx, build_ms, solve_ms)
+            yield SOLVE
             tb = time.perf_counter()
             view = model_view(robust, prediction)
             rows = refiner.output_rows(view)
@@ -355,45 +362,3 @@ class FallbackChain:
                 plan = Plan(z, prediction, source, active, refinement, xa)
                 return plan, build_ms, solve_ms, result
         return None, build_ms, solve_ms, result  # pragma: no cover - loop always returns
-
-    def _check_deadline(self, ctx: StepContext, build_ms: float, solve_ms: float) -> None:
-        """Raise :class:`DeadlineReached` if the next QP solve would end past the budget:
-        elapsed time plus the quickest of the run's last 20 solves (an optimistic guess,
-        so that a loaded machine does not stop every step before its first solve)."""
-        deadline = self.settings.deadline_ms
-        if deadline is None:
-            return
-        calls = self.log.solve_calls_ms
-        expected = min(calls[-20:]) if calls else 0.0
-        if ctx.elapsed_ms() + expected >= deadline:
-            raise DeadlineReached(build_ms, solve_ms)
-
-    def _deadline_plan(
-        self, ctx: StepContext, prediction: Prediction, last: Plan | None, stage: str
-    ) -> Plan:
-        """The best fallback when the step's budget is spent: of this step's last QP
-        solution, the shifted previous plan and holding the reference, the one whose
-        next sample (the one it applies) is least over the rows, evaluated on the
-        nonlinear model at every physics step of it; the first on a tie."""
-        nz = prediction.nz
-        candidates = [
-            ("qp", ctx.candidate),
-            ("shifted", shifted_moves(last, self.arm.n, nz)),
-            ("hold", np.zeros(nz)),
-        ]
-        best: tuple[float, str, np.ndarray] | None = None
-        for how, z in candidates:
-            if z is None:
-                continue
-            excess = self.verifier.first_sample_excess(ctx, prediction, z)
-            if best is None or excess < best[0]:
-                best = (excess, how, z)
-        if best is None:  # pragma: no cover - "hold" is always a candidate
-            raise RuntimeError("no deadline candidate")
-        excess, how, z = best
-        detail = (
-            f"{self.settings.deadline_ms:g} ms reached in the {stage} stage; applied {how} "
-            f"(next-sample excess {max(excess, 0.0):.3g})"
-        )
-        self.log.event(ctx.t_s, EventKind.DEADLINE, detail)
-        return Plan(z, prediction, PlanSource.DEADLINE, 0, 0)

@@ -25,6 +25,8 @@ are :class:`~refgov.governor.robust.RobustModels`.
 from __future__ import annotations
 
 import time
+from collections import deque
+from collections.abc import Generator
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -32,8 +34,14 @@ import numpy as np
 
 from refgov.arm import Arm
 from refgov.errors import ConfigError
-from refgov.governor.certified import CertifiedPlans
-from refgov.governor.certify import Certifier
+from refgov.governor.budget import RESERVE_MS, Budget, Work
+from refgov.governor.certified import (
+    BUDGET_ROUNDS,
+    CERTIFY_ROUNDS,
+    Admission,
+    CertifiedPlans,
+)
+from refgov.governor.certify import Certificate, Certifier
 from refgov.governor.constraints import (
     TORQUE_MARGIN,
     IncrementBound,
@@ -43,10 +51,15 @@ from refgov.governor.constraints import (
 )
 from refgov.governor.cost import TrackingCost
 from refgov.governor.fallback import FallbackChain
-from refgov.governor.free_response import SKIP_FRACTION, FreeResponse, nominal_plan
+from refgov.governor.free_response import (
+    SKIP_FRACTION,
+    FreeResponse,
+    FreeResponseInfo,
+    nominal_plan,
+)
 from refgov.governor.linearization import Linearizer
 from refgov.governor.log import EventKind, GovernorLog
-from refgov.governor.plan import Plan, PlanSource
+from refgov.governor.plan import Plan, PlanSource, shifted_moves
 from refgov.governor.prediction import predict
 from refgov.governor.qp import CostWeights
 from refgov.governor.refinement import Refiner
@@ -63,6 +76,47 @@ from refgov.pd import PDGains, PDMode
 from refgov.reference import Reference
 
 __all__ = ["Governor"]
+
+
+PREDICT = Work("predict")
+"""The unit of a linearisation with its prediction, free response and cost."""
+
+MAX_DELAY = 30
+"""Most steps a budgeted job plans ahead."""
+
+BUDGET_COLLECT = 10
+"""A budgeted governor's samples simulated past a rejected plan's first broken one."""
+
+JOB_HISTORY = 5
+"""Recent jobs' costs kept (the last one sets how far ahead the next one plans)."""
+
+
+@dataclass(frozen=True)
+class Planned:
+    """What a planning job found: the plan to apply at its step, its admission (None
+    without certification), whether its prediction was finite, the plan's augmented
+    states, the job's context and its free response's information."""
+
+    plan: Plan
+    admission: Admission | None
+    finite: bool
+    xa: np.ndarray
+    ctx: StepContext
+    nsl: FreeResponseInfo | None
+
+
+@dataclass(eq=False)
+class Job:
+    """A planning job: the step it plans for, the reference in force when it was
+    started, its generator, the unit it waits to do, its result and its cost so far."""
+
+    start: int
+    r_prev: np.ndarray
+    work: Generator[Work, None, Planned]
+    announced: Work | None = None
+    result: Planned | None = None
+    units: int = 0
+    ms: float = 0.0
 
 
 def _logged(name: str, doc: str) -> Any:
@@ -111,6 +165,10 @@ class Governor:
     x_pred: np.ndarray | None = field(init=False, default=None)
     last_plan: Plan | None = field(init=False, default=None)
     certified: CertifiedPlans | None = field(init=False, default=None)
+    budget: Budget = field(init=False)
+    _job: Job | None = field(init=False, default=None, repr=False)
+    _job_costs: deque[tuple[int, float]] = field(init=False, repr=False)
+    _pred: np.ndarray = field(init=False, repr=False)
     log: GovernorLog = field(init=False, default_factory=GovernorLog)
     last_step: StepContext | None = field(init=False, default=None, repr=False)
 
@@ -162,6 +220,9 @@ class Governor:
             log=self.log,
         )
         self.v = np.zeros(2 * n)
+        self.budget = Budget(deadline_ms=s.deadline_ms, work=s.work_budget)
+        self._job_costs = deque(maxlen=JOB_HISTORY)
+        self._pred = np.zeros((s.horizon, n))
         if s.constrained and s.prediction == "nsl" and PDMode(s.pd_mode) is PDMode.PHYSICS:
             terminal = TerminalSet(self.arm, self.kp, self.kd)
             certifier = Certifier(
@@ -175,8 +236,15 @@ class Governor:
                 plants=[v.plant for v in self.vertices],
                 noise=self.noise_sigmas,
             )
+            unlimited = self.budget.unlimited
             self.certified = CertifiedPlans(
-                certifier, self.chain, self.robust_models, self.log, s.control_horizon
+                certifier,
+                self.chain,
+                self.robust_models,
+                self.log,
+                s.control_horizon,
+                rounds=CERTIFY_ROUNDS if unlimited else BUDGET_ROUNDS,
+                collect=s.horizon if unlimited else BUDGET_COLLECT,
             )
 
     @property
@@ -202,21 +270,168 @@ class Governor:
     def update(
         self, t_s: float, q: np.ndarray, qd: np.ndarray
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """One governor step at time ``t_s``; returns the PD reference (r, 0, 0)."""
+        """One governor step at time ``t_s``; returns the PD reference (r, 0, 0).
+
+        The plan is a job (:meth:`_planning`): with no budget it runs to its end within
+        the step, from the measured state. With a budget it plans for a later step,
+        from the state the certified plan leads to there (:meth:`_delay` samples on),
+        and runs unit by unit as the budget allows, over as many steps as it takes;
+        meanwhile each step applies the certified plan one sample on."""
         t0 = time.perf_counter()
         n = self.arm.n
         s = self.settings
         log = self.log
+        budget = self.budget
+        budget.start(t0)
         x = np.concatenate((q, qd))
+        step = len(log.t_log)
         if self.r_prev is None:
             self.r_prev = q.copy()  # the reference starts where the arm rests
+            self._pred = np.repeat(q[None, :], s.horizon, axis=0)
         if self.x_pred is not None and s.disturbance_gain > 0:
             self.v = self.v + s.disturbance_gain * (x - self.x_pred)
         robust = self.robust_models
         if robust is not None and robust.observe(x, s.sample_time_s, t_s):
             self.refiner = self._new_refiner()  # the rows of the vertices now members
+        certified = self.certified
+        held = certified.held(x, first=step == 0) if certified is not None else None
 
-        lin = self.linearizer.linearize(x, self.r_prev)
+        job = self._job
+        if job is not None and job.start < step:
+            # planned for a step gone by: the next job plans farther ahead (its cost so far
+            # is a lower bound of what a job takes)
+            self._job_costs.append((2 * job.units, 2 * job.ms))
+            job = self._job = None
+            log.late_jobs += 1
+        if job is None:
+            job = self._job = self._new_job(step, t_s, x, held)
+        spent = self._drive(job)
+        planned = job.result if job.start == step else None
+        if job.result is not None and job.start == step:
+            self._job = None
+        elif job.result is None:
+            log.deadline_steps += 1
+        applied = self._apply(t_s, x, planned, held)
+        z = applied.z
+        dr0 = z[:n]
+        at_bound = s.max_increment_rad * (1 - 1e-6)
+        if float(np.abs(z).max()) >= at_bound:
+            log.box_active_steps += 1
+            if float(np.abs(dr0).max()) >= at_bound:
+                log.box_applied_steps += 1
+        r = self.r_prev + dr0
+        self.r_prev = r
+        self.last_plan = applied
+        log.t_log.append(t_s)
+        log.r_log.append(r)  # a new array every step (r_prev + dr0), never written
+        log.pred_log.append(self._pred.copy())
+        log.active_log.append(applied.active)
+        log.refinements.append(applied.refinements)
+        log.simulated_log.append(bool(spent.get("simulated", 0.0)))
+        log.timings["linearize_ms"].append(spent.get("predict", 0.0))
+        log.timings["build_ms"].append(spent.get("build", 0.0))
+        log.timings["solve_ms"].append(spent.get("solve", 0.0))
+        step_ms = (time.perf_counter() - t0) * 1e3
+        log.timings["step_ms"].append(step_ms)
+        if s.deadline_ms is not None and step_ms > s.deadline_ms:
+            log.deadline_overruns += 1
+        return r, np.zeros(n), np.zeros(n)
+
+    def _new_job(self, step: int, t_s: float, x: np.ndarray, held: Certificate | None) -> Job:
+        """A job planning for step ``step + delay``, from the state the certified plan
+        ``held`` reaches there (the measured ``x`` now, with no delay)."""
+        delay = self._delay(held)
+        r_prev = self.r_prev if self.r_prev is not None else x[: self.arm.n]
+        work = self._planning(step + delay, t_s, x, held, delay, r_prev.copy())
+        return Job(step + delay, r_prev.copy(), work)
+
+    def _delay(self, held: Certificate | None) -> int:
+        """Steps ahead a job plans: none without a budget (or without a certified plan
+        to apply meanwhile), nor when the last job's work fits in a step; else that work
+        over a step's, in steps."""
+        budget = self.budget
+        if budget.unlimited or held is None or self.certified is None:
+            return 0
+        if not self._job_costs:
+            return 1
+        units, ms = self._job_costs[-1]
+        if budget.work is not None:
+            capacity, expected = float(budget.work), float(units)
+        else:
+            capacity, expected = float(budget.deadline_ms or 0.0) - RESERVE_MS, ms
+        if expected <= capacity:
+            return 0
+        return int(min(MAX_DELAY, np.ceil(expected / max(capacity, 1e-3))))
+
+    def _drive(self, job: Job) -> dict[str, float]:
+        """Run ``job``'s units while the budget allows; returns the step's time by kind
+        of unit (ms) and ``simulated`` (samples simulated)."""
+        budget = self.budget
+        spent: dict[str, float] = {}
+        while job.result is None:
+            if job.announced is None:
+                try:
+                    job.announced = next(job.work)
+                except StopIteration as done:
+                    job.result = done.value
+                    break
+            work = job.announced
+            if not budget.allows(work):
+                break
+            t = time.perf_counter()
+            try:
+                job.announced = next(job.work)
+            except StopIteration as done:
+                job.announced = None
+                job.result = done.value
+            ms = (time.perf_counter() - t) * 1e3
+            budget.charge(work, ms)
+            job.units += work.units
+            job.ms += ms
+            kind = {"sample": "build", "solve": "solve"}.get(work.kind, "predict")
+            spent[kind] = spent.get(kind, 0.0) + ms
+            if work.kind == "sample":
+                spent["simulated"] = spent.get("simulated", 0.0) + work.units
+        if job.result is not None:
+            self._job_costs.append((job.units, job.ms))
+        return spent
+
+    def _planning(
+        self,
+        step: int,
+        t_s: float,
+        x: np.ndarray,
+        held: Certificate | None,
+        delay: int,
+        r_now: np.ndarray,
+    ) -> Generator[Work, None, Planned]:
+        """The job planning for step ``step`` (``delay`` steps after ``t_s``): the
+        linearisation, the prediction and cost, the QP stages, the certification. Each
+        unit announced before it is done (:mod:`refgov.governor.budget`)."""
+        n = self.arm.n
+        s = self.settings
+        log = self.log
+        robust = self.robust_models
+        last = self.last_plan
+        r_prev = r_now
+        if delay:  # from where the certified plan leads, with its references
+            if held is None or self.certified is None:  # pragma: no cover - delay needs both
+                raise RuntimeError("a delayed plan needs a certified plan")
+            states = held.states
+            if states is not None and states.shape[1] > delay:
+                x = states[0, delay].copy()
+            else:
+                x = yield from self.certified.certifier.advance(x, held.refs, delay)
+            r_prev = held.refs[min(delay, len(held.refs)) - 1].copy()
+            for _ in range(delay):
+                held = held.shifted()
+            moves = held.moves(r_prev, s.control_horizon)
+            last = Plan(moves, None, PlanSource.CERTIFIED, 0, 0)
+            t_s = t_s + delay * s.sample_time_s
+        yield PREDICT
+        t0 = time.perf_counter()
+        q = x[:n]
+        lin = self.linearizer.linearize(x, r_prev)
         self.refiner.start_step(q, shrink(self.noise_sigmas, lin, 1 + len(self.members)))
         log.drift_log.append((lin.closed, lin.torque))  # fresh arrays, never written
         ctx = StepContext(
@@ -228,13 +443,13 @@ class Governor:
             nominal_r0=np.zeros(n),
         )
         self.last_step = ctx
-        t1 = time.perf_counter()
+        nsl = None
         # a prediction that overflows (an unstable linearisation) is caught below
         with np.errstate(over="ignore", invalid="ignore"):
             prediction = predict(
                 lin,
                 x0=x,
-                r_prev=self.r_prev,
+                r_prev=r_prev,
                 v=self.v,
                 substeps=self.substeps,
                 horizon=s.horizon,
@@ -242,17 +457,16 @@ class Governor:
             )
             finite = bool(np.isfinite(prediction.XA0).all() and np.isfinite(prediction.SA).all())
             if self.free_response is not None and finite:
-                last = self.last_plan
                 previous = None if last is None or last.source is PlanSource.HOLD else last.z
                 z_nominal = nominal_plan(previous, n, prediction.nz)
-                ctx.nominal_r0 = self.r_prev + z_nominal[:n]
-                log.nsl_log.append(self.free_response.apply(prediction, lin, z_nominal))
+                ctx.nominal_r0 = r_prev + z_nominal[:n]
+                nsl = self.free_response.apply(prediction, lin, z_nominal)
             else:
                 z_nominal = np.zeros(prediction.nz)
             if robust is not None:
                 robust.multi = (
                     robust.vertex_predictions(
-                        prediction, x, z_nominal, self.r_prev, self.v, self.substeps, s
+                        prediction, x, z_nominal, r_prev, self.v, self.substeps, s
                     )
                     if finite
                     else None
@@ -261,51 +475,79 @@ class Governor:
             if robust is not None and s.constrained:
                 q_des = robust.admissible(q_des)
             ctx.q_des = q_des
-            P, qv = self.cost(prediction, q_des, self.last_plan)
+            P, qv = self.cost(prediction, q_des, last)
         box = self.increment.box(prediction.nz)
-        t2 = time.perf_counter()
-
         if finite and np.isfinite(P).all() and np.isfinite(qv).all():
-            plan, build_extra, solve_ms = self.chain.plan(
-                ctx, prediction, P, qv, box, self.last_plan
-            )
+            plan, _, _ = yield from self.chain.steps(ctx, prediction, P, qv, box, last)
         else:  # never a silent garbage plan: say why the reference is held
             finite = False
             detail = f"prediction not finite at q = {np.round(q, 6).tolist()} rad"
             log.event(t_s, EventKind.HOLD, detail)
             plan = Plan(np.zeros(prediction.nz), prediction, PlanSource.HOLD, 0, 0)
-            build_extra, solve_ms = 0.0, 0.0
+        admission = None
         if self.certified is not None and finite:
-            plan = self.certified.admit(ctx, x, plan, P, qv, box, self.last_plan, self.members)
-        z = plan.z
-        dr0 = z[:n]
-        at_bound = s.max_increment_rad * (1 - 1e-6)
-        if float(np.abs(z).max()) >= at_bound:
-            log.box_active_steps += 1
-            if float(np.abs(dr0).max()) >= at_bound:
-                log.box_applied_steps += 1
-        r = self.r_prev + dr0
-        xa = plan.xa if plan.xa is not None else plan.prediction.augmented(z)
-        # the next step's disturbance estimate compares its state with this one-sample
-        # prediction; an overflowed one would poison v (and every later prediction)
-        self.x_pred = xa[: 2 * n, 1] if finite else None  # this step's own array
-        if robust is not None:
-            robust.record(xa, z, finite, s.horizon)
-        self.r_prev = r
-        self.last_plan = plan
+            admission = yield from self.certified.admission(
+                ctx, x, plan, P, qv, box, last, self.members, held
+            )
+            plan = admission.plan
+        xa = plan.xa if plan.xa is not None else plan.prediction.augmented(plan.z)
+        return Planned(plan, admission, finite, xa, ctx, nsl)
 
-        log.t_log.append(t_s)
-        log.r_log.append(r)  # a new array every step (r_prev + dr0), never written
-        log.pred_log.append(xa[:n, 1:].T.copy())
-        log.active_log.append(plan.active)
-        log.refinements.append(plan.refinements)
-        log.simulated_log.append(ctx.simulated)
-        t3 = time.perf_counter()
-        log.timings["linearize_ms"].append((t1 - t0) * 1e3)
-        log.timings["build_ms"].append((t2 - t1) * 1e3 + build_extra)
-        log.timings["solve_ms"].append(solve_ms)
-        log.timings["step_ms"].append((t3 - t0) * 1e3)
-        return r, np.zeros(n), np.zeros(n)
+    def _apply(
+        self, t_s: float, x: np.ndarray, planned: Planned | None, held: Certificate | None
+    ) -> Plan:
+        """The plan this step applies: the job's planned for it (when its certificate
+        covers the measured state), else the certified plan one sample on, else the last
+        plan shifted, unchecked; the records that go with it."""
+        n, s, log = self.arm.n, self.settings, self.log
+        robust, certified = self.robust_models, self.certified
+        r_prev = self.r_prev if self.r_prev is not None else x[:n]
+        admission = planned.admission if planned is not None else None
+        if (
+            planned is not None
+            and admission is not None
+            and certified is not None
+            and admission.certificate is not None
+            and not admission.certificate.covers(x, certified.certifier.terminal)
+        ):
+            log.late_jobs += 1  # planned from a state the arm did not reach
+            planned, admission = None, None
+        if planned is not None:
+            if admission is not None and certified is not None:
+                certified.record(t_s, admission)
+            plan, xa = planned.plan, planned.xa
+            if planned.nsl is not None:
+                log.nsl_log.append(planned.nsl)
+            # the next step's disturbance estimate compares its state with this one-sample
+            # prediction; an overflowed one would poison v (and every later prediction)
+            self.x_pred = xa[: 2 * n, 1] if planned.finite else None  # this step's array
+            if robust is not None:
+                robust.record(xa, plan.z, planned.finite, s.horizon)
+            self._pred = xa[:n, 1:].T.copy()
+            return plan
+        if self.free_response is not None:
+            log.nsl_log.append(FreeResponseInfo())  # no plan of its own this step
+        self._pred = np.vstack([self._pred[1:], self._pred[-1:]])
+        if robust is not None:
+            robust.record_held(s.horizon)
+        nu, nz = s.control_horizon, n * s.control_horizon
+        if held is not None and certified is not None:
+            log.held_steps += 1
+            certified.certificate = held
+            states = held.states
+            ahead = states is not None and states.shape[1] > 1
+            self.x_pred = states[0, 1].copy() if states is not None and ahead else None
+            return Plan(held.moves(r_prev, nu), None, PlanSource.CERTIFIED, 0, 0)
+        if certified is not None:
+            log.uncertified_steps += 1
+            log.event(t_s, EventKind.UNCERTIFIED, "no plan within the budget, none certified")
+            certified.certificate = None
+        else:
+            log.event(t_s, EventKind.DEADLINE, "no plan within the budget: the last one shifted")
+        self.x_pred = None
+        shifted = shifted_moves(self.last_plan, n, nz)
+        moves = shifted if shifted is not None else np.zeros(nz)
+        return Plan(moves, None, PlanSource.SHIFTED, 0, 0)
 
     # ------------------------------------------------------------------ views
     @property

@@ -60,10 +60,14 @@ class GovernorLog:
     largest torque correction, N m), ``solve_calls_ms``, ``events``. Counters: the
     steps whose hard QP failed (``qp_failures``), that had the increment box active
     in the plan / in the applied move, that took the closed form, that reached the
-    re-solve cap, and that hit the deadline; and the certification's: the steps that
-    applied the certified plan in place of their own, that had no certified plan, that
-    certified a new plan (by simulation, or by the terminal sets alone), and the physics
-    steps simulated to certify.
+    re-solve cap, and that ended with their planning unfinished (``deadline_steps``); the
+    certification's: the steps that applied the certified plan in place of their own,
+    that had no certified plan, that certified a new plan (by simulation, or by the
+    terminal sets alone), that scaled their plan, and the physics steps simulated to
+    certify; the budget's: the steps that applied the certified plan one sample on
+    because no plan was ready for them (``held_steps``), the planning jobs dropped (their
+    step passed, or the arm was not where they planned from), and the steps whose wall
+    time passed ``deadline_ms`` (``deadline_overruns``).
     """
 
     t_log: list[float] = field(default_factory=list)
@@ -86,6 +90,9 @@ class GovernorLog:
     deadline_steps: int = 0
     certified_fallback_steps: int = 0
     uncertified_steps: int = 0
+    held_steps: int = 0
+    late_jobs: int = 0
+    deadline_overruns: int = 0
     scaled_steps: int = 0
     certified_steps: int = 0
     chain_certified_steps: int = 0

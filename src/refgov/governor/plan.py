@@ -30,12 +30,13 @@ class PlanSource(StrEnum):
 
 @dataclass(frozen=True)
 class Plan:
-    """A solved step: increments ``z`` (Nu n,), the prediction they were computed on,
-    where they came from, the active rows, the re-solves, and ``xa`` =
-    ``prediction.augmented(z)`` when already computed."""
+    """A solved step: increments ``z`` (Nu n,), the prediction they were computed on
+    (None for a certified plan applied without a plan of the step's own), where they came
+    from, the active rows, the re-solves, and ``xa`` = ``prediction.augmented(z)`` when
+    already computed."""
 
     z: np.ndarray
-    prediction: Prediction
+    prediction: Prediction | None
     source: PlanSource
     active: int
     refinements: int

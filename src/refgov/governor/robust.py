@@ -383,6 +383,14 @@ class RobustModels:
         self.estimate_log.append(self.estimate.weights.copy())
         self.robust_log.append(self.envelope(z, horizon))
 
+    def record_held(self, horizon: int) -> None:
+        """After a step applied the certified plan one sample on, no plan of its own:
+        no one-sample predictions for the next estimate, the estimate, no envelope."""
+        self.x_pred_models = None
+        self.estimate_log.append(self.estimate.weights.copy())
+        nan = np.full((horizon, self.arm.n), np.nan)
+        self.robust_log.append((nan, nan, nan, nan, nan, nan, len(self.members)))
+
     def envelope(self, z: np.ndarray, horizon: int) -> tuple[np.ndarray, ...]:
         """The applied plan's predicted outputs over the set, per predicted sample i
         (Np, n) each: the lowest and highest angle and commanded torque of any model in

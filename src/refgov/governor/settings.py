@@ -5,7 +5,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from refgov.config import check_deadline_ms, check_prediction
+from refgov.config import check_deadline_ms, check_prediction, check_work_budget
 from refgov.errors import ConfigError
 from refgov.governor.qp import check_weights
 from refgov.pd import COULOMB_DEADBAND_RAD_S
@@ -30,9 +30,9 @@ class GovernorSettings:
         closed_form: skip the solver when the unconstrained minimiser is feasible (exact:
             the QP is convex); such steps are counted in ``closed_form_steps``.
         prediction: ``"nsl"`` or ``"point"`` (see :data:`refgov.config.PREDICTIONS`).
-        deadline_ms: real-time budget of one step, ms; None (default) for none, so that
-            runs stay deterministic. A step that would exceed it stops solving and
-            applies its best fallback (``deadline_steps``).
+        deadline_ms: real-time budget of one step, ms; None (default) for none.
+        work_budget: units of work per step (:mod:`refgov.governor.budget`): the same
+            code path as ``deadline_ms`` with a deterministic outcome; None for none.
         pd_mode, coulomb_deadband_rad_s: the PD layer's, for the simulation of the
             closed loop (:mod:`refgov.governor.simulate`).
         robust: the plants to keep the limits for (:class:`refgov.uncertainty.UncertaintySet`);
@@ -51,6 +51,7 @@ class GovernorSettings:
     closed_form: bool = True
     prediction: str = "nsl"
     deadline_ms: float | None = None
+    work_budget: int | None = None
     pd_mode: str = "physics"
     coulomb_deadband_rad_s: float = COULOMB_DEADBAND_RAD_S
     robust: UncertaintySet | None = None
@@ -62,4 +63,5 @@ class GovernorSettings:
             )
         check_prediction(self.prediction)
         check_deadline_ms(self.deadline_ms)
+        check_work_budget(self.work_budget)
         check_weights(self.psi, self.lam)

@@ -4,28 +4,20 @@
 from __future__ import annotations
 
 import time
+from collections.abc import Generator
 from dataclasses import dataclass, field
+from typing import Any, TypeVar
 
 import numpy as np
 
 from refgov.governor.linearization import Linearization
 from refgov.governor.refinement import Refiner
 
-__all__ = ["DeadlineReached", "StepContext"]
+__all__ = ["StepContext", "finish"]
 
 FrictionBounds = tuple[np.ndarray, np.ndarray, np.ndarray]
 """(dq (n,) rad, dtau (n,) N m, both as one (2n,) array): the friction bounds of
 :func:`refgov.governor.simulate.friction_bounds`."""
-
-
-class DeadlineReached(Exception):  # noqa: N818 - a signal, not an error
-    """The step's real-time budget is spent: raised inside a QP stage, caught by the
-    fallback chain, carrying the stage's build and solve time so far (ms)."""
-
-    def __init__(self, build_ms: float, solve_ms: float) -> None:
-        super().__init__(f"deadline reached after {build_ms + solve_ms:.3g} ms of QP work")
-        self.build_ms = build_ms
-        self.solve_ms = solve_ms
 
 
 @dataclass
@@ -63,3 +55,15 @@ class StepContext:
     def elapsed_ms(self) -> float:
         """Wall time since the step started, ms."""
         return (time.perf_counter() - self.started_s) * 1e3
+
+
+T = TypeVar("T")
+
+
+def finish(job: Generator[Any, None, T]) -> T:
+    """Run a job (a generator announcing its units of work) to its end; its result."""
+    while True:
+        try:
+            next(job)
+        except StopIteration as done:
+            return done.value

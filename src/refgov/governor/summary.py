@@ -110,6 +110,11 @@ def governor_summary(
         "prediction": settings.prediction,
         "deadline_ms": settings.deadline_ms,
         "deadline_steps": log.deadline_steps,
+        "work_budget": settings.work_budget,
+        "deadline_overruns": log.deadline_overruns,
+        "overrun_ms": _overruns(log.timings["step_ms"], settings.deadline_ms),
+        "held_steps": log.held_steps,
+        "late_plans": log.late_jobs,
         "certified_fallback_steps": log.certified_fallback_steps,
         "uncertified_steps": log.uncertified_steps,
         "certification": {
@@ -127,6 +132,15 @@ def governor_summary(
             for t, kind, detail in log.events[:MAX_EVENTS]
         ],
     }
+
+
+def _overruns(step_ms: list[float], deadline_ms: float | None) -> dict[str, float] | None:
+    """How far the steps ran past the deadline, ms (p99.9 and max, 0 when within it);
+    None without a deadline."""
+    if deadline_ms is None or not step_ms:
+        return None
+    over = np.maximum(np.asarray(step_ms) - deadline_ms, 0.0)
+    return {"p99.9": float(np.percentile(over, 99.9)), "max": float(over.max())}
 
 
 def robust_summary(
