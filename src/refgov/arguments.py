@@ -207,7 +207,27 @@ def build_parser() -> Parser:
     run.add_argument(
         "--deadline-ms",
         default=None,
-        help="real-time budget of one governor step in ms (default none: deterministic)",
+        help="real-time budget of one governor step in ms; the planning that does not fit "
+        "goes on over the next steps while the certified plan runs (default none)",
+    )
+    run.add_argument(
+        "--work-budget",
+        default=None,
+        metavar="UNITS",
+        help="a governor step's budget in units of work (a QP solve, a simulated sample, a "
+        "linearisation): --deadline-ms's code path, deterministic (default none)",
+    )
+    run.add_argument(
+        "--ts",
+        default=None,
+        metavar="SECONDS",
+        help="the governor's sample time Ts, a whole number of physics steps (default 0.05)",
+    )
+    run.add_argument(
+        "--horizon",
+        default=None,
+        metavar="N",
+        help="the governor's prediction horizon Np in samples (default 60)",
     )
     run.add_argument(
         "--robust",
@@ -311,12 +331,17 @@ def parse_torque_limit(flag: str, text: str) -> tuple[float, ...]:
 
 
 def parse_seed(text: str) -> int:
+    return parse_count("--seed", text, "a non-negative integer", 0)
+
+
+def parse_count(flag: str, text: str, expected: str, lowest: int) -> int:
+    """A whole number >= ``lowest``, else a ConfigError naming ``flag`` and ``expected``."""
     try:
         value = int(text)
     except ValueError:
-        raise ConfigError(f"--seed {text!r}: expected a non-negative integer") from None
-    if value < 0:
-        raise ConfigError(f"--seed {text!r}: expected a non-negative integer")
+        raise ConfigError(f"{flag} {text!r}: expected {expected}") from None
+    if value < lowest:
+        raise ConfigError(f"{flag} {text!r}: expected {expected}")
     return value
 
 

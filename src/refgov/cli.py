@@ -18,6 +18,7 @@ from refgov.arguments import (
     join_negative_values,
     parse_amount,
     parse_angles,
+    parse_count,
     parse_erg,
     parse_float,
     parse_robust,
@@ -53,6 +54,16 @@ def _cmd_arms() -> int:
         about = arm.text("refgov_description") or ""
         print(f"{path.stem:<14} {arm.n} joints  {about}{default}")
     return 0
+
+
+def _timing(args: argparse.Namespace) -> dict[str, object]:
+    """``--ts`` and ``--horizon`` as RunConfig fields (absent: RunConfig's defaults)."""
+    out: dict[str, object] = {}
+    if args.ts is not None:
+        out["sample_time_s"] = parse_amount("--ts", args.ts, "time > 0 s")
+    if args.horizon is not None:
+        out["horizon"] = parse_count("--horizon", args.horizon, "a whole number of samples >= 1", 1)
+    return out
 
 
 def _cmd_run(args: argparse.Namespace) -> int:
@@ -91,6 +102,10 @@ def _cmd_run(args: argparse.Namespace) -> int:
         deadline_ms=None
         if args.deadline_ms is None
         else parse_float("--deadline-ms", args.deadline_ms),
+        work_budget=None
+        if args.work_budget is None
+        else parse_count("--work-budget", args.work_budget, "a whole number of units >= 0", 0),
+        **_timing(args),
         robust=parse_robust(args.robust),
         plant_inertia_scale=parse_amount(
             "--plant-inertia-scale", args.plant_inertia_scale, "factor > 0"

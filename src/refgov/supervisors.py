@@ -14,12 +14,14 @@ from typing import Any, Protocol
 
 import numpy as np
 
-from refgov.arm import Arm
+from refgov.arm import Arm, limited_arm, load_arm
 from refgov.baselines import erg
-from refgov.config import RunConfig, increment_bound
+from refgov.config import RunConfig, increment_bound, substeps_per_sample
+from refgov.defaults import resolve
+from refgov.errors import ConfigError
 from refgov.governor import Governor, GovernorSettings
 from refgov.pd import COULOMB_DEADBAND_RAD_S
-from refgov.reference import Reference
+from refgov.reference import Quintic, Reference, Step
 
 __all__ = [
     "Supervisor",
@@ -27,6 +29,7 @@ __all__ = [
     "TrajectorySupervisor",
     "build_governor",
     "build_supervisor",
+    "governor_for",
     "governor_settings",
 ]
 
@@ -100,6 +103,31 @@ def build_governor(config: RunConfig, arm: Arm, reference: Reference) -> Governo
         kd=np.asarray(config.kd, dtype=float),
         substeps=substeps,
     )
+
+
+def governor_for(config: RunConfig, arm: Arm | None = None) -> Governor:
+    """The governor of ``config`` for a loop of one's own (a robot, another simulator):
+    ``config`` resolved and checked against ``arm`` (compiled from ``config.model`` when
+    None) as :func:`refgov.simulation.run` does, the desired trajectory ``config``'s
+    (its target from its initial pose). Call ``update(t_s, q, qd)`` every Ts with the
+    measured state (``target=`` to change the target) and send the returned reference
+    to the PD.
+
+    Raises:
+        ConfigError: the scenario has no governor, or ``config`` does not fit the arm.
+    """
+    if config.scenario_spec.governor not in ("constrained", "unconstrained"):
+        raise ConfigError(
+            f"scenario {config.scenario!r} has no MPC-NSL governor: expected "
+            "'governor-constrained' or 'governor-unconstrained'"
+        )
+    arm = limited_arm(arm if arm is not None else load_arm(config.model), config.torque_limit_nm)
+    config = resolve(config, arm)
+    reference = Step(np.asarray(config.initial_rad), np.asarray(config.target_rad))
+    if config.reference == "quintic":
+        reference = Quintic(reference.initial, reference.goal, config.quintic_time_s)
+    substeps_per_sample(config, arm)
+    return build_governor(config, arm, reference)
 
 
 def build_supervisor(config: RunConfig, arm: Arm, reference: Reference) -> Supervisor:

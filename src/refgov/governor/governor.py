@@ -73,7 +73,7 @@ from refgov.governor.terminal import TerminalSet
 from refgov.governor.uncertainty import SIGMAS
 from refgov.governor.verify import VERIFY_FRACTION, PlanVerifier
 from refgov.pd import PDGains, PDMode
-from refgov.reference import Reference
+from refgov.reference import Reference, Step
 
 __all__ = ["Governor"]
 
@@ -268,9 +268,11 @@ class Governor:
 
     # ------------------------------------------------------------------ the step
     def update(
-        self, t_s: float, q: np.ndarray, qd: np.ndarray
+        self, t_s: float, q: np.ndarray, qd: np.ndarray, target: np.ndarray | None = None
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """One governor step at time ``t_s``; returns the PD reference (r, 0, 0).
+        """One governor step at time ``t_s`` from the measured ``q`` (rad), ``qd``
+        (rad/s); returns the PD reference (r, 0, 0). ``target``: hold the desired
+        angles at these from now on (:meth:`retarget`); None keeps the reference.
 
         The plan is a job (:meth:`_planning`): with no budget it runs to its end within
         the step, from the measured state. With a budget it plans for a later step,
@@ -282,6 +284,8 @@ class Governor:
         s = self.settings
         log = self.log
         budget = self.budget
+        if target is not None:
+            self.retarget(target)
         budget.start(t0)
         x = np.concatenate((q, qd))
         step = len(log.t_log)
@@ -336,6 +340,21 @@ class Governor:
         if s.deadline_ms is not None and step_ms > s.deadline_ms:
             log.deadline_overruns += 1
         return r, np.zeros(n), np.zeros(n)
+
+    def retarget(self, target: np.ndarray) -> None:
+        """Track ``target`` (n,) rad from now on: the desired angles held there.
+
+        Raises:
+            ConfigError: not one finite angle per joint.
+        """
+        goal = np.asarray(target, dtype=float).reshape(-1)
+        if goal.size != self.arm.n or not np.all(np.isfinite(goal)):
+            raise ConfigError(
+                f"target {np.asarray(target).tolist()}: expected {self.arm.n} finite angles "
+                f"(rad) for joints {list(self.arm.joint_names)}"
+            )
+        if not isinstance(self.reference, Step) or not np.array_equal(self.reference.goal, goal):
+            self.reference = Step(goal, goal)
 
     def _new_job(self, step: int, t_s: float, x: np.ndarray, held: Certificate | None) -> Job:
         """A job planning for step ``step + delay``, from the state the certified plan
