@@ -14,6 +14,7 @@ import pytest
 from hypothesis import strategies as st
 
 from refgov.cli import main
+from refgov.recording.data import ACTIVE_KINDS, ACTIVE_SIDES
 from refgov.supervisors import build_governor
 
 PAPER_LO_RAD = np.array([-0.4363323129985824, -2.9670597283903604])  # the paper's Table 1
@@ -252,7 +253,7 @@ def check_documented_recording(
     geom_kinds: set[str] | frozenset[str] = frozenset(),
     nsl: bool = False,
     robust: bool = False,
-    active_rows: set[tuple[str, str, str]] | frozenset[tuple[str, str, str]] = frozenset(),
+    active_rows: set[tuple[str, str, str]] | frozenset[tuple[str, str, str]] | None = None,
 ) -> dict[str, dict[str, int]]:
     """Assert that the .rrd file holds exactly the documented entities; returns them.
 
@@ -261,6 +262,12 @@ def check_documented_recording(
     the plot's frame), and draw a joint-limit line for every joint.
     """
     found = rrd_entities(path)
+    if active_rows is None:  # the split the recording holds, each of the documented form
+        split = [p.split("/")[3:] for p in found if p.startswith("/governor/active_constraints/")]
+        active_rows = {(j, *leaf.split("_")) for j, leaf in split}
+        assert all(
+            j in joints and k in ACTIVE_KINDS and s in ACTIVE_SIDES for j, k, s in active_rows
+        ), sorted(active_rows)
     frame = {p for p in found if p.startswith(PREDICTION_FRAME)}
     expected = documented_entities(
         joints,

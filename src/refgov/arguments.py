@@ -286,6 +286,15 @@ def build_parser() -> Parser:
         help="also bench this arm (MJCF file or shipped model name; repeatable), beside the "
         "paper's arm",
     )
+    bench.add_argument(
+        "--deadline-ms",
+        action="append",
+        default=None,
+        metavar="D",
+        help="also bench the governor with this budget per step (repeatable): its step "
+        "times beside the overruns (count, p99.9, max) and the steps that applied the "
+        "certified plan",
+    )
     bench.add_argument("--json", default=None, help="also write the rows as JSON to PATH")
     bench.add_argument("--repeats", default="3", help="interleaved repeats per method (default 3)")
     bench.add_argument(

@@ -42,6 +42,9 @@ class Method:
     wall_s: list[float] = field(default_factory=list)
     parts_ms: dict[str, list[float]] = field(default_factory=dict)
     metrics: dict[str, Any] | None = None
+    overruns: int = 0
+    overrun_ms: list[float] = field(default_factory=list)
+    held_steps: int = 0
 
 
 def _step_times(supervisor: Any) -> dict[str, list[float]]:
@@ -96,6 +99,13 @@ def run_methods(
                 method.parts_ms.setdefault(key, []).extend(values)
             method.wall_s.append(float(result.metrics["wall_s"]))
             method.metrics = result.metrics
+            governor = result.metrics.get("governor") or {}
+            deadline = governor.get("deadline_ms")
+            if deadline is not None:
+                over = np.maximum(np.asarray(times.get("step_ms", [])) - deadline, 0.0)
+                method.overrun_ms.extend(over.tolist())
+                method.overruns += int(np.count_nonzero(over))
+            method.held_steps += int(governor.get("held_steps") or 0)
     return methods
 
 
@@ -111,6 +121,7 @@ def rows(methods: list[Method], reference: str | None = None) -> list[dict[str, 
     for m in methods:
         step = percentiles(m.steps_ms)
         metrics = m.metrics or {}
+        governor = metrics.get("governor") or {}
         out.append(
             {
                 "method": m.name,
@@ -125,6 +136,10 @@ def rows(methods: list[Method], reference: str | None = None) -> list[dict[str, 
                 "peak_commanded_torque_nm": metrics.get("peak_commanded_torque_nm"),
                 "torque_violation_nm": metrics.get("torque_violation_nm"),
                 "joint_violation_rad": metrics.get("joint_violation_rad"),
+                "deadline_ms": governor.get("deadline_ms"),
+                "overruns": m.overruns,
+                "overrun_ms": _overrun_stats(m.overrun_ms),
+                "held_steps": m.held_steps,
                 "runs": len(m.wall_s),
             }
         )
@@ -185,6 +200,26 @@ def erg_method(
     return Method(f"{prefix}erg", RunConfig("erg", duration_s=duration_s, model=model), arm=arm)
 
 
+def deadline_methods(
+    deadlines: list[float],
+    duration_s: float = 5.0,
+    model: str = DEFAULT_MODEL,
+    *,
+    prefix: str = "",
+    arm: Arm | None = None,
+) -> list[Method]:
+    """The constrained governor (clarabel) on ``model``'s default case with each budget
+    per step of ``deadlines`` (ms), named ``<prefix>refgov/clarabel-D<ms>``."""
+    return [
+        Method(
+            f"{prefix}refgov/clarabel-D{d:g}",
+            RunConfig("governor-constrained", duration_s=duration_s, model=model, deadline_ms=d),
+            arm=arm,
+        )
+        for d in deadlines
+    ]
+
+
 def peer_methods(duration_s: float = 5.0) -> list[Method]:
     """The nonlinear-MPC peers on the same problem (needs the ``peers`` extra)."""
     from refgov.peers import casadi_nmpc, slsqp_nmpc
@@ -206,6 +241,14 @@ def qp_floor_ms(methods: list[Method], name: str = "refgov/clarabel") -> float |
     return None
 
 
+def _overrun_stats(over_ms: list[float]) -> dict[str, float] | None:
+    """p99.9 and max of the steps' overruns past their deadline, ms (None: no deadline)."""
+    if not over_ms:
+        return None
+    a = np.asarray(over_ms)
+    return {"p99.9": float(np.percentile(a, 99.9)), "max": float(a.max())}
+
+
 def format_table(table: list[dict[str, Any]]) -> str:
     """A fixed-width text table of :func:`rows`."""
     width = max([22, *(len(r["method"]) + 1 for r in table)])
@@ -214,6 +257,9 @@ def format_table(table: list[dict[str, Any]]) -> str:
         f"{'p99 x':>6} {'run wall s':>10} {'IAE rad s':>16} {'peak tau N m':>16} "
         f"{'viol tau/q':>12}"
     )
+    budgeted = any(r.get("deadline_ms") is not None for r in table)
+    if budgeted:
+        header += f" {'overruns n p99.9/max ms':>24} {'held':>6}"
     lines = [header, "-" * len(header)]
     for r in table:
         med = r["step_ms"]["median"]
@@ -234,6 +280,10 @@ def format_table(table: list[dict[str, Any]]) -> str:
             f"{_joints(peak, '{:.1f}', max, 'max'):>16} "
             f"{tv:>5.2g}/{jv:<6.2g}"
         )
+        if budgeted:
+            over = r.get("overrun_ms")
+            text = "" if over is None else f"{r['overruns']} {over['p99.9']:.2f}/{over['max']:.2f}"
+            lines[-1] += f" {text:>24} {r.get('held_steps', 0) if over else '':>6}"
     return "\n".join(lines)
 
 

@@ -200,6 +200,7 @@ def _cmd_bench(args: argparse.Namespace) -> int:
 
     from refgov.arm import DEFAULT_MODEL, load_arm
     from refgov.bench import (
+        deadline_methods,
         erg_method,
         format_table,
         mj_step_floor_us,
@@ -222,6 +223,7 @@ def _cmd_bench(args: argparse.Namespace) -> int:
     if json_path is not None and json_path.exists() and json_path.is_dir():
         raise ConfigError(f"--json {args.json!r} is a directory: expected a file path")
     models = list(dict.fromkeys(args.model or []))
+    deadlines = [parse_amount("--deadline-ms", d, "time > 0 ms") for d in args.deadline_ms or []]
     paper = load_arm(DEFAULT_MODEL)
     duration = 1.0 if args.quick else 5.0
     solvers = available_solvers()
@@ -230,11 +232,13 @@ def _cmd_bench(args: argparse.Namespace) -> int:
         methods.append(point_method(duration_s=duration))
         methods.append(robust_method(duration_s=duration))
         methods.append(erg_method(duration_s=duration))
+        methods += deadline_methods(deadlines, duration_s=duration)
         reference = "refgov/clarabel"
     else:  # the paper's arm (clarabel) as the reference, then each arm, every backend
         reference = f"{paper.name}/refgov/clarabel"
         methods = solver_methods(["clarabel"], duration_s=duration, prefix=f"{paper.name}/")
         methods.append(erg_method(duration_s=duration, prefix=f"{paper.name}/"))
+        methods += deadline_methods(deadlines, duration_s=duration, prefix=f"{paper.name}/")
         for model in models:
             arm = load_arm(model)
             arm_methods = solver_methods(
@@ -250,6 +254,9 @@ def _cmd_bench(args: argparse.Namespace) -> int:
             methods += arm_methods
             methods.append(
                 erg_method(duration_s=duration, model=model, prefix=f"{arm.name}/", arm=arm)
+            )
+            methods += deadline_methods(
+                deadlines, duration_s=duration, model=model, prefix=f"{arm.name}/", arm=arm
             )
     if args.peers:
         methods += peer_methods(duration_s=duration)

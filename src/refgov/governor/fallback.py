@@ -279,7 +279,8 @@ class FallbackChain:
             self.screen(ctx, prediction, z, False, xa)  # the rows it now breaks
             return None
         active = ctx.refiner.keep_active(model_view(self.robust, prediction), z)
-        return Plan(z, prediction, PlanSource.CLOSED_FORM, active, 0, xa)
+        rows = ctx.refiner.active_rows.copy()
+        return Plan(z, prediction, PlanSource.CLOSED_FORM, active, 0, xa, rows)
 
     def _refine(
         self,
@@ -359,6 +360,7 @@ class FallbackChain:
             if added == 0 or refinement == MAX_REFINEMENTS:
                 active = refiner.keep_active(model_view(robust, prediction), z)
                 source = PlanSource.QP if soft is Softening.NONE else PlanSource.SOFT
-                plan = Plan(z, prediction, source, active, refinement, xa)
+                rows = refiner.active_rows.copy()
+                plan = Plan(z, prediction, source, active, refinement, xa, rows)
                 return plan, build_ms, solve_ms, result
         return None, build_ms, solve_ms, result  # pragma: no cover - loop always returns

@@ -330,6 +330,8 @@ class Governor:
         log.r_log.append(r)  # a new array every step (r_prev + dr0), never written
         log.pred_log.append(self._pred.copy())
         log.active_log.append(applied.active)
+        rows = applied.active_rows
+        log.active_rows_log.append(rows if rows is not None else np.zeros((n, 3, 2), dtype=int))
         log.refinements.append(applied.refinements)
         log.simulated_log.append(bool(spent.get("simulated", 0.0)))
         log.timings["linearize_ms"].append(spent.get("predict", 0.0))
@@ -543,7 +545,10 @@ class Governor:
             if robust is not None:
                 robust.record(xa, plan.z, planned.finite, s.horizon)
             self._pred = xa[:n, 1:].T.copy()
+            noise = shrink(self.noise_sigmas, planned.ctx.lin, 1)
+            log.noise_torque_log.append(np.zeros(n) if noise is None else noise[n : 2 * n])
             return plan
+        log.noise_torque_log.append(np.zeros(n))
         if self.free_response is not None:
             log.nsl_log.append(FreeResponseInfo())  # no plan of its own this step
         self._pred = np.vstack([self._pred[1:], self._pred[-1:]])

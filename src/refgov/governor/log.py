@@ -54,7 +54,9 @@ class GovernorLog:
     Per step (one entry each): ``t_log`` (s), ``r_log`` the applied reference (n,),
     ``pred_log`` the applied plan's predicted angles (Np, n), ``active_log`` the active
     rows, ``refinements`` the re-solves, ``simulated_log`` whether the closed loop was
-    simulated, ``drift_log`` the linearisation's (closed, torque) maps, and
+    simulated, ``drift_log`` the linearisation's (closed, torque) maps,
+    ``active_rows_log`` the active rows by joint, kind and side (n, 3, 2),
+    ``noise_torque_log`` how far the measurement noise can move each torque (n,), and
     ``timings`` (step, linearise, build, solve ms). Per event or call: ``nsl_log`` (the
     free response's :class:`FreeResponseInfo`), ``verify_log`` (the verification's
     largest torque correction, N m), ``solve_calls_ms``, ``events``. Counters: the
@@ -82,6 +84,8 @@ class GovernorLog:
     refinements: list[int] = field(default_factory=list)
     solve_calls_ms: list[float] = field(default_factory=list)
     drift_log: list[tuple[np.ndarray, np.ndarray]] = field(default_factory=list, repr=False)
+    active_rows_log: list[np.ndarray] = field(default_factory=list, repr=False)
+    noise_torque_log: list[np.ndarray] = field(default_factory=list, repr=False)
     qp_failures: int = 0
     box_active_steps: int = 0
     box_applied_steps: int = 0

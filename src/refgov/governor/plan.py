@@ -32,8 +32,9 @@ class PlanSource(StrEnum):
 class Plan:
     """A solved step: increments ``z`` (Nu n,), the prediction they were computed on
     (None for a certified plan applied without a plan of the step's own), where they came
-    from, the active rows, the re-solves, and ``xa`` = ``prediction.augmented(z)`` when
-    already computed."""
+    from, the active rows, the re-solves, ``xa`` = ``prediction.augmented(z)`` when
+    already computed, and the active rows by joint, kind and side (n, 3, 2)
+    (:attr:`refgov.governor.refinement.Refiner.active_rows`)."""
 
     z: np.ndarray
     prediction: Prediction | None
@@ -41,6 +42,7 @@ class Plan:
     active: int
     refinements: int
     xa: np.ndarray | None = None
+    active_rows: np.ndarray | None = None
 
     @property
     def how(self) -> str:

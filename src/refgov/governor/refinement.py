@@ -50,6 +50,11 @@ worst rows only. The paper's transients and an arm resting on a limit need far f
 (see M-034)."""
 
 
+ROW_KINDS = {"angle": 0, "torque": 1, "increment": 2}
+"""The kinds of row :attr:`Refiner.active_rows` counts (its axis 1; axis 2: 0 the lower
+side, 1 the upper)."""
+
+
 class Refiner:
     """The working set of output rows and increment-box rows, and the screening.
 
@@ -91,6 +96,7 @@ class Refiner:
         )
         self.working = WorkingSet()
         self.box_rows: set[int] = set()
+        self.active_rows = np.zeros((n, len(ROW_KINDS), 2), dtype=int)
         self._row_cache: dict[str, Any] = {}
 
     # ------------------------------------------------------------------ the bounds
@@ -382,14 +388,18 @@ class Refiner:
         for row in self.box_rows:
             k = row % nz
             slack = self.increment.max_rad - (z[k] if row < nz else -z[k])
-            active += slack <= ACTIVE_TOL
+            if slack <= ACTIVE_TOL:
+                active += 1
+                self.active_rows[k % self.n, ROW_KINDS["increment"], int(row < nz)] += 1
             if slack <= KEEP_TOL:
                 keep.add(row)
         self.box_rows = keep
         return int(active)
 
     def keep_active(self, prediction: Prediction, z: np.ndarray) -> int:
-        """Count active rows; carry near-active ones to the next step."""
+        """Count active rows (also by joint, kind and side: :attr:`active_rows`); carry
+        near-active ones to the next step."""
+        self.active_rows = np.zeros((self.n, len(ROW_KINDS), 2), dtype=int)
         box_active = self._keep_box_rows(z)
         if not any(rows.size for rows in self.working.rows.values()):
             return box_active  # nothing to count or carry (the empty set stays empty)
@@ -401,7 +411,13 @@ class Refiner:
                 continue
             G, h = self.rows(prediction, bound)
             slack = h - G @ z
-            active += int(np.sum(slack <= ACTIVE_TOL))
+            hit = slack <= ACTIVE_TOL
+            active += int(np.sum(hit))
+            if hit.any():  # column c: channel c % k's upper side when c < k, else its lower
+                k = int(bound.channels.size)
+                cols = rows[hit, 2]
+                kind = ROW_KINDS["angle" if bound.kind == "joint" else "torque"]
+                np.add.at(self.active_rows, ((cols % k) % self.n, kind, (cols < k).astype(int)), 1)
             near = np.nonzero(slack <= KEEP_TOL)[0]
             # carry at most one row per (sample, column): the tightest. An arm resting on a
             # limit otherwise binds a new physics step of every sample at every step, and

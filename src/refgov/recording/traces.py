@@ -75,6 +75,7 @@ def _robust_trace(gov: Governor) -> RobustTrace | None:
         members=np.asarray([entry[6] for entry in log], dtype=int).reshape(K),
         # the PD's Coulomb compensation, which the predicted torques leave out
         coulomb_nm=gov.arm.coulomb_nm.copy(),
+        noise_torque_nm=np.asarray(gov.log.noise_torque_log, dtype=float).reshape(K, n),
     )
 
 
@@ -90,6 +91,7 @@ def governor_trace(gov: Governor) -> GovernorTrace:
         predicted_t_s=t[:, None] + gov.horizon_t[None, :],
         predicted_q_rad=np.asarray(gov.pred_log).reshape(K, gov.settings.horizon, n),
         active_constraints=np.asarray(gov.active_log, dtype=int),
+        active_rows=np.asarray(gov.log.active_rows_log, dtype=int).reshape(K, n, 3, 2),
         fallback_t_s=np.asarray([tt for tt, _ in fallback], dtype=float),
         fallback_kind=[str(kind) for _, kind in fallback],
         nsl=_nsl_trace(gov),
