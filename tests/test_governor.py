@@ -237,11 +237,12 @@ def test_constrained_governor_summary(runs, case):
     assert summary["solver"] == "clarabel"
     assert summary["constrained"] is True
     np.testing.assert_allclose(gov.t_log, SAMPLE_S * np.arange(100), rtol=0, atol=1e-12)
-    for name in ("step_ms", "linearize_ms", "build_ms", "solve_ms"):
+    for name in ("step_ms", "linearize_ms", "build_ms", "solve_ms", "certify_ms"):
         stats = summary[name]
         values = [stats["median"], stats["p99"], stats["max"]]
-        # a step whose unconstrained minimiser is feasible calls no solver: solve_ms 0
-        low = 0.0 if name == "solve_ms" else 1e-12
+        # a step whose unconstrained minimiser is feasible calls no solver (solve_ms 0),
+        # one whose plan the terminal sets certify simulates nothing (certify_ms 0)
+        low = 0.0 if name in ("solve_ms", "certify_ms") else 1e-12
         assert all(isinstance(v, float) and math.isfinite(v) and v >= low for v in values), (
             name,
             stats,
@@ -249,7 +250,7 @@ def test_constrained_governor_summary(runs, case):
         assert stats["median"] <= stats["p99"] <= stats["max"], (name, stats)
     # a step's time contains its linearisation, build and solve (disjoint intervals)
     t = {name: np.asarray(gov.timings[name]) for name in gov.timings}
-    parts = t["linearize_ms"] + t["build_ms"] + t["solve_ms"]
+    parts = t["linearize_ms"] + t["build_ms"] + t["solve_ms"] + t["certify_ms"]
     assert np.all(t["step_ms"] >= parts * (1 - 1e-9)), (t["step_ms"] - parts).min()
     assert summary["closed_form_steps"] + summary["solver_steps"] == summary["steps"]
     assert summary["solve_ms"]["max"] > 0  # the transient needs the solver

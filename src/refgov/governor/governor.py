@@ -337,6 +337,7 @@ class Governor:
         log.timings["linearize_ms"].append(spent.get("predict", 0.0))
         log.timings["build_ms"].append(spent.get("build", 0.0))
         log.timings["solve_ms"].append(spent.get("solve", 0.0))
+        log.timings["certify_ms"].append(spent.get("certify", 0.0))
         step_ms = (time.perf_counter() - t0) * 1e3
         log.timings["step_ms"].append(step_ms)
         if s.deadline_ms is not None and step_ms > s.deadline_ms:
@@ -399,6 +400,7 @@ class Governor:
             work = job.announced
             if not budget.allows(work):
                 break
+            calls = len(self.log.solve_calls_ms)
             t = time.perf_counter()
             try:
                 job.announced = next(job.work)
@@ -409,10 +411,15 @@ class Governor:
             budget.charge(work, ms)
             job.units += work.units
             job.ms += ms
-            kind = {"sample": "build", "solve": "solve"}.get(work.kind, "predict")
-            spent[kind] = spent.get(kind, 0.0) + ms
-            if work.kind == "sample":
+            if work.kind == "solve":  # the solver's own time, and the rows' and checks'
+                solver = sum(self.log.solve_calls_ms[calls:])
+                spent["solve"] = spent.get("solve", 0.0) + solver
+                spent["build"] = spent.get("build", 0.0) + max(ms - solver, 0.0)
+            elif work.kind == "sample":
+                spent["certify"] = spent.get("certify", 0.0) + ms
                 spent["simulated"] = spent.get("simulated", 0.0) + work.units
+            else:
+                spent["predict"] = spent.get("predict", 0.0) + ms
         if job.result is not None:
             self._job_costs.append((job.units, job.ms))
         return spent

@@ -44,7 +44,7 @@ class Event(NamedTuple):
 
 
 def _timings() -> dict[str, list[float]]:
-    return {"step_ms": [], "linearize_ms": [], "build_ms": [], "solve_ms": []}
+    return {"step_ms": [], "linearize_ms": [], "build_ms": [], "solve_ms": [], "certify_ms": []}
 
 
 @dataclass
@@ -57,7 +57,9 @@ class GovernorLog:
     simulated, ``drift_log`` the linearisation's (closed, torque) maps,
     ``active_rows_log`` the active rows by joint, kind and side (n, 3, 2),
     ``noise_torque_log`` how far the measurement noise can move each torque (n,), and
-    ``timings`` (step, linearise, build, solve ms). Per event or call: ``nsl_log`` (the
+    ``timings`` (ms: the step; its linearisation with the prediction and cost; the QP
+    stages' rows, screening and verification; the QP solver; the certification's
+    simulation). Per event or call: ``nsl_log`` (the
     free response's :class:`FreeResponseInfo`), ``verify_log`` (the verification's
     largest torque correction, N m), ``solve_calls_ms``, ``events``. Counters: the
     steps whose hard QP failed (``qp_failures``), that had the increment box active

@@ -92,6 +92,7 @@ def governor_summary(
         "linearize_ms": percentiles(log.timings["linearize_ms"]),
         "build_ms": percentiles(log.timings["build_ms"]),
         "solve_ms": percentiles(log.timings["solve_ms"]),
+        "certify_ms": percentiles(log.timings["certify_ms"]),
         "constrained": settings.constrained,
         "max_increment_rad": settings.max_increment_rad,
         "increment_bound_active_steps": log.box_active_steps,
