@@ -35,6 +35,8 @@ LABELS = {
     "scalar": "scalar reference governor",
     "governor-point": "governor, single-point prediction",
     "governor-robust": "governor, robust (uncertainty set)",
+    "erg": "explicit reference governor (ERG)",
+    "governor-realtime": "governor, work budget 20 units per step",
 }
 """The report's method names as the README shows them (unknown methods keep their name)."""
 

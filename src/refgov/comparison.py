@@ -22,6 +22,8 @@ method                       layer above the PD                                 
                              plant of :data:`ROBUST_SET` (2-link cases only)
 ``erg``                      explicit reference governor (Nicotra and Garone      saturated
                              2018), closed form (scenario ``erg``)
+``governor-realtime``        the constrained governor with a work budget of       saturated
+                             :data:`REALTIME_UNITS` per step
 ============================ ==================================================== =========
 
 Cases: the paper's step; a target outside the joint range; a target near the q2 limit;
@@ -142,6 +144,11 @@ class Method:
         return self.only is None or case.name in self.only
 
 
+REALTIME_UNITS = 20
+"""The work budget per step of ``governor-realtime`` (a QP solve, a simulated sample or a
+linearisation each count one): the real-time governor's planning spread over steps, in
+counted units so that the report stays deterministic (:mod:`refgov.governor.budget`)."""
+
 ROBUST_SET = "inertia=0.7:1.3,payload=0:1,noise_q=1e-3,noise_qd=1e-2"
 """The uncertainty set of ``governor-robust``: it holds every mismatch case's plant (the
 inertia +-30 % cases at its corners, the payload case on an edge) and the noise case's
@@ -172,6 +179,7 @@ METHODS: tuple[Method, ...] = (
         ),
     ),
     Method("erg", "erg"),
+    Method("governor-realtime", "governor-constrained", settings={"work_budget": REALTIME_UNITS}),
 )
 
 

@@ -195,6 +195,13 @@ class Certifier:
             self._plants.append(_Plant(model, mujoco.MjData(model), ctrl, mujoco.MjData(ctrl)))
         self._zero = np.zeros(arm.n)
         self._mass = np.zeros((nominal.nv, nominal.nv))
+        self._direct = bool(
+            np.array_equal(arm.qpos_ids, np.arange(nominal.nq))
+            and np.array_equal(arm.dof_ids, np.arange(nominal.nv))
+            and np.array_equal(arm.actuator_ids, np.arange(nominal.nu))
+            and nominal.nq == nominal.nv == nominal.nu == arm.n
+            and np.all(arm.gear == 1.0)
+        )
         self._q_hi = arm.joint_limits_rad[:, 1] - JOINT_MARGIN_RAD
         self._q_lo = arm.joint_limits_rad[:, 0] + JOINT_MARGIN_RAD
         self._tau = arm.torque_limits_nm * (1.0 - TORQUE_MARGIN_FRACTION)
@@ -379,24 +386,35 @@ class Certifier:
         q = np.empty((m, n))
         qd = np.empty((m, n))
         tau = np.empty((m, n))
-        qpos_ids, dof_ids, act, gear = arm.qpos_ids, arm.dof_ids, arm.actuator_ids, arm.gear
-        for j in range(m):
-            mujoco.mj_step1(model, data)
-            q[j] = data.qpos[qpos_ids]
-            qd[j] = data.qvel[dof_ids]
-            if cmodel is not None and cdata is not None:  # the PD computes on its own model
-                cdata.qpos[:] = data.qpos
-                cdata.qvel[:] = data.qvel
-                mujoco.mj_fwdPosition(cmodel, cdata)
-                mujoco.mj_fwdVelocity(cmodel, cdata)
-                tau[j] = pd.torque(cmodel, cdata)
-            else:
-                tau[j] = pd.torque(model, data)
-            data.ctrl[act] = tau[j] / gear
-            mujoco.mj_step2(model, data)
+        step1, step2, torque = mujoco.mj_step1, mujoco.mj_step2, pd.torque
+        if cmodel is None and self._direct:  # every DoF an actuated joint in order, unit gear
+            qpos, qvel, ctrl = data.qpos, data.qvel, data.ctrl
+            for j in range(m):
+                step1(model, data)
+                q[j] = qpos
+                qd[j] = qvel
+                tau[j] = ctrl[:] = torque(model, data)
+                step2(model, data)
+        else:
+            qpos_ids, dof_ids = arm.qpos_ids, arm.dof_ids
+            act, gear = arm.actuator_ids, arm.gear
+            for j in range(m):
+                step1(model, data)
+                q[j] = data.qpos[qpos_ids]
+                qd[j] = data.qvel[dof_ids]
+                if cmodel is not None and cdata is not None:  # the PD on its own model
+                    cdata.qpos[:] = data.qpos
+                    cdata.qvel[:] = data.qvel
+                    mujoco.mj_fwdPosition(cmodel, cdata)
+                    mujoco.mj_fwdVelocity(cmodel, cdata)
+                    tau[j] = torque(cmodel, cdata)
+                else:
+                    tau[j] = torque(model, data)
+                data.ctrl[act] = tau[j] / gear
+                step2(model, data)
         band = pd.coulomb_deadband
         coulomb = arm.coulomb_nm * np.where(np.abs(qd) > band, np.sign(qd), 0.0)
-        end = np.concatenate((data.qpos[qpos_ids], data.qvel[dof_ids]))
+        end = np.concatenate((data.qpos[arm.qpos_ids], data.qvel[arm.dof_ids]))
         return q, tau, coulomb, end
 
 
