@@ -63,7 +63,7 @@ import numpy as np
 from refgov.arm import Arm
 from refgov.errors import ConfigError
 from refgov.governor.constraints import JOINT_MARGIN_RAD, TORQUE_MARGIN
-from refgov.model_bounds import ModelBounds, TermEvaluator
+from refgov.model_bounds import ModelBounds, TermEvaluator, cached_bounds
 
 _ROOT_BACKOFF = 1e-9
 """Relative back-off of the common radius from the exact root (floating point)."""
@@ -301,21 +301,3 @@ def friction_allowance(arm: Arm, kp: np.ndarray, bounds: ModelBounds | None = No
     bounds = bounds if bounds is not None else cached_bounds(arm)
     cross = bounds.inverse_mass * (1.0 - np.eye(arm.n))
     return cross @ arm.coulomb_nm / np.asarray(kp, dtype=float)
-
-
-_CACHE: dict[int, tuple[Arm, ModelBounds]] = {}
-_CACHE_SIZE = 8
-
-
-def cached_bounds(arm: Arm, terms: TermEvaluator | None = None) -> ModelBounds:
-    """:meth:`ModelBounds.estimate` of ``arm`` with the defaults, estimated once per arm
-    object in this process (the arm is kept alive with its entry, so its id is unique)."""
-    key = id(arm)
-    hit = _CACHE.get(key)
-    if hit is not None and hit[0] is arm:
-        return hit[1]
-    bounds = ModelBounds.estimate(arm, evaluator=terms)
-    if len(_CACHE) >= _CACHE_SIZE:
-        _CACHE.pop(next(iter(_CACHE)))
-    _CACHE[key] = (arm, bounds)
-    return bounds

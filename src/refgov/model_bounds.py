@@ -216,3 +216,21 @@ class ModelBounds:
     def coriolis_bound(self, speed: np.ndarray) -> np.ndarray:
         """(n,) bound of |qd^T C_i(q) qd| over any q and |qd_j| <= ``speed_j``."""
         return np.einsum("ijk,j,k->i", self.coriolis_nms2, speed, speed)
+
+
+_CACHE: dict[int, tuple[Arm, ModelBounds]] = {}
+_CACHE_SIZE = 8
+
+
+def cached_bounds(arm: Arm, terms: TermEvaluator | None = None) -> ModelBounds:
+    """:meth:`ModelBounds.estimate` of ``arm`` with the defaults, estimated once per arm
+    object in this process (the arm is kept alive with its entry, so its id is unique)."""
+    key = id(arm)
+    hit = _CACHE.get(key)
+    if hit is not None and hit[0] is arm:
+        return hit[1]
+    bounds = ModelBounds.estimate(arm, evaluator=terms)
+    if len(_CACHE) >= _CACHE_SIZE:
+        _CACHE.pop(next(iter(_CACHE)))
+    _CACHE[key] = (arm, bounds)
+    return bounds

@@ -15,16 +15,14 @@ held. On such a set
 tau = M(q) u + g(q) + C(q, qd) qd + fd qd + fs sign(qd) with u_i = Kp_i e_i - Kd_i qd_i, so
 
     |tau_j| <= sum_i (|M_ji(r)| + sum_k LM_jik E_k) U_i + |g_j(r)| + sum_k LG_jk E_k
-               + sum_ik GAMMA_jik W_i W_k + fd_j W_j + fs_j,
+               + sum_ik CBAR_jik W_i W_k + fd_j W_j + fs_j,
 
 E_k = sqrt(2 c_k / Kp_k) and W_k = sqrt(2 c_k) the set's error and speed bounds (the
-mean value theorem on M and g; C(q, qd) qd = sum_ik Gamma_jik qd_i qd_k with the
-Christoffel symbols Gamma). The constants are the model's: LM_jik bounds |dM_ji/dq_k|,
-LG_jk |dg_j/dq_k| and GAMMA_jik |Gamma_jik|, each the largest value over
-:data:`SAMPLES` configurations drawn over the joint ranges (seeded, so deterministic),
-central finite differences of MuJoCo's ``mj_fullM`` and ``qfrc_bias``, times
-:data:`SAFETY`. They are sampled bounds, not interval bounds: :data:`SAFETY` covers what
-the samples miss, and the tests check the bound against dense sampling.
+mean value theorem on M and g; C(q, qd) qd = sum_ik C_jik qd_i qd_k, the velocity's
+quadratic part of the bias). The constants LM_jik >= sup |dM_ji/dq_k|,
+LG_jk >= sup |dg_j/dq_k| and CBAR_jik >= sup |C_jik| over the joint ranges are
+:class:`refgov.model_bounds.ModelBounds` (estimated once per arm, with their safety
+factor; what makes them sound or conservative is said there).
 
 A set of levels c keeps every limit (:meth:`TerminalSet.holds`) when each c_i is within
 the joint-limit level Kp_i dist_i^2 / 2 (dist_i the distance from r_i to its nearer joint
@@ -50,23 +48,16 @@ import mujoco
 import numpy as np
 
 from refgov.arm import Arm
+from refgov.model_bounds import ModelBounds, cached_bounds
 
 __all__ = [
     "JOINT_MARGIN_RAD",
     "MAX_ERROR_RAD",
-    "SAFETY",
-    "SAMPLES",
     "SHRINK",
     "TORQUE_MARGIN_FRACTION",
     "TerminalSet",
     "error_energy",
 ]
-
-SAMPLES = 128
-"""Configurations sampled for the model's constants."""
-
-SAFETY = 2.0
-"""Factor on the sampled constants LM, LG, GAMMA."""
 
 JOINT_MARGIN_RAD = 1e-5
 """The set keeps this far inside each joint limit (the certification's joint margin)."""
@@ -79,9 +70,6 @@ MAX_ERROR_RAD = 1.0
 
 SHRINK = 0.1
 """A state is in the set when V_i <= (1 - SHRINK) c_i: room for the friction's coupling."""
-
-FD_EPS_RAD = 1e-6
-"""Step of the central differences of M(q) and g(q)."""
 
 CACHE_SIZE = 64
 """References whose levels are kept (a plan's few references, over a few steps)."""
@@ -100,19 +88,13 @@ class TerminalSet:
     Attributes:
         arm: the arm (its limits, friction and model).
         kp, kd: (n,) the PD gains.
-        seed: the seed of the sampled configurations.
-        lm: (n, n, n) lm[j, i, k] bounds |dM_ji/dq_k| (with :data:`SAFETY`).
-        lg: (n, n) lg[j, k] bounds |dg_j/dq_k|.
-        gamma: (n, n, n) gamma[j, i, k] bounds |Gamma_jik|, the Christoffel symbols.
+        bounds: the model's constants (:func:`refgov.model_bounds.cached_bounds`).
     """
 
     arm: Arm
     kp: np.ndarray
     kd: np.ndarray
-    seed: int = 0
-    lm: np.ndarray = field(init=False)
-    lg: np.ndarray = field(init=False)
-    gamma: np.ndarray = field(init=False)
+    bounds: ModelBounds = field(init=False)
     _cache: dict[bytes, tuple[np.ndarray, np.ndarray, np.ndarray] | None] = field(
         init=False, default_factory=dict, repr=False
     )
@@ -123,36 +105,7 @@ class TerminalSet:
         self._model = self.arm.new_model()
         self._data = mujoco.MjData(self._model)
         self._mass = np.zeros((self._model.nv, self._model.nv))
-        n = self.arm.n
-        lo, hi = self._ranges()
-        rng = np.random.default_rng(self.seed)
-        configs = lo + (hi - lo) * rng.random((SAMPLES, n))
-        lm = np.zeros((n, n, n))
-        lg = np.zeros((n, n))
-        gamma = np.zeros((n, n, n))
-        for q in configs:
-            dM = np.empty((n, n, n))  # dM[:, :, k] = dM/dq_k
-            dg = np.empty((n, n))  # dg[:, k] = dg/dq_k
-            for k in range(n):
-                step = np.zeros(n)
-                step[k] = FD_EPS_RAD
-                m_hi, g_hi = self.mass_gravity(q + step)
-                m_lo, g_lo = self.mass_gravity(q - step)
-                dM[:, :, k] = (m_hi - m_lo) / (2 * FD_EPS_RAD)
-                dg[:, k] = (g_hi - g_lo) / (2 * FD_EPS_RAD)
-            lm = np.maximum(lm, np.abs(dM))
-            lg = np.maximum(lg, np.abs(dg))
-            # Gamma_jik = (dM_ji/dq_k + dM_jk/dq_i - dM_ik/dq_j) / 2
-            christoffel = 0.5 * (dM + dM.transpose(0, 2, 1) - dM.transpose(2, 1, 0))
-            gamma = np.maximum(gamma, np.abs(christoffel))
-        self.lm, self.lg, self.gamma = SAFETY * lm, SAFETY * lg, SAFETY * gamma
-
-    def _ranges(self) -> tuple[np.ndarray, np.ndarray]:
-        """The joint ranges to sample (a joint without limits: one turn)."""
-        lim = self.arm.joint_limits_rad
-        lo = np.where(np.isfinite(lim[:, 0]), lim[:, 0], -np.pi)
-        hi = np.where(np.isfinite(lim[:, 1]), lim[:, 1], np.pi)
-        return lo, hi
+        self.bounds = cached_bounds(self.arm)
 
     def mass_gravity(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """M(q) (n, n) and the bias at rest g(q) (n,) of the arm's joints."""
@@ -165,25 +118,24 @@ class TerminalSet:
         dof = arm.dof_ids
         return self._mass[np.ix_(dof, dof)].copy(), data.qfrc_bias[dof].copy()
 
-    def _terms(
-        self, mass: np.ndarray, grav: np.ndarray, full: np.ndarray
-    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """(C, A, B) with the torque bound over {V_i <= t_i^2 full_i} equal to
-        C_j + sum_i A_ji t_i + sum_ik B_jik t_i t_k: each joint's error, speed and
-        command scale with its own t_i."""
-        kp, kd, arm = self.kp, self.kd, self.arm
-        err = np.sqrt(2.0 * full / kp)
-        speed = np.sqrt(2.0 * full)
-        u = np.sqrt(2.0 * full * (kp + kd * kd))
-        a = np.abs(mass) * u[None, :] + self.lg * err[None, :] + np.diag(arm.viscous_nms * speed)
-        b = self.lm * u[None, :, None] * err[None, None, :]
-        b = b + self.gamma * speed[None, :, None] * speed[None, None, :]
-        return np.abs(grav) + arm.coulomb_nm, a, b
+    def _bound(self, mass: np.ndarray, grav: np.ndarray, levels: np.ndarray) -> np.ndarray:
+        """(n,) the torque bound over {V_i <= levels_i} about a reference where M = ``mass``
+        and g = ``grav`` (module docstring)."""
+        kp, kd, arm, bounds = self.kp, self.kd, self.arm, self.bounds
+        err = np.sqrt(2.0 * levels / kp)
+        speed = np.sqrt(2.0 * levels)
+        u = np.sqrt(2.0 * levels * (kp + kd * kd))
+        return (
+            bounds.mass_bound(mass, err) @ u
+            + bounds.gravity_bound(grav, err)
+            + bounds.coriolis_bound(speed)
+            + arm.viscous_nms * speed
+            + arm.coulomb_nm
+        )
 
     def torque_bound(self, r: np.ndarray, levels: np.ndarray) -> np.ndarray:
         """(n,) the bound of |tau| over {V_i <= levels_i} holding ``r``, N m."""
-        c, a, b = self._terms(*self.mass_gravity(r), np.asarray(levels, dtype=float))
-        return c + a.sum(axis=1) + b.sum(axis=(1, 2))
+        return self._bound(*self.mass_gravity(r), np.asarray(levels, dtype=float))
 
     def _at(self, r: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
         """(M(r), g(r), the joint-limit levels) of reference ``r``; None when r is not
@@ -214,8 +166,7 @@ class TerminalSet:
         levels = np.asarray(energy, dtype=float) / (1.0 - SHRINK)
         if np.any(levels > joint):
             return False
-        c, a, b = self._terms(mass, grav, levels)
-        bound = c + a.sum(axis=1) + b.sum(axis=(1, 2))
+        bound = self._bound(mass, grav, levels)
         return bool(np.all(bound <= self.arm.torque_limits_nm * (1.0 - TORQUE_MARGIN_FRACTION)))
 
     def contains(self, x: np.ndarray, r: np.ndarray) -> bool:
