@@ -42,16 +42,20 @@ def _motion(name: str):
 
 
 def test_the_batteries_draw_one_motion_distribution_over_the_paper_arm() -> None:
-    """robust_battery.toml's motions are battery.toml's; the bounds are the arm's joint
-    ranges (inside the governor's back-off for starts, 0.3 rad beyond for targets)."""
-    nominal, robust = _motion("battery"), _motion("robust_battery")
-    assert [(c.name, c.weight) for c in nominal.components] == [
-        (c.name, c.weight) for c in robust.components
-    ]
-    for a, b in zip(nominal.components, robust.components, strict=True):
-        for da, db in zip(a.fields, b.fields, strict=True):
-            assert da.field == db.field and da.kind == db.kind == "uniform"
-            assert np.array_equal(da.a, db.a) and np.array_equal(da.b, db.b)
+    """Every other battery's motions are battery.toml's (the robust, real-time and 100 Hz
+    ones); the bounds are the arm's joint ranges (inside the governor's back-off for
+    starts, 0.3 rad beyond for targets)."""
+    nominal = _motion("battery")
+    others = [name for name in SHIPPED if name != "battery" and "battery" in name]
+    assert {"robust_battery", "realtime_battery", "battery_100hz"} <= set(others)
+    for other in map(_motion, others):
+        assert [(c.name, c.weight) for c in nominal.components] == [
+            (c.name, c.weight) for c in other.components
+        ]
+        for a, b in zip(nominal.components, other.components, strict=True):
+            for da, db in zip(a.fields, b.fields, strict=True):
+                assert da.field == db.field and da.kind == db.kind == "uniform"
+                assert np.array_equal(da.a, db.a) and np.array_equal(da.b, db.b)
     limits = load_arm().joint_limits_rad
     inner = limits + np.array([JOINT_MARGIN_RAD, -JOINT_MARGIN_RAD])
     beyond = limits + np.array([-0.3, 0.3])
