@@ -22,6 +22,7 @@ from enum import StrEnum
 
 import numpy as np
 
+from refgov.arm import Arm
 from refgov.governor.budget import Work
 from refgov.governor.certify import Certificate, Certification, Certifier
 from refgov.governor.fallback import FallbackChain
@@ -29,10 +30,14 @@ from refgov.governor.log import EventKind, GovernorLog
 from refgov.governor.plan import Plan, PlanSource
 from refgov.governor.prediction import Prediction
 from refgov.governor.robust import RobustModels, model_view
+from refgov.governor.settings import GovernorSettings
 from refgov.governor.step import StepContext
+from refgov.governor.terminal import TerminalSet
 from refgov.governor.uncertainty import MultiPrediction
+from refgov.pd import PDGains, PDMode
 
 __all__ = [
+    "BUDGET_COLLECT",
     "BUDGET_ROUNDS",
     "CERTIFY_ROUNDS",
     "SAME_PLAN_RAD",
@@ -48,6 +53,10 @@ time; :data:`BUDGET_ROUNDS` for a governor with a budget."""
 
 BUDGET_ROUNDS = 1
 """The re-solves of a budgeted governor (its planning time is the budget's)."""
+
+BUDGET_COLLECT = 10
+"""A budgeted governor's samples simulated past a rejected plan's first broken one (an
+unbudgeted one simulates to the horizon)."""
 
 SCALES = (0.5, 0.25)
 """The fractions of a rejected plan's moves, from the certified plan, tried in turn."""
@@ -113,6 +122,49 @@ class CertifiedPlans:
     rounds: int = CERTIFY_ROUNDS
     collect: int = 0
     certificate: Certificate | None = field(default=None, init=False)
+
+    @classmethod
+    def build(
+        cls,
+        arm: Arm,
+        kp: np.ndarray,
+        kd: np.ndarray,
+        settings: GovernorSettings,
+        substeps: int,
+        chain: FallbackChain,
+        robust: RobustModels | None,
+        log: GovernorLog,
+        noise: np.ndarray,
+    ) -> CertifiedPlans | None:
+        """The certification of a governor: on the nominal arm and the set's vertices,
+        with fewer rounds under a budget; None where there is nothing to certify (the
+        unconstrained governor, the single-point prediction, the zero-order-hold PD,
+        whose loop the terminal sets do not describe)."""
+        s = settings
+        if not s.constrained or s.prediction != "nsl" or PDMode(s.pd_mode) is not PDMode.PHYSICS:
+            return None
+        terminal = TerminalSet(arm, kp, kd)
+        certifier = Certifier(
+            arm=arm,
+            gains=PDGains(kp, kd),
+            mode=PDMode(s.pd_mode),
+            coulomb_deadband=s.coulomb_deadband_rad_s,
+            terminal=terminal,
+            substeps=substeps,
+            horizon=s.horizon,
+            plants=[] if robust is None else [v.plant for v in robust.vertices],
+            noise=noise,
+        )
+        unlimited = s.deadline_ms is None and s.work_budget is None
+        return cls(
+            certifier,
+            chain,
+            robust,
+            log,
+            s.control_horizon,
+            rounds=CERTIFY_ROUNDS if unlimited else BUDGET_ROUNDS,
+            collect=s.horizon if unlimited else BUDGET_COLLECT,
+        )
 
     def held(self, x: np.ndarray, first: bool) -> Certificate | None:
         """The certified plan one sample on, if it covers the measured state ``x`` (at

@@ -47,17 +47,19 @@ from scipy.linalg.lapack import dposv
 
 from refgov.arm import Arm
 from refgov.governor.budget import Work
-from refgov.governor.constraints import IncrementBound
+from refgov.governor.constraints import TORQUE_MARGIN, IncrementBound
 from refgov.governor.cost import TrackingCost
+from refgov.governor.linearization import Linearizer
 from refgov.governor.log import EventKind, GovernorLog
 from refgov.governor.plan import Plan, PlanSource, shifted_moves
 from refgov.governor.prediction import Prediction
-from refgov.governor.qp import assemble
+from refgov.governor.qp import CostWeights, assemble
 from refgov.governor.robust import RobustModels, model_view
 from refgov.governor.settings import GovernorSettings
+from refgov.governor.simulate import SampleSimulator
 from refgov.governor.solver import QPResult, solve_qp
 from refgov.governor.step import StepContext, finish
-from refgov.governor.verify import PlanVerifier
+from refgov.governor.verify import VERIFY_FRACTION, PlanVerifier
 
 __all__ = [
     "MAX_REFINEMENTS",
@@ -153,6 +155,37 @@ class FallbackChain:
     robust: RobustModels | None
     log: GovernorLog
     solve: Solve = solve_qp
+
+    @classmethod
+    def build(
+        cls,
+        arm: Arm,
+        settings: GovernorSettings,
+        kp: np.ndarray,
+        kd: np.ndarray,
+        linearizer: Linearizer,
+        simulator: SampleSimulator | None,
+        increment: IncrementBound,
+        robust: RobustModels | None,
+        log: GovernorLog,
+    ) -> FallbackChain:
+        """The chain of a governor, with its verifier and cost."""
+        s = settings
+        margin_nm = TORQUE_MARGIN * arm.torque_limits_nm
+        verifier = PlanVerifier(
+            arm=arm,
+            kp=kp,
+            kd=kd,
+            sample_time_s=s.sample_time_s,
+            linearizer=linearizer,
+            simulator=simulator,
+            tol_nm=VERIFY_FRACTION * margin_nm,
+            robust=robust,
+            log=log,
+        )
+        weights = CostWeights.build(s.psi, s.lam, s.horizon, s.control_horizon)
+        cost = TrackingCost(arm.n, weights, robust)
+        return cls(arm, s, increment, verifier, cost, robust, log)
 
     @property
     def stages(self) -> tuple[Stage, ...]:

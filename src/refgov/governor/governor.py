@@ -3,30 +3,33 @@
 Every Ts the governor
 
 1. reads the state x = [q; qdot] and updates the disturbance estimate v (paper eq. 4):
-   v <- v + alpha (x - x_pred), x_pred being last step's one-sample prediction;
-2. linearises the closed loop (arm + PD) about x with MuJoCo
-   (:mod:`refgov.governor.linearization`);
-3. predicts Np samples ahead, with every physics step inside them
-   (:mod:`refgov.governor.prediction`); with ``prediction="nsl"`` (the default) the free
-   response is the nonlinear model's along the nominal plan, and the moves' effect is
-   linearised along it (:mod:`refgov.governor.free_response`);
-4. finds the plan: the QP for Nu reference increments, its fallbacks when a solve fails
-   or the budget is spent (:mod:`refgov.governor.fallback`), each plan checked on the
-   nonlinear model (:mod:`refgov.governor.verify`), and applies its first move:
-   r = r_prev + dr_0.
+   v <- v + alpha (x - x_pred), x_pred being the applied plan's prediction of it;
+2. plans (:mod:`refgov.governor.planner`): linearises the closed loop (arm + PD) with
+   MuJoCo (:mod:`refgov.governor.linearization`), predicts Np samples ahead at every
+   physics step (:mod:`refgov.governor.prediction`), with ``prediction="nsl"`` the free
+   response the nonlinear model's along the nominal plan and the moves linearised along
+   it (:mod:`refgov.governor.free_response`), solves the QP for Nu reference increments
+   with its fallbacks (:mod:`refgov.governor.fallback`, each plan's applied sample checked
+   on the nonlinear model by :mod:`refgov.governor.verify`), and certifies the plan over
+   its whole horizon on the nonlinear closed loop (:mod:`refgov.governor.certified`);
+3. applies the plan's first move, r = r_prev + dr_0, or, when its plan is not ready or
+   not certified, the certified plan one sample on.
+
+The planning is a job of units of work (:mod:`refgov.governor.job`): without a budget
+it runs to its end within the step, from the measured state; with ``deadline_ms`` or
+``work_budget`` (:mod:`refgov.governor.budget`) a step does what fits and the job plans
+for a later step, from the state the certified plan leads to there.
 
 :class:`Governor` composes those parts: it owns the state between steps (the reference,
-the disturbance estimate, the last plan, the working set) and the run's
-:class:`~refgov.governor.log.GovernorLog`; each step's working values live in a
-:class:`~refgov.governor.step.StepContext`. With an uncertainty set, the set's models
-are :class:`~refgov.governor.robust.RobustModels`.
+the disturbance estimate, the last plan and its certificate, the working set, the job)
+and the run's :class:`~refgov.governor.log.GovernorLog`. With an uncertainty set, the
+set's models are :class:`~refgov.governor.robust.RobustModels`.
 """
 
 from __future__ import annotations
 
 import time
 from collections import deque
-from collections.abc import Generator
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -34,14 +37,11 @@ import numpy as np
 
 from refgov.arm import Arm
 from refgov.errors import ConfigError
-from refgov.governor.budget import RESERVE_MS, Budget, Work
+from refgov.governor.budget import Budget
 from refgov.governor.certified import (
-    BUDGET_ROUNDS,
-    CERTIFY_ROUNDS,
-    Admission,
     CertifiedPlans,
 )
-from refgov.governor.certify import Certificate, Certifier
+from refgov.governor.certify import Certificate
 from refgov.governor.constraints import (
     TORQUE_MARGIN,
     IncrementBound,
@@ -55,13 +55,12 @@ from refgov.governor.free_response import (
     SKIP_FRACTION,
     FreeResponse,
     FreeResponseInfo,
-    nominal_plan,
 )
+from refgov.governor.job import JOB_HISTORY, Job, Planned, drive, plan_delay
 from refgov.governor.linearization import Linearizer
 from refgov.governor.log import EventKind, GovernorLog
 from refgov.governor.plan import Plan, PlanSource, shifted_moves
-from refgov.governor.prediction import predict
-from refgov.governor.qp import CostWeights
+from refgov.governor.planner import Planner
 from refgov.governor.refinement import Refiner
 from refgov.governor.robust import RobustModels, Vertex, shrink
 from refgov.governor.settings import GovernorSettings
@@ -69,54 +68,12 @@ from refgov.governor.simulate import SampleSimulator
 from refgov.governor.solver import check_solver
 from refgov.governor.step import StepContext
 from refgov.governor.summary import governor_summary, linearization_drift
-from refgov.governor.terminal import TerminalSet
 from refgov.governor.uncertainty import SIGMAS
-from refgov.governor.verify import VERIFY_FRACTION, PlanVerifier
+from refgov.governor.verify import PlanVerifier
 from refgov.pd import PDGains, PDMode
 from refgov.reference import Reference, Step
 
 __all__ = ["Governor"]
-
-
-PREDICT = Work("predict")
-"""The unit of a linearisation with its prediction, free response and cost."""
-
-MAX_DELAY = 30
-"""Most steps a budgeted job plans ahead."""
-
-BUDGET_COLLECT = 10
-"""A budgeted governor's samples simulated past a rejected plan's first broken one."""
-
-JOB_HISTORY = 5
-"""Recent jobs' costs kept (the last one sets how far ahead the next one plans)."""
-
-
-@dataclass(frozen=True)
-class Planned:
-    """What a planning job found: the plan to apply at its step, its admission (None
-    without certification), whether its prediction was finite, the plan's augmented
-    states, the job's context and its free response's information."""
-
-    plan: Plan
-    admission: Admission | None
-    finite: bool
-    xa: np.ndarray
-    ctx: StepContext
-    nsl: FreeResponseInfo | None
-
-
-@dataclass(eq=False)
-class Job:
-    """A planning job: the step it plans for, the reference in force when it was
-    started, its generator, the unit it waits to do, its result and its cost so far."""
-
-    start: int
-    r_prev: np.ndarray
-    work: Generator[Work, None, Planned]
-    announced: Work | None = None
-    result: Planned | None = None
-    units: int = 0
-    ms: float = 0.0
 
 
 def _logged(name: str, doc: str) -> Any:
@@ -170,7 +127,7 @@ class Governor:
     _job_costs: deque[tuple[int, float]] = field(init=False, repr=False)
     _pred: np.ndarray = field(init=False, repr=False)
     log: GovernorLog = field(init=False, default_factory=GovernorLog)
-    last_step: StepContext | None = field(init=False, default=None, repr=False)
+    planner: Planner = field(init=False, repr=False)
 
     def __post_init__(self) -> None:
         n = self.arm.n
@@ -197,55 +154,52 @@ class Governor:
                 PDMode(s.pd_mode),
                 s.coulomb_deadband_rad_s,
             )
-        self.verifier = PlanVerifier(
-            arm=self.arm,
-            kp=self.kp,
-            kd=self.kd,
-            sample_time_s=s.sample_time_s,
-            linearizer=self.linearizer,
-            simulator=self.simulator,
-            tol_nm=VERIFY_FRACTION * margin_nm,
-            robust=self.robust_models,
-            log=self.log,
+        self.chain = FallbackChain.build(
+            self.arm,
+            s,
+            self.kp,
+            self.kd,
+            self.linearizer,
+            self.simulator,
+            self.increment,
+            self.robust_models,
+            self.log,
         )
-        weights = CostWeights.build(s.psi, s.lam, s.horizon, s.control_horizon)
-        self.cost = TrackingCost(n, weights, self.robust_models)
-        self.chain = FallbackChain(
-            arm=self.arm,
-            settings=s,
-            increment=self.increment,
-            verifier=self.verifier,
-            cost=self.cost,
-            robust=self.robust_models,
-            log=self.log,
-        )
+        self.verifier, self.cost = self.chain.verifier, self.chain.cost
         self.v = np.zeros(2 * n)
         self.budget = Budget(deadline_ms=s.deadline_ms, work=s.work_budget)
         self._job_costs = deque(maxlen=JOB_HISTORY)
         self._pred = np.zeros((s.horizon, n))
-        if s.constrained and s.prediction == "nsl" and PDMode(s.pd_mode) is PDMode.PHYSICS:
-            terminal = TerminalSet(self.arm, self.kp, self.kd)
-            certifier = Certifier(
-                arm=self.arm,
-                gains=PDGains(self.kp, self.kd),
-                mode=PDMode(s.pd_mode),
-                coulomb_deadband=s.coulomb_deadband_rad_s,
-                terminal=terminal,
-                substeps=self.substeps,
-                horizon=s.horizon,
-                plants=[v.plant for v in self.vertices],
-                noise=self.noise_sigmas,
-            )
-            unlimited = self.budget.unlimited
-            self.certified = CertifiedPlans(
-                certifier,
-                self.chain,
-                self.robust_models,
-                self.log,
-                s.control_horizon,
-                rounds=CERTIFY_ROUNDS if unlimited else BUDGET_ROUNDS,
-                collect=s.horizon if unlimited else BUDGET_COLLECT,
-            )
+        self.certified = CertifiedPlans.build(
+            self.arm,
+            self.kp,
+            self.kd,
+            s,
+            self.substeps,
+            self.chain,
+            self.robust_models,
+            self.log,
+            self.noise_sigmas,
+        )
+        self.planner = Planner(
+            self.arm,
+            s,
+            self.substeps,
+            self.linearizer,
+            self.free_response,
+            self.robust_models,
+            self.cost,
+            self.increment,
+            self.chain,
+            self.certified,
+            self.log,
+            self.noise_sigmas,
+        )
+
+    @property
+    def last_step(self) -> StepContext | None:
+        """The last plan's context (for inspection)."""
+        return self.planner.last_step
 
     @property
     def horizon_t(self) -> np.ndarray:
@@ -309,7 +263,9 @@ class Governor:
             log.late_jobs += 1
         if job is None:
             job = self._job = self._new_job(step, t_s, x, held)
-        spent = self._drive(job)
+        spent = drive(job, budget, log)
+        if job.result is not None:
+            self._job_costs.append((job.units, job.ms))
         planned = job.result if job.start == step else None
         if job.result is not None and job.start == step:
             self._job = None
@@ -362,164 +318,13 @@ class Governor:
     def _new_job(self, step: int, t_s: float, x: np.ndarray, held: Certificate | None) -> Job:
         """A job planning for step ``step + delay``, from the state the certified plan
         ``held`` reaches there (the measured ``x`` now, with no delay)."""
-        delay = self._delay(held)
+        ready = held is not None and self.certified is not None
+        delay = plan_delay(self.budget, self._job_costs, ready)
         r_prev = self.r_prev if self.r_prev is not None else x[: self.arm.n]
-        work = self._planning(step + delay, t_s, x, held, delay, r_prev.copy())
-        return Job(step + delay, r_prev.copy(), work)
-
-    def _delay(self, held: Certificate | None) -> int:
-        """Steps ahead a job plans: none without a budget (or without a certified plan
-        to apply meanwhile), nor when the last job's work fits in a step; else that work
-        over a step's, in steps."""
-        budget = self.budget
-        if budget.unlimited or held is None or self.certified is None:
-            return 0
-        if not self._job_costs:
-            return 1
-        units, ms = self._job_costs[-1]
-        if budget.work is not None:
-            capacity, expected = float(budget.work), float(units)
-        else:
-            capacity, expected = float(budget.deadline_ms or 0.0) - RESERVE_MS, ms
-        if expected <= capacity:
-            return 0
-        return int(min(MAX_DELAY, np.ceil(expected / max(capacity, 1e-3))))
-
-    def _drive(self, job: Job) -> dict[str, float]:
-        """Run ``job``'s units while the budget allows; returns the step's time by kind
-        of unit (ms) and ``simulated`` (samples simulated)."""
-        budget = self.budget
-        spent: dict[str, float] = {}
-        while job.result is None:
-            if job.announced is None:
-                try:
-                    job.announced = next(job.work)
-                except StopIteration as done:
-                    job.result = done.value
-                    break
-            work = job.announced
-            if not budget.allows(work):
-                break
-            calls = len(self.log.solve_calls_ms)
-            t = time.perf_counter()
-            try:
-                job.announced = next(job.work)
-            except StopIteration as done:
-                job.announced = None
-                job.result = done.value
-            ms = (time.perf_counter() - t) * 1e3
-            budget.charge(work, ms)
-            job.units += work.units
-            job.ms += ms
-            if work.kind == "solve":  # the solver's own time, and the rows' and checks'
-                solver = sum(self.log.solve_calls_ms[calls:])
-                spent["solve"] = spent.get("solve", 0.0) + solver
-                spent["build"] = spent.get("build", 0.0) + max(ms - solver, 0.0)
-            elif work.kind == "sample":
-                spent["certify"] = spent.get("certify", 0.0) + ms
-                spent["simulated"] = spent.get("simulated", 0.0) + work.units
-            else:
-                spent["predict"] = spent.get("predict", 0.0) + ms
-        if job.result is not None:
-            self._job_costs.append((job.units, job.ms))
-        return spent
-
-    def _planning(
-        self,
-        step: int,
-        t_s: float,
-        x: np.ndarray,
-        held: Certificate | None,
-        delay: int,
-        r_now: np.ndarray,
-    ) -> Generator[Work, None, Planned]:
-        """The job planning for step ``step`` (``delay`` steps after ``t_s``): the
-        linearisation, the prediction and cost, the QP stages, the certification. Each
-        unit announced before it is done (:mod:`refgov.governor.budget`)."""
-        n = self.arm.n
-        s = self.settings
-        log = self.log
-        robust = self.robust_models
-        last = self.last_plan
-        r_prev = r_now
-        if delay:  # from where the certified plan leads, with its references
-            if held is None or self.certified is None:  # pragma: no cover - delay needs both
-                raise RuntimeError("a delayed plan needs a certified plan")
-            states = held.states
-            if states is not None and states.shape[1] > delay:
-                x = states[0, delay].copy()
-            else:
-                x = yield from self.certified.certifier.advance(x, held.refs, delay)
-            r_prev = held.refs[min(delay, len(held.refs)) - 1].copy()
-            for _ in range(delay):
-                held = held.shifted()
-            moves = held.moves(r_prev, s.control_horizon)
-            last = Plan(moves, None, PlanSource.CERTIFIED, 0, 0)
-            t_s = t_s + delay * s.sample_time_s
-        yield PREDICT
-        t0 = time.perf_counter()
-        q = x[:n]
-        lin = self.linearizer.linearize(x, r_prev)
-        self.refiner.start_step(q, shrink(self.noise_sigmas, lin, 1 + len(self.members)))
-        log.drift_log.append((lin.closed, lin.torque))  # fresh arrays, never written
-        ctx = StepContext(
-            t_s=t_s,
-            started_s=t0,
-            lin=lin,
-            refiner=self.refiner,
-            q_des=np.zeros((s.horizon + 1, n)),
-            nominal_r0=np.zeros(n),
+        work = self.planner.plan(
+            t_s, x, held, delay, r_prev.copy(), self.last_plan, self.refiner, self.v, self.reference
         )
-        self.last_step = ctx
-        nsl = None
-        # a prediction that overflows (an unstable linearisation) is caught below
-        with np.errstate(over="ignore", invalid="ignore"):
-            prediction = predict(
-                lin,
-                x0=x,
-                r_prev=r_prev,
-                v=self.v,
-                substeps=self.substeps,
-                horizon=s.horizon,
-                control_horizon=s.control_horizon,
-            )
-            finite = bool(np.isfinite(prediction.XA0).all() and np.isfinite(prediction.SA).all())
-            if self.free_response is not None and finite:
-                previous = None if last is None or last.source is PlanSource.HOLD else last.z
-                z_nominal = nominal_plan(previous, n, prediction.nz)
-                ctx.nominal_r0 = r_prev + z_nominal[:n]
-                nsl = self.free_response.apply(prediction, lin, z_nominal)
-            else:
-                z_nominal = np.zeros(prediction.nz)
-            if robust is not None:
-                robust.multi = (
-                    robust.vertex_predictions(
-                        prediction, x, z_nominal, r_prev, self.v, self.substeps, s
-                    )
-                    if finite
-                    else None
-                )
-            q_des = self.reference.positions(t_s + s.sample_time_s * np.arange(0, s.horizon + 1))
-            if robust is not None and s.constrained:
-                q_des = robust.admissible(q_des)
-            ctx.q_des = q_des
-            P, qv = self.cost(prediction, q_des, last)
-        box = self.increment.box(prediction.nz)
-        if finite and np.isfinite(P).all() and np.isfinite(qv).all():
-            plan, _, _ = yield from self.chain.steps(ctx, prediction, P, qv, box, last)
-        else:  # never a silent garbage plan: say why the reference is held
-            finite = False
-            detail = f"prediction not finite at q = {np.round(q, 6).tolist()} rad"
-            log.event(t_s, EventKind.HOLD, detail)
-            plan = Plan(np.zeros(prediction.nz), prediction, PlanSource.HOLD, 0, 0)
-        admission = None
-        if self.certified is not None and finite:
-            admission = yield from self.certified.admission(
-                ctx, x, plan, P, qv, box, last, self.members, held
-            )
-            plan = admission.plan
-        xa = plan.xa if plan.xa is not None else plan.prediction.augmented(plan.z)
-        return Planned(plan, admission, finite, xa, ctx, nsl)
+        return Job(step + delay, r_prev.copy(), work)
 
     def _apply(
         self, t_s: float, x: np.ndarray, planned: Planned | None, held: Certificate | None
@@ -602,25 +407,32 @@ class Governor:
         :func:`refgov.governor.summary.linearization_drift`)."""
         return linearization_drift(self.log.drift_log, 2 * self.arm.n)
 
-    t_log = _logged("t_log", "Step times, s.")
-    r_log = _logged("r_log", "Applied references, one (n,) per step.")
-    pred_log = _logged("pred_log", "The applied plans' predicted angles, one (Np, n) per step.")
-    active_log = _logged("active_log", "Active rows per step.")
-    nsl_log = _logged("nsl_log", "The free response's information per step.")
-    verify_log = _logged("verify_log", "The verification's largest torque correction, N m.")
-    simulated_log = _logged("simulated_log", "Whether the step simulated the closed loop.")
-    events = _logged("events", "The run's events (t_s, kind, detail).")
-    timings = _logged("timings", "Step, linearise, build and solve times, ms.")
-    refinements = _logged("refinements", "Re-solves per step.")
-    solve_calls_ms = _logged("solve_calls_ms", "Every QP solve's time, ms.")
-    qp_failures = _logged("qp_failures", "Steps whose hard QP failed.")
-    box_active_steps = _logged("box_active_steps", "Steps with the increment box active.")
-    box_applied_steps = _logged("box_applied_steps", "Steps applying a move on the box.")
-    closed_form_steps = _logged("closed_form_steps", "Steps that took the closed form.")
-    refinement_cap_steps = _logged("refinement_cap_steps", "Steps at the re-solve cap.")
-    deadline_steps = _logged("deadline_steps", "Steps that reached the deadline.")
-
     # ------------------------------------------------------------------ reports
     def summary(self) -> dict[str, Any]:
         """The ``governor`` entry of ``metrics.json``."""
         return governor_summary(self.log, self.settings, self.robust_models, self.arm.n)
+
+
+LOGGED = (
+    ("t_log", "Step times, s."),
+    ("r_log", "Applied references, one (n,) per step."),
+    ("pred_log", "The applied plans' predicted angles, one (Np, n) per step."),
+    ("active_log", "Active rows per step."),
+    ("nsl_log", "The free response's information per step."),
+    ("verify_log", "The verification's largest torque correction, N m."),
+    ("simulated_log", "Whether the step simulated the closed loop."),
+    ("events", "The run's events (t_s, kind, detail)."),
+    ("timings", "Step, linearise, build and solve times, ms."),
+    ("refinements", "Re-solves per step."),
+    ("solve_calls_ms", "Every QP solve's time, ms."),
+    ("qp_failures", "Steps whose hard QP failed."),
+    ("box_active_steps", "Steps with the increment box active."),
+    ("box_applied_steps", "Steps applying a move on the box."),
+    ("closed_form_steps", "Steps that took the closed form."),
+    ("refinement_cap_steps", "Steps at the re-solve cap."),
+    ("deadline_steps", "Steps that reached the deadline."),
+)
+"""The log's records the governor shows under their own names (read-only views)."""
+
+for _name, _doc in LOGGED:
+    setattr(Governor, _name, _logged(_name, _doc))
