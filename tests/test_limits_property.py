@@ -2,8 +2,8 @@
 limits as joint actuatorfrcrange, Coulomb friction; Menagerie's iiwa 14 with KUKA's data
 sheet torques given as ``torque_limit_nm``): on random motions (seeded; starts anywhere
 inside the ranges, targets up to 0.2 rad beyond them) the commanded torque never passes
-its limit and no joint passes its range. Motions found to break this are kept below as
-strict xfails naming the measured excess."""
+its limit and no joint passes its range, also on the motions that once broke this
+(the applied plan is certified on the arm's own model since)."""
 
 from __future__ import annotations
 
@@ -64,8 +64,8 @@ def test_random_motions_keep_the_limits(name):
     assert failures == []
 
 
-# Found by the same draws at seed 1 (20 motions of 1.5 s per arm): the commanded torque
-# passes a limit mid-motion with no fallback and no warning from the governor.
+# Found by the same draws at seed 1 (20 motions of 1.5 s per arm), before the plans were
+# certified: the commanded torque passed a limit mid-motion with no fallback and no warning.
 SILENT_EXCESS = {
     "fr3-joint2": (
         "fr3",
@@ -82,22 +82,10 @@ SILENT_EXCESS = {
 }
 
 
-@pytest.mark.parametrize(
-    "case",
-    [
-        pytest.param(
-            key,
-            marks=pytest.mark.xfail(
-                strict=True,
-                reason=f"governor (issue 19, item 4): {SILENT_EXCESS[key][3]}, no fallback",
-            ),
-        )
-        for key in SILENT_EXCESS
-    ],
-)
-def test_motions_that_passed_a_torque_limit_without_a_fallback(case):
+@pytest.mark.parametrize("case", list(SILENT_EXCESS))
+def test_motions_that_once_passed_a_torque_limit_keep_it(case):
     name, initial, target, _ = SILENT_EXCESS[case]
     result = _run(name, initial, target, duration_s=0.5)
-    assert result.metrics["governor"]["fallbacks"] == {}
+    assert result.metrics["governor"]["uncertified_steps"] == 0
     torque, joint = _excess(result)
     assert torque <= TORQUE_TOL_NM and joint <= JOINT_TOL_RAD, (torque, joint)

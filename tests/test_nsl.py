@@ -246,16 +246,17 @@ def test_work_per_step_is_bounded():
     assert result.metrics["governor"]["steps"] == 20
 
 
-def test_deadline_stops_a_step_and_is_counted():
+def test_a_tiny_deadline_applies_the_certified_plan_and_is_counted():
+    """A budget of 1 us is spent before any unit but a step's first: no plan is ever
+    ready, every step applies the certified plan (holding the initial pose), each is
+    counted, and each step's planning is left unfinished."""
     config = RunConfig("governor-constrained", duration_s=1.0, deadline_ms=1e-3)
     result = run(config)
     gov = result.metrics["governor"]
-    # a budget of 1 us is spent before any step is solved: every step is a deadline
-    # step, and the plan applied is the least-violating fallback (the arm stays put)
-    assert gov["deadline_steps"] == gov["steps"] == 20
-    assert gov["fallbacks"] == {"deadline": 20}
-    assert all("applied" in e["detail"] for e in gov["events"] if e["kind"] == "deadline")
-    assert gov["deadline_ms"] == 1e-3
+    assert gov["deadline_steps"] == gov["steps"] == gov["held_steps"] == 20
+    assert gov["deadline_overruns"] == 20 and gov["overrun_ms"]["max"] > 0.0
+    assert gov["uncertified_steps"] == 0 and gov["deadline_ms"] == 1e-3
+    np.testing.assert_array_equal(result.q_ref, np.zeros_like(result.q_ref))
     assert max(result.metrics["torque_violation_nm"]) == 0.0
     assert mujoco.get_mjcb_control() is None
 

@@ -52,6 +52,8 @@ NON_DEFAULT: dict[str, Any] = {
     "noise_qd_rad_s": 2.345678901234e-3,
     "prediction": "point",
     "deadline_ms": 123.456789,
+    "work_budget": 7,
+    "torque_limit_nm": (200.5, 30.25),
     "robust": "inertia=0.8123456789012345:1.2,payload=0:0.5",
     "extra": {"disturbance_gain": 0.5},
     "keyframe": "home",

@@ -28,6 +28,10 @@ CLI_FLAGS: dict[str, str] = {
     "lam": "--lam",
     "prediction": "--prediction",
     "deadline_ms": "--deadline-ms",
+    "work_budget": "--work-budget",
+    "sample_time_s": "--ts",
+    "horizon": "--horizon",
+    "torque_limit_nm": "--torque-limit",
     "robust": "--robust",
     "plant_inertia_scale": "--plant-inertia-scale",
     "payload_kg": "--payload-kg",
@@ -125,7 +129,8 @@ def cli_command(config: dict[str, Any], out: str | None = None) -> str | None:
             if value is None:  # the arm's default: the flag left out means the same
                 continue
             # --flag=VALUE: a negative angle list is not taken for an option
-            text = str(int(value)) if key == "seed" else _flag_value(value)
+            whole = key in ("seed", "work_budget", "horizon")
+            text = str(int(value)) if whole else _flag_value(value)
             parts.append(f"{flag}={shlex.quote(text)}")
     if out is not None:
         parts.append(f"--out={shlex.quote(out)}")
