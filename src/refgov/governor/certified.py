@@ -61,8 +61,10 @@ unbudgeted one simulates to the horizon)."""
 SCALES = (0.5, 0.25)
 """The fractions of a rejected plan's moves, from the certified plan, tried in turn."""
 
-SAME_PLAN_RAD = 1e-9
-"""A step's plan this close to the certified plan one sample on is that plan."""
+SAME_PLAN_RAD = 1e-5
+"""A step's plan this close to the certified plan one sample on (every reference, rad)
+is taken for it: the certified plan is applied, with no certification (near rest the
+QP's plan moves by less from step to step)."""
 
 
 class Outcome(StrEnum):
@@ -163,7 +165,7 @@ class CertifiedPlans:
             log,
             s.control_horizon,
             rounds=CERTIFY_ROUNDS if unlimited else BUDGET_ROUNDS,
-            collect=s.horizon if unlimited else BUDGET_COLLECT,
+            collect=BUDGET_COLLECT,
         )
 
     def held(self, x: np.ndarray, first: bool) -> Certificate | None:
@@ -207,7 +209,8 @@ class CertifiedPlans:
             refs = r_prev + np.cumsum(plan.z.reshape(nu, n), axis=0)
             base = _padded(held.refs, nu) if held is not None else np.repeat(r_prev[None], nu, 0)
             if held is not None and np.allclose(refs, base, rtol=0.0, atol=SAME_PLAN_RAD):
-                return Admission(plan, held, Outcome.SAME, simulated=simulated)
+                same = replace(plan, z=held.moves(r_prev, nu), xa=None)
+                return Admission(same, held, Outcome.SAME, simulated=simulated)
             variants = [(refs, 1.0), (refs[:1], 1.0)]
             if round_ == rounds:
                 variants += [(base + a * (refs - base), a) for a in SCALES]

@@ -65,7 +65,7 @@ JOINT_MARGIN_RAD = 1e-5
 TORQUE_MARGIN_FRACTION = 1e-5
 """The set's torque bound keeps this fraction of each limit free."""
 
-MAX_ERROR_RAD = 1.0
+MAX_ERROR_RAD = np.pi
 """Largest |e_i| the set allows (the bound is global, so only its tightness suffers)."""
 
 SHRINK = 0.1
