@@ -51,8 +51,9 @@ CERTIFY_ROUNDS = 3
 """Re-solves of a step whose plan the certification rejects, its models corrected each
 time; :data:`BUDGET_ROUNDS` for a governor with a budget."""
 
-BUDGET_ROUNDS = 1
-"""The re-solves of a budgeted governor (its planning time is the budget's)."""
+BUDGET_ROUNDS = 0
+"""The re-solves of a budgeted governor: none (its planning time is the budget's; a
+rejected plan goes straight to its scaled variants)."""
 
 BUDGET_COLLECT = 10
 """A budgeted governor's samples simulated past a rejected plan's first broken one (an

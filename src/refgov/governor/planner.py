@@ -95,9 +95,13 @@ class Planner:
             if held is None or self.certified is None:  # pragma: no cover - delay needs both
                 raise RuntimeError("a delayed plan needs a certified plan")
             states = held.states
+            n_ = self.arm.n
+            resting = (
+                len(held.refs) == 1 and not x[n_:].any() and np.array_equal(x[:n_], held.refs[0])
+            )
             if states is not None and states.shape[1] > delay:
                 x = states[0, delay].copy()
-            else:
+            elif not resting:  # (an arm at rest on its held reference stays there)
                 x = yield from self.certified.certifier.advance(x, held.refs, delay)
             r_prev = held.refs[min(delay, len(held.refs)) - 1].copy()
             for _ in range(delay):
