@@ -7,15 +7,30 @@
   a leak fails the test that caused it, not the next one.
 * The compiled arm and the paper's 5 s PD step (used by several modules) are computed
   once per session.
+* Hypothesis runs derandomized (profile ``refgov``: the same examples every run, no
+  deadline, no example database); each test keeps its own ``max_examples``. For a
+  random exploration: ``python -m pytest --hypothesis-profile=explore``.
+* The slow group (``@pytest.mark.slow``: long random-motion properties, the robust
+  batteries, end-to-end sweeps, compare and the peers) is left out of the default run
+  (pyproject's ``addopts``); ``python -m pytest -m slow`` runs it, ``-m ""`` everything.
 """
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import mujoco
 import pytest
+from hypothesis import settings
 
+from helpers.models import THREE_LINK, write_model
+from helpers.runs import run_in_scratch
 from refgov.arm import load_arm
-from refgov.simulation import RunConfig, run
+from refgov.simulation import RunConfig
+
+settings.register_profile("refgov", derandomize=True, deadline=None, database=None)
+settings.register_profile("explore", derandomize=False, deadline=None)
+settings.load_profile("refgov")
 
 
 @pytest.fixture(autouse=True)
@@ -41,8 +56,10 @@ def arm():
 @pytest.fixture(scope="session")
 def paper_step(tmp_path_factory):
     """The paper's Sec. 5.1 run: PD alone, step to [1, 1] rad, no torque limit, 5 s."""
-    with pytest.MonkeyPatch.context() as mp:
-        mp.chdir(tmp_path_factory.mktemp("paper_step_cwd"))
-        result = run(RunConfig("pd-unconstrained"))
-    assert mujoco.get_mjcb_control() is None
-    return result
+    return run_in_scratch(tmp_path_factory, RunConfig("pd-unconstrained"))
+
+
+@pytest.fixture(scope="session")
+def three_link_model(tmp_path_factory) -> Path:
+    """Three links in a vertical plane under gravity (``helpers.models.THREE_LINK``)."""
+    return write_model(tmp_path_factory.mktemp("arm"), "three_link.xml", THREE_LINK)

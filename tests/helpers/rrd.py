@@ -1,4 +1,4 @@
-"""Helpers shared by the test modules (imported as ``helpers``; pytest puts tests/ on the path)."""
+"""The rerun CLI and what an ``.rrd`` file holds, read back with rerun's own reader."""
 
 from __future__ import annotations
 
@@ -9,104 +9,9 @@ import sys
 from pathlib import Path
 from typing import Any
 
-import numpy as np
 import pytest
-from hypothesis import strategies as st
 
-from refgov.cli import main
 from refgov.recording.data import ACTIVE_KINDS, ACTIVE_SIDES
-from refgov.supervisors import build_governor
-
-PAPER_LO_RAD = np.array([-0.4363323129985824, -2.9670597283903604])  # the paper's Table 1
-PAPER_HI_RAD = np.array([1.0471975511965976, 2.9670597283903604])
-
-
-STUDIES = Path(__file__).resolve().parents[1] / "tools" / "studies"
-"""The shipped sweep specs (``refgov sweep tools/studies/battery.toml``)."""
-
-
-def study(name: str):
-    """A shipped sweep spec, parsed and checked."""
-    from refgov.sweep.spec import load_spec
-
-    return load_spec(STUDIES / f"{name}.toml")
-
-
-def strategy(dist):
-    """A hypothesis strategy of a sweep spec's ``[vary]`` key, drawing ``{field: value}``
-    from the same support: a uniform over its bounds (per joint), a choice among its
-    values, a mixture's component by its (whole-number) weights, then its fields."""
-    if dist.kind == "mixture":
-        weights = [c.weight for c in dist.components]
-        assert all(w == int(w) for w in weights), f"{dist.field}: whole-number weights"
-        picks = [k for k, w in enumerate(weights) for _ in range(int(w))]
-
-        @st.composite
-        def mixture(draw):
-            component = dist.components[draw(st.sampled_from(picks))]
-            out = {}
-            for d in component.fields:
-                out.update(draw(strategy(d)))
-            return out
-
-        return mixture()
-    if dist.kind in ("choice", "grid"):
-        return st.sampled_from(dist.values).map(lambda v: {dist.field: v})
-    assert dist.kind == "uniform", f"{dist.field}: no strategy for a {dist.kind}"
-    if dist.per_joint:
-        floats = [st.floats(float(a), float(b)) for a, b in zip(dist.a, dist.b, strict=True)]
-        return st.tuples(*floats).map(lambda v: {dist.field: v})
-    return st.floats(float(dist.a), float(dist.b)).map(lambda v: {dist.field: v})
-
-
-def spec_strategy(spec, keys=None):
-    """``{field: value}`` over the spec's random ``[vary]`` keys (or only ``keys``)."""
-    chosen = [d for d in spec.vary if keys is None or d.field in keys]
-
-    @st.composite
-    def values(draw):
-        out = {}
-        for d in chosen:
-            out.update(draw(strategy(d)))
-        return out
-
-    return values()
-
-
-def motions():
-    """(initial, target) on the paper's arm, from the battery's ``[vary.motion]``
-    (``tools/studies/battery.toml``: the motions ``refgov sweep`` draws there): starts
-    uniform over the ranges inside the governor's 1 mrad back-off, targets up to 0.3 rad
-    beyond them; one in three an elbow swing from one side of its range (|q2| in
-    [2.5, 2.9]) to the other."""
-    return spec_strategy(study("battery"), ["motion"]).map(
-        lambda v: (v["initial_rad"], v["target_rad"])
-    )
-
-
-def governor_with(solve=None, holder: dict | None = None):
-    """A supervisor factory: the scenario's governor, its QP solver replaced by ``solve``
-    (``solve(P, q, G, h, solver) -> QPResult``) when given, kept in ``holder["gov"]``."""
-
-    def factory(config, arm, reference):
-        gov = build_governor(config, arm, reference)
-        if solve is not None:
-            gov.chain.solve = solve
-        if holder is not None:
-            holder["gov"] = gov
-        return gov
-
-    return factory
-
-
-def call(argv, capsys):
-    """Run ``main(argv)``; return (exit code, stdout, stderr). argparse errors exit."""
-    try:
-        code = main([str(a) for a in argv])
-    except SystemExit as exc:
-        code = exc.code
-    out, err = capsys.readouterr()
-    return code, out, err
 
 
 def rerun_exe() -> Path | None:
@@ -337,3 +242,36 @@ def rrd_matching(path: Path, rules: list[str]) -> set[str]:
 
     chunks = RrdReader(path).store().stream().filter(content=rules)
     return {c.entity_path for c in chunks if not c.entity_path.startswith("/__")}
+
+
+def temporal_rows(path: Path) -> dict[str, int]:
+    """Number of temporal (non-static) rows per entity path in the recording store."""
+    from rerun.chunk import RrdReader
+
+    rows: dict[str, int] = {}
+    for chunk in RrdReader(path).stream():
+        if not chunk.is_static:
+            rows[chunk.entity_path] = rows.get(chunk.entity_path, 0) + chunk.num_rows
+    return rows
+
+
+def first_static(path: Path, entity: str, component: str) -> Any:
+    """The first static value of the column ending in ``component`` at ``entity``."""
+    return _first_value(path, entity, component, static=True)
+
+
+def first_temporal(path: Path, entity: str, component: str) -> Any:
+    """The first temporal value of the column ending in ``component`` at ``entity``."""
+    return _first_value(path, entity, component, static=False)
+
+
+def _first_value(path: Path, entity: str, component: str, *, static: bool) -> Any:
+    from rerun.chunk import RrdReader
+
+    for chunk in RrdReader(path).stream():
+        if chunk.entity_path == entity and chunk.is_static == static:
+            batch = chunk.to_record_batch()
+            for name in batch.schema.names:
+                if name.endswith(component):
+                    return batch.column(name).to_pylist()[0]
+    raise KeyError(f"{entity} {component}")
