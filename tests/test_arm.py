@@ -1,40 +1,33 @@
-"""The MJCF arm against the paper's model (Sec. 3, eqs. 7-9 and Table 1).
+"""refgov.arm: the MJCF arm against the paper's model (Sec. 3, eqs. 7-9 and Table 1),
+any MJCF arm (the shipped 6- and 7-DOF arms, three links under gravity, passive and
+unlimited joints), the errors of a model it cannot take, and the varied plants of a
+mismatch case (inertia factor, payload).
 
-The paper's numbers are written here literally: they are the specification, and the
-code under test reads its own values from the compiled MuJoCo model.
+The paper's numbers are written out literally in ``helpers.paper``: they are the
+specification, and the code under test reads its own values from the compiled model.
 """
 
 from __future__ import annotations
+
+import json
+from dataclasses import replace
+from pathlib import Path
 
 import mujoco
 import numpy as np
 import pytest
 
+from helpers.dynamics import mass_matrix
+from helpers.models import CONTINUOUS, MOTOR_ACTUATORS, PUBLISHED, SERVO_ARM, write_model
+from helpers.paper import FD, FS, P3, Q_LIMITS_DEG, TAU_MAX_NM, paper_bias, paper_mass
 from refgov.arm import load_arm
-from refgov.errors import ModelError
+from refgov.errors import ConfigError, ModelError
+from refgov.rundir import save
+from refgov.simulation import RunConfig, run
 
-# Paper, Sec. 3 "Process model dynamics" and eqs. (8), (9), Table 1.
-P1, P2, P3 = 3.473, 0.193, 0.242  # kg m^2
-FD = np.array([1.3, 0.88])  # viscous friction, N m s
-FS = np.array([1.519, 0.932])  # Coulomb friction, N m
-TAU_MAX = np.array([225.2, 36.4])  # N m, symmetric
-Q_LIMITS_DEG = np.array([[-25.0, 60.0], [-170.0, 170.0]])
 NAMES = ("shoulder", "elbow")
-
 N_STATES = 256
 SEED = 20240607
-
-
-def paper_mass(q):
-    c = np.cos(q[1])
-    return np.array([[P1 + 2 * P3 * c, P2 + P3 * c], [P2 + P3 * c, P2]])
-
-
-def paper_bias(q, qd):
-    """N(q, qdot) of eq. (8): the Coriolis/centrifugal matrix times qdot."""
-    s = np.sin(q[1])
-    c_mat = np.array([[-P3 * s * qd[1], -P3 * s * (qd[0] + qd[1])], [P3 * s * qd[0], 0.0]])
-    return c_mat @ qd
 
 
 def random_states(n=N_STATES, seed=SEED):
@@ -116,9 +109,9 @@ def test_friction_constants_equal_paper(arm):
 
 
 def test_torque_limits_equal_paper(arm):
-    np.testing.assert_allclose(arm.torque_limits_nm, TAU_MAX, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(arm.torque_limits_nm, TAU_MAX_NM, rtol=0, atol=1e-12)
     ctrlrange = arm.model.actuator_ctrlrange[arm.actuator_ids]
-    np.testing.assert_allclose(ctrlrange, np.c_[-TAU_MAX, TAU_MAX], rtol=0, atol=1e-12)
+    np.testing.assert_allclose(ctrlrange, np.c_[-TAU_MAX_NM, TAU_MAX_NM], rtol=0, atol=1e-12)
     assert np.all(arm.model.actuator_ctrllimited[arm.actuator_ids] == 1)
 
 
@@ -232,14 +225,152 @@ def test_load_arm_refuses_while_a_callback_is_installed():
         mujoco.set_mjcb_control(None)
 
 
-# ------------------------------------------------------------ the plant of a mismatch case
-def _mass_matrix(model: mujoco.MjModel, q: np.ndarray) -> np.ndarray:
-    data = mujoco.MjData(model)
-    data.qpos[:] = q
-    mujoco.mj_forward(model, data)
-    M = np.zeros((model.nv, model.nv))
-    mujoco.mj_fullM(model, data, M)
-    return M
+@pytest.mark.parametrize("name", list(PUBLISHED))
+def test_shipped_arm_loads_with_its_published_facts(name):
+    arm = load_arm(name)
+    facts = PUBLISHED[name]
+    assert arm.n == facts["joints"]
+    np.testing.assert_array_equal(arm.torque_limits_nm, facts["torque"])
+    np.testing.assert_allclose(arm.keyframe_q("home"), facts["home"], rtol=0, atol=0)
+    assert arm.joint_limits_enforced.all() and arm.has_joint_limits.all()
+    assert arm.notes == ()  # torque motors already: nothing converted
+    # vertical with gravity: the shoulder holds a load at home
+    data = mujoco.MjData(arm.model)
+    data.qpos[arm.qpos_ids] = arm.keyframe_q("home")
+    mujoco.mj_forward(arm.model, data)
+    assert np.abs(data.qfrc_bias[arm.dof_ids]).max() > 10.0
+    # every moving body has positive mass and a positive-definite inertia
+    assert np.all(arm.model.body_mass[1:] > 0)
+    assert np.all(arm.model.body_inertia[1:] > 0)
+
+
+def test_unknown_keyframe_lists_the_known_ones():
+    with pytest.raises(ConfigError, match=r"keyframe 'nope' not in model ur5e.xml.*'home'"):
+        run(RunConfig("pd-saturated", model="ur5e", keyframe="nope", duration_s=0.1))
+
+
+def test_tendon_actuator_and_no_actuated_joint_are_refused(tmp_path):
+    tendon = (
+        SERVO_ARM.format(
+            actuators='<motor name="pull" tendon="t" ctrlrange="-1 1"/>',
+            f1=1,
+            kp=1,
+            kv=1,
+            damping=0,
+        )
+        .replace(
+            "  <actuator>",
+            '  <tendon><fixed name="t"><joint joint="j1" coef="1"/></fixed></tendon>\n  <actuator>',
+        )
+        .replace(' ctrl="0.2 -0.4"', ' ctrl="0"')
+    )
+    with pytest.raises(ModelError, match=r"actuator 'pull' .* drives a tendon"):
+        load_arm(write_model(tmp_path, "tendon.xml", tendon))
+    bare = SERVO_ARM.format(actuators="", f1=1, kp=1, kv=1, damping=0).replace(
+        ' ctrl="0.2 -0.4"', ""
+    )
+    with pytest.raises(ModelError, match=r"no actuated joints .*\['j1', 'j2'\]"):
+        load_arm(write_model(tmp_path, "bare.xml", bare))
+
+
+MARKER = """
+    <body name="target" pos="0.5 0.3 0.4">
+      <joint name="target_x" type="slide" axis="1 0 0"/>
+      <joint name="target_y" type="slide" axis="0 1 0"/>
+      <geom type="sphere" size="0.02" contype="0" conaffinity="0" mass="0.1"/>
+    </body>
+"""
+
+
+FREE_MARKER = """
+    <body name="ball" pos="0.5 0.3 0.4">
+      <freejoint name="ball"/>
+      <geom type="sphere" size="0.02" contype="0" conaffinity="0" mass="0.1"/>
+    </body>
+"""
+
+
+@pytest.mark.parametrize(
+    ("marker", "qpos", "passive"),
+    [
+        (MARKER, "0 0", ("target_x", "target_y")),
+        (FREE_MARKER, "0.5 0.3 0.4 1 0 0 0", ("ball",)),  # falls under gravity, untouched
+    ],
+    ids=["slides", "free-joint"],
+)
+def test_an_unattached_marker_is_simulated_as_passive(tmp_path, marker, qpos, passive):
+    xml = SERVO_ARM.format(
+        actuators=MOTOR_ACTUATORS.format(f1=50, f2=20), f1=1, kp=1, kv=1, damping=0
+    )
+    xml = xml.replace("  </worldbody>", marker + "  </worldbody>").replace(
+        'qpos="0.2 -0.4"', f'qpos="0.2 -0.4 {qpos}"'
+    )
+    arm = load_arm(write_model(tmp_path, "marker.xml", xml))
+    assert arm.joint_names == ("j1", "j2")
+    assert arm.passive_joint_names == passive
+    assert any("passive" in note and passive[0] in note for note in arm.notes)
+    config = RunConfig(
+        "governor-constrained", keyframe="home", target_rad=(0.8, 0.3), duration_s=1.0
+    )
+    result = run(config, arm)
+    assert abs(result.metrics["final_error_rad"][0]) < 1e-3
+    assert result.metrics["governor"]["fallbacks"] == {}
+
+
+def test_a_passive_joint_on_the_arm_is_refused_by_name(tmp_path):
+    acts = '<motor name="a1" joint="j1" ctrlrange="-5 5"/>'
+    xml = SERVO_ARM.format(actuators=acts, f1=1, kp=1, kv=1, damping=0).replace(
+        ' ctrl="0.2 -0.4"', ""
+    )
+    with pytest.raises(ModelError, match=r"joints \['j2'\] have no actuator but move with the arm"):
+        load_arm(write_model(tmp_path, "floppy.xml", xml))
+
+
+@pytest.fixture
+def continuous(tmp_path) -> Path:
+    return write_model(tmp_path, "continuous.xml", CONTINUOUS.format(integrator="Euler"))
+
+
+def test_unlimited_joint_has_no_joint_rows_and_no_violation(continuous, tmp_path):
+    arm = load_arm(continuous)
+    np.testing.assert_array_equal(arm.joint_limits_rad[0], [-np.inf, np.inf])
+    assert list(arm.has_joint_limits) == [False, True]
+    # a move of several turns: nothing bounds the continuous joint
+    config = RunConfig(
+        "governor-constrained", model=str(continuous), target_rad=(7.0, 1.0), initial_rad=(0.0, 0.0)
+    )
+    result = run(replace_duration(config, 3.0), arm)
+    gov = result.supervisor
+    joint = next(b for b in gov.bounds if b.name == "joint")
+    assert joint.lo[0] == -np.inf and joint.hi[0] == np.inf
+    assert result.q[:, 0].max() > 6.5  # it went past 2 pi
+    m = result.metrics
+    assert m["joint_limits_rad"][0] == [None, None]
+    assert m["joint_violation_rad"][0] == 0.0
+    assert max(m["torque_violation_nm"]) == 0.0
+    out = save(result, tmp_path / "run", recording=False)
+    strict = json.loads((out / "metrics.json").read_text(), parse_constant=_no_constant)
+    assert strict["admissible_target_rad"][0] == 7.0
+    json.loads((out / "config.json").read_text(), parse_constant=_no_constant)
+
+
+def replace_duration(config: RunConfig, seconds: float) -> RunConfig:
+
+    return replace(config, duration_s=seconds)
+
+
+def _no_constant(name: str) -> None:
+    raise ValueError(f"non-JSON constant {name} in the file")
+
+
+def test_the_model_is_read_by_name_with_three_joints(three_link_model: Path) -> None:
+    arm = load_arm(three_link_model)
+    assert arm.joint_names == ("j1", "j2", "j3")
+    np.testing.assert_array_equal(arm.torque_limits_nm, [150.0, 150.0, 150.0])
+    # gravity enters qfrc_bias at rest: the PD's N(q, qdot) carries G(q) here
+    data = mujoco.MjData(arm.model)
+    mujoco.mj_forward(arm.model, data)
+    assert np.abs(data.qfrc_bias).max() > 1.0
 
 
 @pytest.mark.parametrize("model_name", ["two_link_arm", "ur5e"])
@@ -252,8 +383,8 @@ def test_a_plant_with_an_inertia_factor_has_that_factor_on_its_mass_matrix(model
     for s in (0.7, 1.3):
         plant = varied_arm(arm, inertia_scale=s)
         for q in np.random.default_rng(3).uniform(-1.5, 1.5, (5, arm.model.nq)):
-            nominal = _mass_matrix(arm.model, q)
-            assert np.allclose(_mass_matrix(plant.model, q), s * nominal, rtol=1e-9, atol=1e-12)
+            nominal = mass_matrix(arm.model, q)
+            assert np.allclose(mass_matrix(plant.model, q), s * nominal, rtol=1e-9, atol=1e-12)
 
 
 @pytest.mark.parametrize("model_name", ["two_link_arm"])
@@ -275,8 +406,8 @@ def test_a_payload_is_a_point_mass_at_the_tool_tip(model_name):
         mujoco.mj_forward(model, data)
         jac = np.zeros((3, model.nv))
         mujoco.mj_jacSite(model, data, jac, None, site)
-        expected = _mass_matrix(model, q) + mass * jac.T @ jac
-        assert np.allclose(_mass_matrix(plant.model, q), expected, rtol=1e-9, atol=1e-9)
+        expected = mass_matrix(model, q) + mass * jac.T @ jac
+        assert np.allclose(mass_matrix(plant.model, q), expected, rtol=1e-9, atol=1e-9)
 
 
 def test_a_payload_on_a_rotated_inertial_frame_is_refused_naming_it():

@@ -19,6 +19,8 @@ from refgov.comparison import (
 )
 from refgov.rundir import METRICS_FILE
 
+pytestmark = pytest.mark.slow  # every test here runs `compare` (the study) first
+
 NOMINAL = tuple(c for c in CASES if c.nominal)
 
 

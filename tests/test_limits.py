@@ -1,11 +1,11 @@
-"""Torque limits as MuJoCo applies them: a joint's actuatorfrcrange (MuJoCo Menagerie's
-FR3), forcerange beside it, a geared motor, a model with no limit at all (Menagerie's
-iiwa 14) and the run's ``torque_limit_nm`` / ``--torque-limit``. The applied torque
-refgov reports is checked against MuJoCo's own on the unconverted model file."""
+"""refgov.limits: torque limits as MuJoCo applies them: a joint's actuatorfrcrange
+(MuJoCo Menagerie's FR3), forcerange beside it, a geared motor (and the paper's arm on
+gear-50 motors), a model with no limit at all (Menagerie's iiwa 14) and the run's
+``torque_limit_nm``. The applied torque refgov reports is checked against MuJoCo's own
+on the unconverted model file."""
 
 from __future__ import annotations
 
-import json
 from dataclasses import replace
 from pathlib import Path
 
@@ -13,17 +13,12 @@ import mujoco
 import numpy as np
 import pytest
 
-from helpers import call
+from helpers.models import FR3, IIWA, IIWA_LIMITS_NM
 from refgov.arm import load_arm
 from refgov.errors import ConfigError
 from refgov.simulation import RunConfig, run
 
-MODELS = Path(__file__).resolve().parent / "models"
-FR3 = MODELS / "fr3_capsules.xml"
-IIWA = MODELS / "iiwa14_capsules.xml"
-
 FR3_LIMITS_NM = [87.0, 87.0, 87.0, 87.0, 12.0, 12.0, 12.0]  # Menagerie's actuatorfrcrange
-IIWA_LIMITS_NM = (320.0, 320.0, 176.0, 176.0, 110.0, 40.0, 40.0)  # KUKA's data sheet
 FAR = (2.0, 1.2, -2.0, -0.5, 2.0, 3.5, 2.0)  # far from home on every joint of the FR3
 
 
@@ -176,6 +171,30 @@ def test_a_geared_motor_with_actuatorfrcrange_applies_the_tightest(tmp_path):
     np.testing.assert_allclose(np.abs(result.tau_applied).max(axis=0), [87.0, 12.0], atol=1e-9)
 
 
+def test_a_geared_motor_gives_the_same_joint_torques(tmp_path: Path) -> None:
+    """Torques are joint torques whatever the motor's gear: the paper's arm with gear 50
+    motors (ctrlrange scaled to the same joint torque limits) runs as the direct one."""
+    text = (Path(load_arm().path)).read_text()
+    geared = text.replace('gear="1"', 'gear="50"')
+    geared = geared.replace('ctrlrange="-225.2 225.2"', 'ctrlrange="-4.504 4.504"')
+    geared = geared.replace('ctrlrange="-36.4 36.4"', 'ctrlrange="-0.728 0.728"')
+    assert geared.count('gear="50"') == 1 and "4.504" in geared and "0.728" in geared
+    model = tmp_path / "geared_arm.xml"
+    model.write_text(geared)
+    config = RunConfig("pd-saturated", duration_s=0.5)
+    direct = run(config)
+    result = run(replace(config, model=str(model)))
+    np.testing.assert_array_equal(result.arm.gear, [50.0, 50.0])
+    np.testing.assert_allclose(result.arm.torque_limits_nm, [225.2, 36.4], rtol=1e-12)
+    # saturated in joint torque: the applied torque is the command clipped at the limits
+    limits = result.arm.torque_limits_nm
+    np.testing.assert_allclose(
+        result.tau_applied, np.clip(result.tau_cmd, -limits, limits), rtol=1e-9, atol=1e-9
+    )
+    np.testing.assert_allclose(result.tau_applied, direct.tau_applied, rtol=1e-9, atol=1e-6)
+    np.testing.assert_allclose(result.q, direct.q, rtol=0, atol=1e-9)
+
+
 def test_unsaturated_scenarios_lift_every_clamp():
     result = run(
         RunConfig(
@@ -189,9 +208,6 @@ def test_unsaturated_scenarios_lift_every_clamp():
     )
     np.testing.assert_array_equal(result.tau_applied, result.tau_cmd)
     assert np.abs(result.tau_cmd[:, 0]).max() > 87.0
-
-
-# ------------------------------------------------------- a model with no limit
 
 
 def test_iiwa_states_no_limit_and_a_run_needs_one():
@@ -239,51 +255,3 @@ def test_a_tighter_limit_is_what_the_plant_applies():
     )
     peak = np.abs(result.tau_applied).max(axis=0)
     np.testing.assert_allclose(peak, [50.0] * 4 + [10.0] * 3, rtol=0, atol=1e-9)
-
-
-# ------------------------------------------------------------- the command line
-
-
-def test_cli_iiwa_refused_without_torque_limit_and_runs_with_it(tmp_path, capsys):
-    out = tmp_path / "run"
-    argv = ["run", "governor-constrained", "--model", IIWA, "--duration", "0.3", "--out", out]
-    code, stdout, err = call([*argv, "--no-recording"], capsys)
-    assert code == 2 and stdout == ""
-    lines = err.splitlines()
-    assert len(lines) == 1 and lines[0].startswith("refgov: error: ")
-    assert "joint1" in lines[0] and "--torque-limit" in lines[0]
-    assert not out.exists()
-    limits = ",".join(f"{v:g}" for v in IIWA_LIMITS_NM)
-    code, stdout, err = call([*argv, "--no-recording", "--torque-limit", limits], capsys)
-    assert code == 0, err
-    config = json.loads((out / "config.json").read_text())
-    assert config["torque_limit_nm"] == list(IIWA_LIMITS_NM)
-    assert config["torque_limits_nm"] == list(IIWA_LIMITS_NM)
-    assert config["torque_limit_sources"] == ["torque_limit_nm"] * 7
-    assert config["model_torque_limits_nm"] == [None] * 7
-    assert "torque limit [N m]           [320, 320, 176, 176, 110, 40, 40]" in stdout
-
-
-LOOSER = {
-    "one-value": ("100", ["'fr3_joint1'", "100 N m", "87 N m", "actuatorfrcrange"]),
-    "per-joint": ("87,87,87,87,12,12,13", ["'fr3_joint7'", "13 N m", "12 N m"]),
-    "count": ("87,87", ["2 values", "fr3_joint1"]),
-    "negative": ("-5", ["-5", "positive"]),
-    "text": ("strong", ["strong"]),
-}
-
-
-@pytest.mark.parametrize("case", list(LOOSER), ids=list(LOOSER))
-def test_cli_torque_limit_looser_or_bad_is_refused_with_one_line(case, tmp_path, capsys):
-    value, shown = LOOSER[case]
-    out = tmp_path / "run"
-    code, stdout, err = call(
-        ["run", "pd-saturated", "--model", FR3, "--torque-limit", value, "--out", out], capsys
-    )
-    assert code == 2 and stdout == ""
-    lines = err.splitlines()
-    assert len(lines) == 1, err
-    assert lines[0].startswith("refgov: error: ")
-    for text in shown:
-        assert text in lines[0], lines[0]
-    assert list(tmp_path.iterdir()) == []

@@ -1,8 +1,9 @@
-"""Per-joint metrics with unequal steps: each joint is judged by its own step.
+"""refgov.metrics: per-joint metrics with unequal steps, each joint judged by its own step.
 
-The hand-made case is the issue's: a goal of (1, 0.1) rad from rest. The property tests
-compare the metrics with brute-force definitions over arbitrary trajectories, initial
-positions and goals (zero steps and downward steps included).
+The hand-made cases: a goal of (1, 0.1) rad from rest (the issue's), and small arrays
+whose overshoot, settling time, violations and IAE are worked out by hand. The property
+tests compare the metrics with brute-force definitions over arbitrary trajectories,
+initial positions and goals (zero steps and downward steps included).
 
 The settling target (the goal within the range less the governor's back-off), the band
 of joints told to stay still, and what a run exceeded: their definitions, a target
@@ -11,14 +12,13 @@ beyond a limit on the paper's arm, and still joints on an FR3-class arm with fri
 
 from __future__ import annotations
 
-from pathlib import Path
-
 import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 
+from helpers.models import FR3
 from refgov import metrics
 from refgov.simulation import RunConfig, run
 
@@ -88,14 +88,14 @@ def trajectories(draw):
     return np.arange(steps) * 0.01, q, initial, goal
 
 
-@settings(max_examples=200, deadline=None, derandomize=True)
+@settings(max_examples=200)
 @given(trajectories())
 def test_settling_time_matches_its_definition(case):
     t, q, initial, goal = case
     assert metrics.settling_time_s(t, q, initial, goal) == _brute_settling(t, q, initial, goal)
 
 
-@settings(max_examples=200, deadline=None, derandomize=True)
+@settings(max_examples=200)
 @given(trajectories())
 def test_overshoot_matches_its_definition(case):
     _, q, initial, goal = case
@@ -148,12 +148,69 @@ def test_iae_on_a_non_uniform_grid():
     np.testing.assert_allclose(metrics.iae_rad_s(t, q, target), [0.3], rtol=0, atol=1e-12)
 
 
-# ------------------------------------------- settling against the settling target
+def test_overshoot_rad_hand_made():
+    q = np.array([[0.0, 0.0, 0.3], [0.5, -0.5, 0.1], [1.2, -1.1, 0.4], [1.0, -0.9, 0.3]])
+    initial = np.array([0.0, 0.0, 0.3])
+    goal = np.array([1.0, -1.0, 0.3])  # up, down, no step
+    np.testing.assert_allclose(
+        metrics.overshoot_rad(q, initial, goal), [0.2, 0.1, 0.2], rtol=0, atol=1e-12
+    )
+    # never past the goal: 0, not negative
+    np.testing.assert_array_equal(
+        metrics.overshoot_rad(q[:2, :2], initial[:2], goal[:2]), [0.0, 0.0]
+    )
+
+
+def test_settling_time_hand_made():
+    t = np.arange(6) * 0.1
+    q = np.array(
+        [
+            [0.0, 0.0, 1.0],
+            [0.5, 0.9, 1.0],
+            [1.1, 0.99, 1.0],
+            [0.99, 1.0, 1.0],
+            [1.01, 1.0, 1.0],
+            [1.0, 0.5, 1.0],
+        ]
+    )
+    initial = np.array([0.0, 0.0, 1.0])
+    goal = np.ones(3)
+    # joint 1: last outside the 2 % band at t = 0.2 -> settled at 0.3; joint 2: the last
+    # sample is outside -> None; joint 3: no step, inside the 1 mrad floor from the start
+    assert metrics.settling_time_s(t, q, initial, goal) == [pytest.approx(0.3), None, 0.0]
+
+
+def test_joint_violation_hand_made():
+    limits = np.array([[-0.5, 1.0], [-2.0, 2.0], [0.0, 1.0]])
+    q = np.array([[-0.7, 0.0, 0.2], [1.3, 1.0, 0.8]])
+    np.testing.assert_allclose(
+        metrics.joint_violation_rad(q, limits), [0.3, 0.0, 0.0], rtol=0, atol=1e-12
+    )
+
+
+def test_torque_violation_hand_made():
+    limits = np.array([225.2, 36.4])
+    tau = np.array([[100.0, -40.0], [-300.0, 10.0], [225.2, 36.4]])
+    np.testing.assert_allclose(
+        metrics.torque_violation_nm(tau, limits), [300.0 - 225.2, 40.0 - 36.4], rtol=0, atol=1e-12
+    )
+    np.testing.assert_array_equal(metrics.torque_violation_nm(tau[2:], limits), [0.0, 0.0])
+
+
+def test_iae_hand_made():
+    t = np.array([0.0, 0.5, 1.0, 1.5])
+    q = np.array([[0.0, 1.0], [0.5, 1.0], [1.0, 1.0], [1.0, 2.0]])
+    target = np.ones((4, 2))
+    # rectangle rule, each sample weighted by the step to the next (last by the previous)
+    np.testing.assert_allclose(
+        metrics.iae_rad_s(t, q, target), [0.5 * (1.0 + 0.5), 0.5 * 1.0], rtol=0, atol=1e-12
+    )
+
 
 limits_side = st.one_of(st.just(np.inf), st.floats(0.05, 3.0))
 
 
-@settings(max_examples=200, deadline=None, derandomize=True)
+@settings(max_examples=200)
 @given(
     st.lists(st.tuples(angles, limits_side, limits_side, angles), min_size=1, max_size=4),
     st.sampled_from([0.0, 1e-3]),
@@ -190,7 +247,7 @@ def banded(draw):
     return t, q, goal, band
 
 
-@settings(max_examples=200, deadline=None, derandomize=True)
+@settings(max_examples=200)
 @given(banded())
 def test_settled_at_matches_its_definition(case):
     t, q, target, band = case
@@ -242,7 +299,7 @@ def test_joints_told_to_stay_still_settle_within_the_motions_band():
     paper's measure calls them never settled; their band is 2 % of the largest move."""
     home = (0.0, 0.0, 0.0, -1.57079, 0.0, 1.57079, -0.7853)
     target = (2.0, 0.0, 0.0, -2.5, 0.0, 1.57079, -0.7853)
-    model = str(Path(__file__).resolve().parent / "models" / "fr3_capsules.xml")
+    model = str(FR3)
     config = RunConfig(
         "governor-constrained", model=model, keyframe="home", target_rad=target, duration_s=3.0
     )

@@ -1,4 +1,5 @@
-"""The computed-torque PD layer (paper eq. 11) and its closed loop."""
+"""refgov.pd: the computed-torque PD layer (paper eq. 11) and its closed loop, on the
+paper's arm and from home on the shipped 6- and 7-DOF arms."""
 
 from __future__ import annotations
 
@@ -6,33 +7,11 @@ import mujoco
 import numpy as np
 import pytest
 
+from helpers.models import PUBLISHED
+from helpers.paper import FD, FS, KD, KP, SAMPLE_S, paper_bias, paper_mass
 from refgov.errors import ConfigError
 from refgov.pd import PDGains, PDLayer, PDMode, computed_torque, friction_torque
 from refgov.simulation import RunConfig, run
-
-# Paper Sec. 5.1: Kp = diag(450, 60), Kd = diag(10, 0.7), Ts = 0.05 s.
-KP = np.array([450.0, 60.0])
-KD = np.array([10.0, 0.7])
-TS = 0.05
-# Paper eq. (8) parameters, for the PD law written out independently of the code.
-P1, P2, P3 = 3.473, 0.193, 0.242
-FD = np.array([1.3, 0.88])
-FS = np.array([1.519, 0.932])
-
-
-def paper_mass(q):
-    c = np.cos(q[1])
-    return np.array([[P1 + 2 * P3 * c, P2 + P3 * c], [P2 + P3 * c, P2]])
-
-
-def paper_bias(q, qd):
-    s = np.sin(q[1])
-    return np.array(
-        [-P3 * s * qd[1] * qd[0] - P3 * s * (qd[0] + qd[1]) * qd[1], P3 * s * qd[0] ** 2]
-    )
-
-
-# ---------------------------------------------------------------- the pure law
 
 
 def test_friction_torque_hand_numbers():
@@ -99,9 +78,6 @@ def test_pd_layer_rejects_wrong_gain_count(arm):
         PDLayer(arm, PDGains(np.ones(3), np.ones(3)))
 
 
-# ------------------------------------------------- the layer on a live MjData
-
-
 def test_pd_layer_torque_is_eq11_with_paper_model(arm):
     """PDLayer.torque at random states equals eq. (11) built from the paper's M, N, F."""
     model = arm.new_model()
@@ -140,9 +116,6 @@ def test_pd_layer_zoh_holds_torque_until_next_reference(arm):
     assert not np.allclose(fresh, first)
     expected = paper_mass(data.qpos) @ (KP * (1.0 - data.qpos))
     np.testing.assert_allclose(fresh, expected, rtol=0, atol=1e-9)
-
-
-# ---------------------------------------------------------- closed-loop runs
 
 
 def test_first_command_of_paper_step(paper_step):
@@ -217,7 +190,7 @@ def test_zoh_mode_diverges_physics_mode_does_not():
     assert 0.0 < zoh.metrics["diverged_at_s"] < 3.0
     assert len(zoh.t) < 3000
     # before MuJoCo gave up, the torque was held over each Ts = 50 physics steps
-    n_sub = round(TS / 0.001)
+    n_sub = round(SAMPLE_S / 0.001)
     held = zoh.tau_cmd[(np.arange(len(zoh.t)) // n_sub) * n_sub]
     np.testing.assert_array_equal(zoh.tau_cmd, held)
     physics = run(RunConfig("pd-unconstrained", pd_mode="physics", duration_s=3.0))
@@ -237,7 +210,7 @@ def test_paper_arithmetic_zoh_double_integrator_spectral_radius():
     discrete eigenvalue magnitudes of the ideal double integrator qdd = u under the PD
     law with u held over Ts. The project's own loop is checked in the next test."""
     rho = [
-        max(abs(np.linalg.eigvals(_double_integrator_zoh(kp, kd, TS))))
+        max(abs(np.linalg.eigvals(_double_integrator_zoh(kp, kd, SAMPLE_S))))
         for kp, kd in zip(KP, KD, strict=True)
     ]
     assert rho[0] == pytest.approx(1.031, abs=1e-3)
@@ -282,7 +255,7 @@ def _joint_radius(jac: np.ndarray, j: int) -> float:
 def test_zoh_pd_loop_is_unstable_physics_rate_loop_is_stable(arm):
     """refgov's PD layer on the MuJoCo arm, over one Ts: holding the torque (``zoh``)
     gives spectral radius > 1 on each joint, the PD at every physics step < 1."""
-    n_sub = round(TS / arm.timestep_s)
+    n_sub = round(SAMPLE_S / arm.timestep_s)
     r = np.array([0.3, 0.5])
     zoh = _sample_map(arm, PDMode.ZOH, n_sub, r)
     physics = _sample_map(arm, PDMode.PHYSICS, n_sub, r)
@@ -307,3 +280,31 @@ def test_zoh_pd_loop_is_unstable_physics_rate_loop_is_stable(arm):
         ideal_rho = max(abs(np.linalg.eigvals(step_q @ step_v)))
         assert _joint_radius(one, j) < 1.0
         assert _joint_radius(one, j) == pytest.approx(ideal_rho, abs=1e-3)
+
+
+@pytest.fixture(scope="module", params=list(PUBLISHED))
+def pd_from_home(request):
+    """PD alone on a saturated plant, from home to the arm's default target, 2 s."""
+    return request.param, run(RunConfig("pd-saturated", model=request.param, duration_s=2.0))
+
+
+def test_pd_alone_from_home_reaches_the_target(pd_from_home):
+    name, result = pd_from_home
+    arm = result.arm
+    np.testing.assert_allclose(result.q[0], PUBLISHED[name]["home"], rtol=0, atol=0)
+    assert all(np.all(np.isfinite(a)) for a in result.arrays().values())
+    m = result.metrics
+    assert not m["diverged"]
+    # critically damped computed-torque PD: no overshoot, settled well within 2 s
+    assert max(m["overshoot_deg"]) < 0.5, m["overshoot_deg"]
+    assert max(abs(e) for e in m["final_error_rad"]) < 1e-4
+    assert all(s is not None and s < 1.0 for s in m["settling_time_s"])
+    assert max(m["joint_violation_rad"]) == 0.0
+    # the saturated plant never applies more than the limits
+    assert np.all(np.abs(result.tau_applied) <= arm.torque_limits_nm + 1e-9)
+
+
+def test_default_move_asks_pd_for_more_than_the_shoulder_limits(pd_from_home):
+    _, result = pd_from_home
+    over = np.asarray(result.metrics["torque_violation_nm"])
+    assert over[0] > 0 and over[1] > 0, over  # as the models' comments say

@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 import refgov.recording
-from helpers import call
+from helpers.cli import call
 from refgov.recording import RecordingError
 from refgov.rundir import save
 from refgov.simulation import RunConfig, run

@@ -18,7 +18,8 @@ import numpy as np
 import pytest
 from hypothesis import HealthCheck, given, settings
 
-from helpers import motions
+from helpers.checks import assert_limits_hold
+from helpers.motions import motions
 from refgov import baselines
 from refgov.arm import load_arm
 from refgov.baselines.explicit_governor import (
@@ -46,9 +47,7 @@ def check_erg_run(result) -> None:
     """The ERG's guarantee on one nominal run (module docstring)."""
     arm, m, erg = result.arm, result.metrics, result.supervisor
     assert m["governor"]["method"] == "erg"
-    assert np.all(np.abs(result.tau_cmd) <= arm.torque_limits_nm), m["peak_commanded_torque_nm"]
-    lim = arm.joint_limits_rad
-    assert np.all(result.q >= lim[:, 0]) and np.all(result.q <= lim[:, 1])
+    assert_limits_hold(result, torque_nm=0.0, joint_rad=0.0)  # exactly, at every step
     assert m["torque_violation_nm"] == [0.0] * arm.n
     assert m["joint_violation_rad"] == [0.0] * arm.n
     kp = np.asarray(result.config.kp)
@@ -78,8 +77,6 @@ def _erg_run(name: str, initial, target, duration_s: float = 3.0):
 
 @settings(
     max_examples=12,
-    derandomize=True,
-    deadline=None,
     suppress_health_check=[HealthCheck.too_slow],
 )
 @given(motion=motions())

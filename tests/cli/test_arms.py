@@ -1,5 +1,6 @@
 """The command line on any arm: --model, --keyframe, gains and weights, negative angles,
-``refgov arms``, ``refgov bench --model``, and bad input on other arms."""
+``refgov arms``, ``refgov bench --model``, --torque-limit (the iiwa 14 refused without
+one; a looser or bad one refused in one line), and bad input on other arms."""
 
 from __future__ import annotations
 
@@ -9,7 +10,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from helpers import call, run_rerun
+from helpers.cli import call
+from helpers.models import FR3, IIWA, IIWA_LIMITS_NM
+from helpers.rrd import run_rerun
 from refgov.cli import join_negative_values
 
 SERVO = """
@@ -228,3 +231,48 @@ def test_bench_any_arm_quick(capsys, tmp_path):
         assert max(r["torque_violation_nm"]) <= 1e-6, r["method"]
         assert np.isfinite(r["step_ms"]["p99"])
         assert r["ratio_to_default"] == r["step_ms"]["median"] / rows[0]["step_ms"]["median"]
+
+
+def test_cli_iiwa_refused_without_torque_limit_and_runs_with_it(tmp_path, capsys):
+    out = tmp_path / "run"
+    argv = ["run", "governor-constrained", "--model", IIWA, "--duration", "0.3", "--out", out]
+    code, stdout, err = call([*argv, "--no-recording"], capsys)
+    assert code == 2 and stdout == ""
+    lines = err.splitlines()
+    assert len(lines) == 1 and lines[0].startswith("refgov: error: ")
+    assert "joint1" in lines[0] and "--torque-limit" in lines[0]
+    assert not out.exists()
+    limits = ",".join(f"{v:g}" for v in IIWA_LIMITS_NM)
+    code, stdout, err = call([*argv, "--no-recording", "--torque-limit", limits], capsys)
+    assert code == 0, err
+    config = json.loads((out / "config.json").read_text())
+    assert config["torque_limit_nm"] == list(IIWA_LIMITS_NM)
+    assert config["torque_limits_nm"] == list(IIWA_LIMITS_NM)
+    assert config["torque_limit_sources"] == ["torque_limit_nm"] * 7
+    assert config["model_torque_limits_nm"] == [None] * 7
+    assert "torque limit [N m]           [320, 320, 176, 176, 110, 40, 40]" in stdout
+
+
+LOOSER = {
+    "one-value": ("100", ["'fr3_joint1'", "100 N m", "87 N m", "actuatorfrcrange"]),
+    "per-joint": ("87,87,87,87,12,12,13", ["'fr3_joint7'", "13 N m", "12 N m"]),
+    "count": ("87,87", ["2 values", "fr3_joint1"]),
+    "negative": ("-5", ["-5", "positive"]),
+    "text": ("strong", ["strong"]),
+}
+
+
+@pytest.mark.parametrize("case", list(LOOSER), ids=list(LOOSER))
+def test_cli_torque_limit_looser_or_bad_is_refused_with_one_line(case, tmp_path, capsys):
+    value, shown = LOOSER[case]
+    out = tmp_path / "run"
+    code, stdout, err = call(
+        ["run", "pd-saturated", "--model", FR3, "--torque-limit", value, "--out", out], capsys
+    )
+    assert code == 2 and stdout == ""
+    lines = err.splitlines()
+    assert len(lines) == 1, err
+    assert lines[0].startswith("refgov: error: ")
+    for text in shown:
+        assert text in lines[0], lines[0]
+    assert list(tmp_path.iterdir()) == []

@@ -13,7 +13,8 @@ import mujoco
 import numpy as np
 import pytest
 
-from helpers import call
+from helpers.cli import call
+from helpers.paper import Q_LIMITS_DEG, TAU_MAX_NM, TIMESTEP_S
 from refgov.cli import main
 from refgov.display import number
 
@@ -52,9 +53,6 @@ METRICS_KEYS = {
     "limits_exceeded",
 }
 ARRAY_KEYS = {"t", "q", "qd", "q_ref", "tau_cmd", "tau_applied", "target"}
-TAU_MAX = [225.2, 36.4]  # paper eq. (9)
-Q_LIMITS_DEG = [[-25.0, 60.0], [-170.0, 170.0]]  # paper Table 1
-H = 0.001
 
 
 def console_script() -> Path:
@@ -200,17 +198,17 @@ def test_good_run_files(good_run):
 
 def test_good_run_trajectory(good_run):
     *_, arrays = good_run
-    steps = round(0.5 / H)
+    steps = round(0.5 / TIMESTEP_S)
     assert arrays["t"].shape == (steps,)
     for key in ARRAY_KEYS - {"t"}:
         assert arrays[key].shape == (steps, 2), key
         assert np.all(np.isfinite(arrays[key])), key
-    np.testing.assert_allclose(arrays["t"], np.arange(steps) * H, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(arrays["t"], np.arange(steps) * TIMESTEP_S, rtol=0, atol=1e-12)
     np.testing.assert_array_equal(arrays["target"], np.ones((steps, 2)))
     np.testing.assert_array_equal(arrays["q"][0], [0.0, 0.0])
     np.testing.assert_allclose(
         arrays["tau_applied"],
-        np.clip(arrays["tau_cmd"], -np.array(TAU_MAX), TAU_MAX),
+        np.clip(arrays["tau_cmd"], -TAU_MAX_NM, TAU_MAX_NM),
         rtol=0,
         atol=1e-9,
     )
@@ -229,7 +227,7 @@ def test_good_run_metrics_contract(good_run):
     assert m["limits_exceeded"] is True  # the paper's step saturates both joints
     for key in METRICS_KEYS - {"scenario", "duration_s", "wall_s", "governor", "limits_exceeded"}:
         assert len(m[key]) == 2, key
-    np.testing.assert_allclose(m["torque_limit_nm"], TAU_MAX, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(m["torque_limit_nm"], TAU_MAX_NM, rtol=0, atol=1e-12)
     np.testing.assert_allclose(m["joint_limits_rad"], np.deg2rad(Q_LIMITS_DEG), rtol=0, atol=1e-12)
 
 
@@ -237,7 +235,7 @@ def test_good_run_metrics_agree_with_trajectory(good_run):
     *_, m, _, a = good_run
     q, tau_cmd, tau_applied = a["q"], a["tau_cmd"], a["tau_applied"]
     goal = np.ones(2)
-    limits = np.array(TAU_MAX)
+    limits = TAU_MAX_NM
     # JSON round-trips floats exactly: these are equalities
     np.testing.assert_array_equal(m["peak_commanded_torque_nm"], np.abs(tau_cmd).max(axis=0))
     np.testing.assert_array_equal(m["peak_applied_torque_nm"], np.abs(tau_applied).max(axis=0))
@@ -263,7 +261,7 @@ def test_good_run_metrics_agree_with_trajectory(good_run):
     )
     np.testing.assert_allclose(m["final_error_rad"], goal - q[-1], rtol=0, atol=0)
     np.testing.assert_allclose(
-        m["iae_rad_s"], np.abs(a["target"] - q).sum(axis=0) * H, rtol=1e-9, atol=0
+        m["iae_rad_s"], np.abs(a["target"] - q).sum(axis=0) * TIMESTEP_S, rtol=1e-9, atol=0
     )
     band = 0.02  # 2 % of the unit step
     for j, settled in enumerate(m["settling_time_s"]):
@@ -271,7 +269,7 @@ def test_good_run_metrics_agree_with_trajectory(good_run):
         if settled is None:
             assert err[-1] > band
         else:
-            k = round(settled / H)
+            k = round(settled / TIMESTEP_S)
             assert np.all(err[k:] <= band)
             assert k == 0 or err[k - 1] > band
 

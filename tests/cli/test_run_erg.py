@@ -7,7 +7,7 @@ import json
 
 import pytest
 
-from helpers import call
+from helpers.cli import call
 from refgov.baselines.explicit_governor import DEFAULT_KAPPA_PER_S
 
 

@@ -1,4 +1,6 @@
-"""``refgov run`` with the governor scenarios, in-process through ``refgov.cli.main``."""
+"""``refgov run`` with the governor scenarios, in-process through ``refgov.cli.main``: the
+governor's metrics and recording, the solver, the prediction and deadline flags, the
+robust governor's set and plant, the fallback warning, and bad input as one line."""
 
 from __future__ import annotations
 
@@ -9,9 +11,14 @@ import mujoco
 import numpy as np
 import pytest
 
-from helpers import call, check_documented_recording, run_rerun
+import refgov.supervisors as supervisors_module
+from helpers.cli import call
+from helpers.governor import governor_with
+from helpers.rrd import check_documented_recording, run_rerun
+from helpers.runs import UNCERTAINTY_SET
 from refgov.cli import main
 from refgov.governor.solver import available_solvers
+from refgov.uncertainty import UncertaintySet
 
 GOVERNOR_KEYS = {
     "solver",
@@ -23,6 +30,8 @@ GOVERNOR_KEYS = {
     "build_ms",
     "solve_ms",
 }
+
+
 TIMING_KEYS = ("step_ms", "linearize_ms", "build_ms", "solve_ms")
 
 
@@ -162,3 +171,112 @@ def test_unknown_solver_exits_2_and_writes_nothing(tmp_path, capsys):
     assert not out.exists()
     assert not (tmp_path / "nested").exists()
     assert list(tmp_path.iterdir()) == []
+
+
+def test_cli_prediction_and_deadline(tmp_path, capsys):
+    from helpers.cli import call
+
+    out = tmp_path / "point"
+    code, stdout, _ = call(
+        [
+            "run",
+            "governor-constrained",
+            "--prediction",
+            "point",
+            "--target=0.49,3.248",
+            "--initial=0.655,-2.601",
+            "--duration",
+            "1",
+            "--deadline-ms",
+            "50",
+            "--no-recording",
+            "--out",
+            out,
+        ],
+        capsys,
+    )
+    assert code == 0, stdout
+    import json
+
+    metrics = json.loads((out / "metrics.json").read_text())
+    config = json.loads((out / "config.json").read_text())
+    assert metrics["governor"]["prediction"] == "point" == config["prediction"]
+    assert metrics["governor"]["deadline_ms"] == 50.0 == config["deadline_ms"]
+    assert metrics["torque_violation_nm"][0] > 10.0  # the swing breaks the point model
+
+
+@pytest.mark.parametrize(
+    ("argv", "message"),
+    [
+        (["--deadline-ms", "abc"], "refgov: error: --deadline-ms 'abc': expected a number\n"),
+        (["--deadline-ms", "0"], "error: deadline 0.0 ms: expected a positive time in ms\n"),
+        (["--prediction", "exact"], "invalid choice: 'exact'"),
+    ],
+)
+def test_cli_bad_prediction_settings_exit_2(argv, message, tmp_path, capsys):
+    from helpers.cli import call
+
+    out = tmp_path / "bad"
+    code, _, err = call(["run", "governor-constrained", *argv, "--out", out], capsys)
+    assert code == 2
+    assert err.count("\n") == 1 and message in err
+    assert not out.exists()
+
+
+def test_cli_warns_of_fallbacks(tmp_path, capsys, monkeypatch):
+    """A run that completes on fallbacks is never silent: one warning line on stderr."""
+    from helpers.cli import call
+    from refgov.governor.solver import QPResult
+
+    def failing(P, q, G, h, solver):
+        return QPResult(False, "forced failure (test)", None, 0.0, solver)
+
+    monkeypatch.setattr(supervisors_module, "build_governor", governor_with(failing))
+    out = tmp_path / "held"
+    code, _, err = call(
+        ["run", "governor-constrained", "--duration", "0.5", "--no-recording", "--out", out],
+        capsys,
+    )
+    assert code == 0
+    assert err == (
+        f"refgov: warning: governor fallbacks {{'hold': 10}} in 10 steps "
+        f"(see {out / 'metrics.json'}, 'events')\n"
+    )
+
+
+@pytest.mark.parametrize(
+    ("argv", "named"),
+    [
+        (["--robust", "inertia=1.3:0.7"], "--robust inertia=1.3:0.7"),
+        (["--robust", "payload=-1:1"], "--robust payload=-1:1"),
+        (["--robust", "stiffness=2"], "--robust 'stiffness=2'"),
+        (["--payload-kg", "-1"], "--payload-kg '-1'"),
+        (["--plant-inertia-scale", "0"], "--plant-inertia-scale '0'"),
+        (["--noise-q", "nan"], "--noise-q 'nan'"),
+        (["--noise-qd", "-0.1"], "--noise-qd '-0.1'"),
+        (["--seed", "1.5"], "--seed '1.5'"),
+    ],
+)
+def test_cli_bad_robust_or_plant_input_exits_2_with_one_line(argv, named, tmp_path, capsys):
+    code = main(["run", "governor-constrained", "--out", str(tmp_path / "r"), *argv])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code == 2
+    assert len(err) == 1 and named in err[0], err
+    assert not (tmp_path / "r").exists()
+
+
+def test_cli_robust_run_writes_the_set_and_the_plant(tmp_path, capsys):
+    import json
+
+    out = tmp_path / "r"
+    argv = ["run", "governor-constrained", "--duration", "1", "--out", str(out)]
+    argv += ["--robust", UNCERTAINTY_SET, "--plant-inertia-scale", "1.3", "--payload-kg", "0.5"]
+    argv += ["--noise-q", "5e-4", "--seed", "3", "--no-recording"]
+    assert main(argv) == 0
+    config = json.loads((out / "config.json").read_text())
+    assert config["robust"] == UncertaintySet.parse(UNCERTAINTY_SET).to_dict()
+    assert (config["plant_inertia_scale"], config["payload_kg"]) == (1.3, 0.5)
+    assert (config["noise_q_rad"], config["seed"]) == (5e-4, 3)
+    metrics = json.loads((out / "metrics.json").read_text())
+    assert metrics["governor"]["robust"]["set"] == config["robust"]
+    assert max(metrics["torque_violation_nm"]) == 0.0

@@ -1,13 +1,16 @@
-"""The governor's bounded step: the solve cap, the budget (``work_budget`` counted,
-``deadline_ms`` on the clock) and a non-finite prediction.
+"""The governor's bounded step (refgov.governor.budget): the solve cap, the budget
+(``work_budget`` counted, ``deadline_ms`` on the clock) and a non-finite prediction.
 
-A step never makes more QP solves than ``MAX_SOLVES``, whatever its value; with a budget
-a step does what fits and the planning goes on over the next steps, which apply the
-certified plan meanwhile; a prediction that overflows holds the reference with its own
-event (no solve, no shifted plan).
+A step never makes more QP solves than ``MAX_SOLVES``, whatever its value, and every QP
+is within the row cap (the soft QP sparse); with a budget a step does what fits and the
+planning goes on over the next steps, which apply the certified plan meanwhile; a
+prediction that overflows holds the reference with its own event (no solve, no shifted
+plan); no deadline by default.
 
 The deadline is measured on a clock that only advances with the solves (10 ms each),
-so that which steps run out of time does not depend on the machine's load.
+so that which steps run out of time does not depend on the machine's load (but for
+``test_a_tiny_deadline_applies_the_certified_plan_and_is_counted``, whose 1 us budget is
+spent before any unit but a step's first on any machine).
 """
 
 from __future__ import annotations
@@ -15,19 +18,25 @@ from __future__ import annotations
 import dataclasses
 import types
 
+import mujoco
 import numpy as np
 import pytest
+import scipy.sparse as sp
 
 import refgov.governor.budget as budget_module
 import refgov.governor.fallback as fallback_module
 import refgov.governor.governor as governor_module
 import refgov.governor.step as step_module
-from helpers import governor_with
+from helpers.governor import governor_with
 from refgov.governor.budget import Budget
 from refgov.governor.governor import Governor
 from refgov.governor.linearization import Linearizer
+from refgov.governor.refinement import MAX_ROWS
 from refgov.governor.solver import solve_qp
 from refgov.simulation import RunConfig, run
+
+# ------------------------------------------------------ the solve cap and the row cap
+
 
 # the elbow driven against its upper limit: many steps need 4 to 12 solves (measured)
 CASE = {"target_rad": (1.0, 3.1), "initial_rad": (0.0, 0.0)}
@@ -70,6 +79,40 @@ def test_no_step_makes_more_solves_than_the_cap(monkeypatch, cap):
     capped = [e for e in gov.events if f"{cap} QP solves in this step" in e[2]]
     assert capped, gov.events  # a capped step falls back and says why
     assert {kind for _, kind, _ in capped} <= {"shifted", "hold"}
+
+
+def test_work_per_step_is_bounded():
+    """The issue's 1.1 s step: a soft-QP fallback with 182 slacks, dense, 245 ms per
+    clarabel solve. Now every QP is within the row cap, a step never exceeds the solve
+    cap, and the soft QP is sparse."""
+    sizes: list[tuple[int, int, bool]] = []
+    holder = {}
+
+    def counting(P, q, G, h, solver):
+        sizes.append((len(holder["gov"].t_log), G.shape[0], sp.issparse(G)))
+        return solve_qp(P, q, G, h, solver)
+
+    config = RunConfig(
+        "governor-constrained",
+        target_rad=(-0.64, 2.822),
+        initial_rad=(0.197, -2.72),
+        duration_s=1.0,
+        prediction="point",  # the prediction that needed the soft fallback
+    )
+    result = run(config, supervisor=governor_with(counting, holder))
+    gov = holder["gov"]
+    assert gov.summary()["fallbacks"].get("soft", 0) >= 1  # the fallback was exercised
+    per_step: dict[int, int] = {}
+    for step, rows, _ in sizes:
+        per_step[step] = per_step.get(step, 0) + 1
+        assert rows <= MAX_ROWS * 2 + 2 * 8  # output rows (+ their slacks) and the box
+    assert max(per_step.values()) <= fallback_module.MAX_SOLVES
+    soft = [sparse for _, rows, sparse in sizes if sparse]
+    assert soft, "the soft stage's QP is built sparse"
+    assert result.metrics["governor"]["steps"] == 20
+
+
+# --------------------------------------------------- the work budget and the deadline
 
 
 def _units_per_step(monkeypatch, config: RunConfig) -> tuple[object, list[int]]:
@@ -153,6 +196,30 @@ def test_the_deadline_pauses_the_planning_between_units(monkeypatch):
     gov = result.metrics["governor"]
     assert gov["deadline_steps"] > 0 and gov["held_steps"] > 0
     assert max(result.metrics["torque_violation_nm"]) == 0.0
+
+
+def test_a_tiny_deadline_applies_the_certified_plan_and_is_counted():
+    """A budget of 1 us is spent before any unit but a step's first: no plan is ever
+    ready, every step applies the certified plan (holding the initial pose), each is
+    counted, and each step's planning is left unfinished."""
+    config = RunConfig("governor-constrained", duration_s=1.0, deadline_ms=1e-3)
+    result = run(config)
+    gov = result.metrics["governor"]
+    assert gov["deadline_steps"] == gov["steps"] == gov["held_steps"] == 20
+    assert gov["deadline_overruns"] == 20 and gov["overrun_ms"]["max"] > 0.0
+    assert gov["uncertified_steps"] == 0 and gov["deadline_ms"] == 1e-3
+    np.testing.assert_array_equal(result.q_ref, np.zeros_like(result.q_ref))
+    assert max(result.metrics["torque_violation_nm"]) == 0.0
+    assert mujoco.get_mjcb_control() is None
+
+
+def test_no_deadline_by_default():
+    result = run(RunConfig("governor-constrained", duration_s=0.5))
+    gov = result.metrics["governor"]
+    assert gov["deadline_ms"] is None and gov["deadline_steps"] == 0
+
+
+# ------------------------------------------------------------ a non-finite prediction
 
 
 # the held step's overflowed prediction is still propagated for the logged prediction

@@ -8,7 +8,10 @@ along the nominal plan it is built on:
 * near rest, where one linearisation covers the whole horizon and a cheap test on a few
   probes decides whether it is the free response, a zero skip tolerance makes the free
   response the nonlinear model's at every sample start, whichever side the
-  linearisation is off on.
+  linearisation is off on;
+* at a fast elbow state the free response is the nonlinear model's where it was
+  evaluated, and the single-point linearisation (``prediction="point"``) breaks the
+  torque limit on an elbow swing that MPC-NSL keeps.
 """
 
 from __future__ import annotations
@@ -16,13 +19,12 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from helpers.paper import KD, KP, SWING
 from refgov.governor.free_response import FreeResponse, nominal_plan
 from refgov.governor.linearization import Linearizer
 from refgov.governor.prediction import predict
 from refgov.simulation import RunConfig, run
 
-KP = np.array([450.0, 60.0])
-KD = np.array([10.0, 0.7])
 ACCURACY = 0.05  # of each torque limit
 
 
@@ -95,3 +97,61 @@ def test_near_rest_a_zero_tolerance_makes_the_free_response_exact(arm, seed):
     # the linearisation alone is off there (second order), the free response is not
     assert np.abs(exact - np.dot(xa[:, :Np].T, lin.torque.T)).max() > 1e-6
     assert np.abs(exact - y).max() <= 1e-8
+
+
+@pytest.fixture(scope="module")
+def moving(arm):
+    """A prediction at a fast elbow state with the nominal plan of a real run's step."""
+    result = run(RunConfig("governor-constrained", duration_s=0.2, **SWING), arm)
+    gov = result.supervisor
+    k = 3 * 50  # the fourth sample: the elbow near 13 rad/s
+    x = np.concatenate((result.q[k], result.qd[k]))
+    r_prev = np.asarray(gov.r_log[2])
+    z_nominal = nominal_plan(gov.last_plan.z, 2, 8)
+    linearizer = Linearizer(arm, KP, KD)
+    lin = linearizer.linearize(x, r_prev)
+    prediction = predict(
+        lin, x0=x, r_prev=r_prev, v=np.zeros(4), substeps=50, horizon=60, control_horizon=4
+    )
+    return linearizer, lin, prediction, z_nominal, x
+
+
+def test_free_response_is_nonlinear_where_evaluated(moving):
+    linearizer, lin, prediction, z_nom, x = moving
+    assert abs(x[3]) > 5.0  # the elbow is moving fast: the case that needs it
+    point_y = prediction.outputs_by_step(z_nom)  # before: one linearisation
+    fr = FreeResponse(linearizer, np.array([1e-9, 1e-9]))  # evaluate wherever it matters
+    info = fr.apply(prediction, lin, z_nom)
+    assert len(info.segment_starts) > 1 and info.segment_starts[0] == 0
+    assert info.evaluations > 0
+    xa = prediction.augmented(z_nom)
+    y = prediction.outputs_by_step(z_nom, xa)
+    # at the start of every sample (j = 0) the nominal states, and the torque there
+    states = np.empty((prediction.horizon, 4))
+    for i in range(prediction.horizon):
+        states[i] = np.dot(prediction.Zj[0], xa[:, i])
+    refs = xa[4:6, :-1].T
+    exact = linearizer.torques(states, refs)
+    # where a correction was made it makes the torque the nonlinear model's (rounding
+    # only: measured 1e-12 N m); the point model was off by up to tens of N m there
+    corrected = np.abs(prediction.offset[0, 2:, :]).max(axis=0) > 0
+    assert corrected.sum() > 10
+    gap = np.abs(y[0, 2:, corrected] - exact[corrected]).max()
+    assert gap <= 1e-8, gap
+    point_gap = np.abs(point_y[0, 2:, corrected] - exact[corrected]).max()
+    assert point_gap > 1.0, point_gap
+    # the angles are untouched (they are states of the linear model): rounding only
+    np.testing.assert_allclose(y[:, :2, :], point_y[:, :2, :], rtol=0, atol=1e-12)
+
+
+def test_point_linearisation_breaks_the_torque_limit_on_a_swing_nsl_does_not():
+    point = run(RunConfig("governor-constrained", duration_s=2.0, prediction="point", **SWING))
+    nsl = run(RunConfig("governor-constrained", duration_s=2.0, **SWING))
+    # measured: 26.3 N m over on joint 1 with the single point, none with MPC-NSL
+    assert point.metrics["torque_violation_nm"][0] > 10.0
+    assert max(nsl.metrics["torque_violation_nm"]) == 0.0
+    assert nsl.metrics["governor"]["prediction"] == "nsl"
+    assert point.metrics["governor"]["prediction"] == "point"
+    assert point.metrics["governor"]["nsl"] is None
+    # what the nonlinear free response saw that the point model did not
+    assert nsl.metrics["governor"]["nsl"]["point_gap_nm"][0] > 10.0

@@ -1,13 +1,20 @@
-"""Tests for the MPC-NSL reference governor (refgov.governor).
+"""The MPC-NSL reference governor end to end (refgov.governor.governor).
 
-End to end (scenario "governor-constrained", torque-saturated plant): over a spread of
+On the torque-saturated plant (scenario "governor-constrained"), over a spread of
 targets and initial positions the commanded torque never reaches the saturation, the
 joints stay within their limits, and the arm settles at the target or at the nearest
-admissible point. Then the pieces: the fallback chain, the linearisation against
-MuJoCo, the prediction against a brute-force rollout, the solver registry, determinism,
-and a hypothesis property test over targets.
+admissible point; over any motion (a hypothesis property over random starts and
+targets, elbow swings included) every limit holds to rounding and the arm settles
+within 1 deg. Then: the unconstrained governor against the PD alone, the increment
+bound, starts on and past a limit, determinism, and the disturbance estimate v(k) of the
+paper's eq. 4, v <- v + alpha (x - x_pred).
 
-Every governor run is shared through the module-scoped ``runs`` cache.
+Against a plant that is the governor's own model plus a constant unmodelled drift d per
+sample, the one-sample prediction error is e(k) = d - v(k), so a correct update shrinks
+it by (1 - alpha) every step and v(k) converges to d. With the sign of the update flipped
+it grows by (1 + alpha) instead; with v left out of the prediction it never shrinks.
+
+The paper's runs are shared through the session-scoped ``runs`` cache (conftest.py).
 """
 
 from __future__ import annotations
@@ -20,41 +27,22 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from helpers import governor_with
-from refgov.arm import arm_from_model
-from refgov.errors import ConfigError
-from refgov.governor.constraints import joint_limits, torque_limits
+from helpers.checks import FRICTION_CREEP_RAD, assert_nominal_governor_run, joint_violation_rad
+from helpers.dynamics import arm_mass
+from helpers.governor import event_counts
+from helpers.motions import motions
+from helpers.paper import KP, PAPER_HI_RAD, PAPER_LO_RAD, SAMPLE_S, SWING
+from helpers.runs import run_in_scratch
 from refgov.governor.linearization import Linearizer
-from refgov.governor.prediction import predict
-from refgov.governor.solver import (
-    FEASIBILITY_TOL,
-    QPResult,
-    available_solvers,
-    check_solver,
-    solve_qp,
-)
+from refgov.reference import Step
 from refgov.simulation import RunConfig, run
-
-KP = np.array([450.0, 60.0])  # paper's PD gains (RunConfig defaults)
-KD = np.array([10.0, 0.7])
-SAMPLE_S = 0.05  # Ts
-
-JOINT_TOL_RAD = 1e-3
-"""Documented tolerance on joint-limit violation, rad.
-
-The governor's prediction model has no Coulomb friction, while the plant models it as
-MuJoCo's *soft* ``frictionloss`` constraint: near rest the arm creeps, and the PD's
-Coulomb compensation fs sign(qdot) pushes it in the direction of motion. Measured creep
-past a limit the governor held exactly: up to 3.5e-4 rad (targets (1.0, 3.1) and
-(0.9, -2.96) from (0, -2.5)); with the governor's 1 mrad back-off and its "relaxed"
-fallback (first-sample joint rows dropped): up to 2.4e-4 rad on the same cases, 0 on
-the others. 1e-3 rad (0.057 deg) bounds that with margin and is far below a real
-overshoot (the PD alone passes q1's limit by 0.42 rad)."""
+from refgov.supervisors import build_governor
 
 SETTLE_EXTRA_RAD = 1e-3
 """Added to the PD's stiction dead band when checking the final position, rad: the
 governor holds the arm 1 mrad inside a limit it cannot pass (its back-off
 ``refgov.governor.constraints.JOINT_MARGIN_RAD``), so a clipped goal is off by that."""
+
 
 REST_QD_RAD_S = 1e-2
 """"At rest" over the last second of a 5 s run: max |qdot| below this, rad/s. Measured on
@@ -62,6 +50,7 @@ every case: at most 4.7e-4 rad/s (2.3e-3 before the PD's Coulomb dead band), the
 frictionloss creep. A limit cycle at a joint limit, seen in earlier versions of the
 fallback chain (hard QP infeasible once the arm crept into the 1 mrad back-off, soft QP
 kicking the reference), reached 0.5-1.3 rad/s; 1e-2 separates the two widely."""
+
 
 CASES = {
     # name: (target, initial)
@@ -75,87 +64,14 @@ CASES = {
 }
 
 
-# --------------------------------------------------------------------------- helpers
-
-
-def _run_isolated(tmp_path_factory, config: RunConfig, **kwargs):
-    """``run(config)`` in a scratch cwd (module fixtures run before the per-test cwd)."""
-    with pytest.MonkeyPatch.context() as mp:
-        mp.chdir(tmp_path_factory.mktemp("governor_cwd"))
-        result = run(config, **kwargs)
-    assert mujoco.get_mjcb_control() is None
-    return result
-
-
-@pytest.fixture(scope="module")
-def runs(tmp_path_factory):
-    """``runs(scenario, target, initial, duration)`` -> RunResult, each computed once."""
-    cache: dict[tuple, object] = {}
-
-    def get(scenario, target=(1.0, 1.0), initial=(0.0, 0.0), duration=5.0):
-        key = (scenario, tuple(target), tuple(initial), float(duration))
-        if key not in cache:
-            cache[key] = _run_isolated(
-                tmp_path_factory,
-                RunConfig(
-                    scenario,
-                    target_rad=tuple(target),
-                    initial_rad=tuple(initial),
-                    duration_s=duration,
-                ),
-            )
-        return cache[key]
-
-    return get
-
-
 def _constrained(runs, case: str):
     target, initial = CASES[case]
     return runs("governor-constrained", target, initial)
 
 
-def _mass(arm, q: np.ndarray) -> np.ndarray:
-    model = arm.new_model()
-    data = mujoco.MjData(model)
-    data.qpos[arm.qpos_ids] = q
-    mujoco.mj_forward(model, data)
-    full = np.zeros((model.nv, model.nv))
-    mujoco.mj_fullM(model, data, full)
-    return full[np.ix_(arm.dof_ids, arm.dof_ids)]
-
-
 def _dead_band(arm, q: np.ndarray) -> np.ndarray:
     """Largest static |r_j - q_j| the PD cannot move at rest at q, rad (see the test)."""
-    return np.abs(np.linalg.inv(_mass(arm, q)) / KP[:, None]) @ arm.coulomb_nm
-
-
-def _random_states(arm, seed: int, count: int):
-    """Seeded (x, r): q within the joint range, |qdot| <= 2 rad/s, |r - q| <= 0.5 rad."""
-    rng = np.random.default_rng(seed)
-    lim = arm.joint_limits_rad
-    for _ in range(count):
-        q = rng.uniform(lim[:, 0], lim[:, 1])
-        qd = rng.uniform(-2.0, 2.0, arm.n)
-        r = q + rng.uniform(-0.5, 0.5, arm.n)
-        yield np.concatenate([q, qd]), r
-
-
-def _ideal_loop(h: float, K: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Computed-torque loop qd+ = qd + K (kp (r - q) - kd qd), q+ = q + h qd+.
-
-    K = h I is the ideal Euler step; K = h (M + h D)^-1 M is MuJoCo's Euler step with its
-    implicit joint damping D (MuJoCo's default ``eulerdamp``).
-    """
-    n = KP.size
-    A = np.zeros((2 * n, 2 * n))
-    B = np.zeros((2 * n, n))
-    A[n:, :n] = -K * KP[None, :]
-    A[n:, n:] = np.eye(n) - K * KD[None, :]
-    A[:n, :n] = np.eye(n) + h * A[n:, :n]
-    A[:n, n:] = h * A[n:, n:]
-    B[n:] = K * KP[None, :]
-    B[:n] = h * B[n:]
-    return A, B
+    return np.abs(np.linalg.inv(arm_mass(arm, q)) / KP[:, None]) @ arm.coulomb_nm
 
 
 def _assert_torque_within_limits(result) -> None:
@@ -167,21 +83,7 @@ def _assert_torque_within_limits(result) -> None:
     assert result.metrics["torque_violation_nm"] == [0.0] * result.arm.n
 
 
-def _joint_violation(result) -> np.ndarray:
-    lim = result.arm.joint_limits_rad
-    return np.maximum(
-        np.maximum(lim[:, 0] - result.q.min(axis=0), result.q.max(axis=0) - lim[:, 1]), 0.0
-    )
-
-
-def _event_counts(events) -> dict[str, int]:
-    counts: dict[str, int] = {}
-    for _, kind, _ in events:
-        counts[kind] = counts.get(kind, 0) + 1
-    return counts
-
-
-# ------------------------------------------------- 1. constrained governor, whole run
+# ------------------------------------------------ the constrained governor, whole run
 
 
 @pytest.mark.parametrize("case", list(CASES))
@@ -194,8 +96,8 @@ def test_constrained_torque_never_saturates(runs, case):
 @pytest.mark.parametrize("case", list(CASES))
 def test_constrained_joint_limits_hold(runs, case):
     result = _constrained(runs, case)
-    violation = _joint_violation(result)
-    assert np.all(violation <= JOINT_TOL_RAD), f"joint violation {violation} rad"
+    violation = joint_violation_rad(result)
+    assert np.all(violation <= FRICTION_CREEP_RAD), f"joint violation {violation} rad"
     np.testing.assert_array_equal(result.metrics["joint_violation_rad"], violation)
 
 
@@ -261,7 +163,7 @@ def test_constrained_governor_summary(runs, case):
     # instead of the hard QP failing at every step.
     assert summary["qp_failures"] == 0
     assert summary["fallbacks"] == {}
-    counts = _event_counts(gov.events)
+    counts = event_counts(gov.events)
     # the fallbacks of the QP stages; the certification's events are counted apart
     certification = ("certified", "uncertified")
     stages = {k: v for k, v in counts.items() if k != "qp_failed" and k not in certification}
@@ -281,7 +183,24 @@ def test_constrained_governor_summary(runs, case):
     assert (summary["qp_failures"] == 0) == (not failed_at)
 
 
-# ------------------------------------- 2. unconstrained governor against the PD alone
+# ------------------------------------------------------------------------- any motion
+
+
+@pytest.mark.slow
+@settings(
+    max_examples=40,  # a 15 % failure rate goes unseen with probability 0.85^40 = 0.15 %
+    suppress_health_check=[HealthCheck.too_slow],
+)
+@given(motions())
+def test_constraints_hold_for_any_motion(motion):
+    initial, target = motion
+    result = run(
+        RunConfig("governor-constrained", target_rad=target, initial_rad=initial, duration_s=4.0)
+    )
+    assert_nominal_governor_run(result)
+
+
+# ------------------------------------ the unconstrained governor against the PD alone
 
 
 def test_unconstrained_governor_has_no_constraints(runs):
@@ -361,7 +280,7 @@ def test_constrained_governor_keeps_limits_where_pd_does_not(runs, paper_step):
     assert np.all(result.q >= lim[:, 0])
 
 
-# -------------------------------------------------------------- 3. infeasible start
+# --------------------------------------------------------- starts on and past a limit
 
 
 @pytest.mark.parametrize(
@@ -414,453 +333,40 @@ def test_start_outside_joint_limits(runs):
     # the failures end once q1 is back inside (within a sample of getting there)
     assert max(t for t, _ in events) <= back_s + SAMPLE_S
     _assert_torque_within_limits(result)
-    assert np.all(result.q[-1] <= lim[:, 1] + JOINT_TOL_RAD)
-    assert np.all(result.q[-1] >= lim[:, 0] - JOINT_TOL_RAD)
+    assert np.all(result.q[-1] <= lim[:, 1] + FRICTION_CREEP_RAD)
+    assert np.all(result.q[-1] >= lim[:, 0] - FRICTION_CREEP_RAD)
     # once q1 is back inside its range it stays there
-    assert result.q[inside[0] :, 0].max() <= lim[0, 1] + JOINT_TOL_RAD
+    assert result.q[inside[0] :, 0].max() <= lim[0, 1] + FRICTION_CREEP_RAD
 
 
-# ------------------------------------------------------------- 4. the fallback chain
+LO, HI = PAPER_LO_RAD, PAPER_HI_RAD
 
 
-def _failed(solver: str = "clarabel") -> QPResult:
-    return QPResult(False, "forced failure (test)", None, 0.0, solver)
-
-
-def test_every_solve_fails_holds_reference():
-    calls = []
-
-    def failing(P, q, G, h, solver):
-        calls.append(solver)
-        return _failed(solver)
-
-    initial = (0.3, -0.5)
-    config = RunConfig("governor-constrained", initial_rad=initial, duration_s=0.5)
-    result = run(config, supervisor=governor_with(failing))
-    gov = result.supervisor
-    steps = 10
-    assert len(gov.t_log) == steps
-    # every step walks the same chain of QP stages (hard, ..., soft), each failing once
-    assert len(calls) % steps == 0 and len(calls) // steps >= 2, len(calls)
-    expected = []
-    for t in gov.t_log:
-        expected += [(t, "qp_failed"), (t, "hold")]
-    assert [(t, kind) for t, kind, _ in gov.events] == expected
-    assert all(detail for _, _, detail in gov.events)
-    summary = gov.summary()
-    # at least the hard QP of every step failed, at most every attempt is counted
-    assert steps <= summary["qp_failures"] <= len(calls)
-    assert summary["fallbacks"] == {"hold": steps}
-    # r held at the initial rest position: the arm never moves
-    assert np.all(result.q_ref == np.asarray(initial))
-    assert np.all(result.q == np.asarray(initial))
-    assert mujoco.get_mjcb_control() is None
-
-
-def test_failures_after_k_calls_shift_previous_plan(runs):
-    K = 30
-    holder = {}
-    calls: list[int] = []  # governor step of each call
-    good: dict[int, np.ndarray] = {}  # step -> x of its last successful solve
-
-    def flaky(P, q, G, h, solver):
-        step = len(holder["gov"].t_log)
-        calls.append(step)
-        if len(calls) > K:
-            return _failed(solver)
-        result = solve_qp(P, q, G, h, solver)
-        if result.found:
-            good[step] = result.x.copy()
-        return result
-
-    # every step must reach the solver: switch off the closed-form shortcut
-    config = RunConfig("governor-constrained", duration_s=1.0, extra={"closed_form": False})
-    reference = run(config)  # unpatched
-    result = run(config, supervisor=governor_with(flaky, holder))
-    gov = holder["gov"]
-    n, Nu = 2, config.control_horizon
-    first_bad = calls[K]  # the step during which the first forced failure happened
-    assert 1 <= first_bad < 20, "K must leave good steps before and failing steps after"
-
-    # up to the first failure the run is the unpatched one, bit for bit
-    k = first_bad * round(SAMPLE_S / result.arm.timestep_s)
-    np.testing.assert_array_equal(result.q[: k + 1], reference.q[: k + 1])
-    t_bad = gov.t_log[first_bad]
-    assert [e for e in gov.events if e[0] < t_bad] == [
-        e for e in reference.supervisor.events if e[0] < t_bad
-    ]
-
-    # from then on: every step fails both QPs and shifts the previous plan
-    failing_steps = len(gov.t_log) - first_bad
-    late = [(t, kind) for t, kind, _ in gov.events if t >= t_bad]
-    expected = []
-    for t in gov.t_log[first_bad:]:
-        expected += [(t, "qp_failed"), (t, "shifted")]
-    assert late == expected
-    summary = gov.summary()
-    counts = _event_counts(gov.events)
-    assert summary["fallbacks"].get("shifted", 0) == counts["shifted"] == failing_steps
-    # the paper's case itself never fails a QP (measured), so every failure is forced:
-    # at least one per failing step (its hard QP), at most every forced call
-    assert reference.metrics["governor"]["qp_failures"] == 0
-    assert failing_steps <= summary["qp_failures"] <= len(calls) - K
-
-    # the shifted plan: increments dr_1, dr_2, ... of the last good plan, then zeros
-    z_last = good[first_bad - 1][: n * Nu].reshape(Nu, n)
-    r = np.asarray(gov.r_log)
-    for p, step in enumerate(range(first_bad, len(gov.t_log)), start=1):
-        expected_dr = z_last[p] if p < Nu else np.zeros(n)
-        np.testing.assert_allclose(r[step] - r[step - 1], expected_dr, rtol=0, atol=1e-12)
-
-
-def test_callback_removed_when_governor_raises():
-    def broken(P, q, G, h, solver):
-        raise RuntimeError("solver exploded (test)")
-
-    with pytest.raises(RuntimeError, match="solver exploded"):
-        run(RunConfig("governor-constrained", duration_s=0.2), supervisor=governor_with(broken))
-    assert mujoco.get_mjcb_control() is None
-
-
-# ------------------------------------------------------------------ 5. linearisation
-
-
-@pytest.fixture(scope="module")
-def linearizer(arm):
-    return Linearizer(arm, KP, KD)
-
-
-def test_skipped_constraint_stages_change_nothing(arm, linearizer):
-    """The scratch model switches off collision and constraint stages it has nothing for;
-    the linearisation is then the one of the same model with the stages on."""
-    dsbl = mujoco.mjtDisableBit
-    skipped = int(dsbl.mjDSBL_CONTACT | dsbl.mjDSBL_CONSTRAINT)
-    assert linearizer.model.opt.disableflags & skipped == skipped
-    assert arm.model.opt.disableflags & skipped == 0  # the plant keeps them
-    full = Linearizer(arm, KP, KD)
-    full.model.opt.disableflags &= ~skipped
-    for x, r in _random_states(arm, seed=31, count=8):
-        fast, slow = linearizer.linearize(x, r), full.linearize(x, r)
-        np.testing.assert_allclose(fast.closed, slow.closed, rtol=0, atol=1e-12)
-        np.testing.assert_allclose(fast.torque, slow.torque, rtol=0, atol=1e-9)
-
-
-def test_scratch_model_drops_joint_limits_keeps_other_constraints(arm):
-    """The prediction model has no joint-limit constraint (the rows keep the arm inside
-    its range, where that force is zero): with limits only, the stages are skipped; an
-    equality constraint keeps them on."""
-    model = arm.new_model()
-    model.jnt_limited[:] = 1
-    limited = arm_from_model(model)
-    dsbl = mujoco.mjtDisableBit
-    lin = Linearizer(limited, KP, KD)
-    assert not lin.model.jnt_limited.any()
-    assert limited.model.jnt_limited.all()  # the arm (the plant's model) keeps them
-    assert lin.model.opt.disableflags & int(dsbl.mjDSBL_CONSTRAINT)
-    spec = mujoco.MjSpec.from_file(str(arm.path))
-    spec.add_equality(type=mujoco.mjtEq.mjEQ_JOINT, name1="shoulder", name2="elbow", active=False)
-    coupled = arm_from_model(spec.compile(), arm.path)
-    assert Linearizer(coupled, KP, KD).model.opt.disableflags & int(dsbl.mjDSBL_CONSTRAINT) == 0
-
-
-def test_prediction_on_a_limit_is_finite_and_the_arm_moves():
-    """The Panda started on its joint-4 limit: MuJoCo's limit force is active there, and
-    in the prediction model it overflowed the horizon (every step held the reference)."""
+@pytest.mark.parametrize(
+    ("initial", "target"),
+    [((HI[0], 0.0), (1.25, 1.0)), ((HI[0], -2.5), (1.05, 3.0)), ((0.3, LO[1]), (0.5, -3.2))],
+)
+def test_a_start_on_a_limit_is_brought_inside(initial, target):
+    """An arm started exactly on a limit, in its stiction band, with the elbow's
+    reaction on it: it creeps at most 10 um past (measured 5.3 um); once past, the
+    governor brings it back inside, and it ends inside its limits."""
     result = run(
-        RunConfig(
-            "governor-constrained",
-            model="panda",
-            initial_rad=(0, 0, 0, -0.0698, 0, 0, 0),
-            duration_s=2.0,
-        )
+        RunConfig("governor-constrained", target_rad=target, initial_rad=initial, duration_s=4.0)
     )
-    gov = result.metrics["governor"]
-    assert gov["fallbacks"] == {}
+    lim = result.arm.joint_limits_rad
+    over = np.maximum(result.q - lim[:, 1], lim[:, 0] - result.q)
+    assert over.max() <= 1e-5, over.max(axis=0)
+    final = np.maximum(result.q[-1] - lim[:, 1], lim[:, 0] - result.q[-1])
+    assert np.all(final <= 0.0), final
     assert max(result.metrics["torque_violation_nm"]) == 0.0
-    assert np.abs(result.metrics["final_admissible_error_rad"]).max() < 1e-3
 
 
-def test_scratch_model_has_no_friction_and_arm_keeps_it(arm, linearizer, runs):
-    paper_fs = [1.519, 0.932]  # the model file's frictionloss (paper's Coulomb levels)
-    assert linearizer.model is not arm.model
-    np.testing.assert_array_equal(linearizer.model.dof_frictionloss, 0.0)
-    np.testing.assert_array_equal(arm.model.dof_frictionloss[arm.dof_ids], paper_fs)
-    assert np.all(arm.model.actuator_ctrllimited[arm.actuator_ids])
-    linearizer.linearize(np.array([0.3, -0.2, 0.5, -1.0]), np.array([0.4, 0.1]))
-    np.testing.assert_array_equal(arm.model.dof_frictionloss[arm.dof_ids], paper_fs)
-    # a governor run leaves its arm (the plant's and the PD's model) untouched too
-    result = _constrained(runs, "paper")
-    np.testing.assert_array_equal(result.arm.model.dof_frictionloss[arm.dof_ids], paper_fs)
-    np.testing.assert_array_equal(result.arm.coulomb_nm, paper_fs)
-    gov_model = result.supervisor.linearizer.model
-    assert gov_model is not result.arm.model
-    np.testing.assert_array_equal(gov_model.dof_frictionloss, 0.0)
-
-
-def test_torque_jacobians_match_finite_differences(arm, linearizer):
-    eps = 1e-6
-    for x, r in _random_states(arm, seed=11, count=12):
-        lin = linearizer.linearize(x, r)
-        mass = _mass(arm, x[:2])
-        # T_r = M(q) Kp: column c of M scaled by kp_c. mjd_inverseFD differences the
-        # (qacc-linear) inverse dynamics with step 1e-6, so only rounding enters: about
-        # 2e-16 |tau| / 1e-6; measured <= 2.2e-8 relative. Bound 1e-6 relative.
-        assert np.abs(lin.T_r - mass * KP[None, :]).max() <= 1e-6 * np.abs(mass * KP).max()
-        # T_x against central differences of the torque map, column by column.
-        # mjd_inverseFD uses forward differences (truncation ~ eps |d2 tau / dx2|);
-        # measured <= 2.3e-6 relative here, 1.6e-5 at other seeded states (the q2
-        # column, where M(q) curves). Bound 1e-4 relative.
-        fd = np.empty((2, 4))
-        for c in range(4):
-            e = np.zeros(4)
-            e[c] = eps
-            fd[:, c] = (linearizer.torque(x + e, r) - linearizer.torque(x - e, r)) / (2 * eps)
-        rel = np.abs(lin.T_x - fd).max(axis=0) / np.abs(fd).max(axis=0)
-        assert np.all(rel <= 1e-4), rel
-        # the affine torque model is exact at the linearisation point
-        tau = lin.T_x @ x + lin.T_r @ r + lin.t_c
-        np.testing.assert_allclose(tau, linearizer.torque(x, r), rtol=1e-12, atol=1e-9)
-
-
-def test_one_step_model_matches_mj_step(arm, linearizer):
-    model = linearizer.model  # frictionless, unsaturated: what the model claims to be
-    data = mujoco.MjData(model)
-    rng = np.random.default_rng(5)
-
-    def step(x, r):
-        data.qpos[arm.qpos_ids] = x[:2]
-        data.qvel[arm.dof_ids] = x[2:]
-        data.ctrl[arm.actuator_ids] = linearizer.torque(x, r) / arm.gear
-        data.time = 0.0
-        mujoco.mj_step(model, data)
-        return np.concatenate([data.qpos[arm.qpos_ids], data.qvel[arm.dof_ids]])
-
-    for x, r in _random_states(arm, seed=7, count=10):
-        lin = linearizer.linearize(x, r)
-        # exact at the linearisation point (c_h is defined by it)
-        assert np.abs(step(x, r) - (lin.A_h @ x + lin.B_h @ r + lin.c_h)).max() <= 1e-12
-        dx, dr = rng.normal(size=4), rng.normal(size=2)
-        for s in (1e-1, 1e-2, 1e-3, 1e-4):
-            xs, rs = x + s * dx, r + s * dr
-            error = np.abs(step(xs, rs) - (lin.A_h @ xs + lin.B_h @ rs + lin.c_h)).max()
-            # error <= a s + b s^2. First order: a = 1e-5, the accuracy of the forward-
-            # difference Jacobians (step 1e-6); measured a <= 1.4e-6 over 100 states. A
-            # Jacobian wrong by more than 1e-5 fails at small s. Second order: the step's
-            # curvature (h^2 times derivatives of M^-1(q) and the bias); measured
-            # b <= 9.7e-4 over 100 states (4.1e-4 on these); bound 5e-3.
-            assert error <= 1e-5 * s + 5e-3 * s**2, (s, error)
-
-
-def test_closed_loop_is_ideal_computed_torque_with_explicit_euler(arm):
-    # With MuJoCo's implicit Euler damping switched off, the closed loop is exactly the
-    # ideal computed-torque loop, up to the forward differences (step 1e-6) of
-    # mjd_transitionFD / mjd_inverseFD. Measured deviation <= 3.2e-7 here (4.7e-7 at
-    # other seeded states); bound 1e-6.
-    model = arm.new_model()
-    model.opt.disableflags |= int(mujoco.mjtDisableBit.mjDSBL_EULERDAMP)
-    explicit = arm_from_model(model, arm.path)
-    lin_er = Linearizer(explicit, KP, KD)
-    A, B = _ideal_loop(arm.timestep_s, arm.timestep_s * np.eye(2))
-    for x, r in _random_states(arm, seed=3, count=10):
-        for xx, rr in ((x, r), (np.concatenate([x[:2], [0.0, 0.0]]), x[:2])):
-            lin = lin_er.linearize(xx, rr)
-            assert np.abs(lin.A_h - A).max() <= 1e-6
-            assert np.abs(lin.B_h - B).max() <= 1e-6
-
-
-def test_closed_loop_is_computed_torque_with_mujoco_damping(arm, linearizer):
-    # The paper's model (default eulerdamp): MuJoCo integrates joint damping implicitly,
-    # so the ideal step becomes qd+ = qd + h (M + h D)^-1 M a. The naive h a differs by
-    # ~4e-4 here (h D / M = 0.46 % on joint 2); the damped ideal matches to <= 5.1e-7
-    # (B_h at any state; A_h at rest with r = q, away from the d M / d q terms). Bound 1e-6.
-    h = arm.timestep_s
-    D = np.diag(arm.viscous_nms)
-    for x, r in _random_states(arm, seed=4, count=10):
-        mass = _mass(arm, x[:2])
-        A, B = _ideal_loop(h, h * np.linalg.solve(mass + h * D, mass))
-        assert np.abs(linearizer.linearize(x, r).B_h - B).max() <= 1e-6
-        rest = linearizer.linearize(np.concatenate([x[:2], [0.0, 0.0]]), x[:2])
-        assert np.abs(rest.A_h - A).max() <= 1e-6
-        assert np.abs(rest.B_h - B).max() <= 1e-6
-        # ... and the implicit damping is really there (measured 4.4e-4 from h I)
-        naive_A, _ = _ideal_loop(h, h * np.eye(2))
-        assert np.abs(rest.A_h - naive_A).max() > 1e-5
-
-
-# --------------------------------------------------------------------- 6. prediction
-
-
-def _brute_force(lin, x0, refs, v, m):
-    """Roll the linear model out step by step: (outputs (Np, m, 2n), states (Np+1, nx)).
-
-    Inside sample i, x(i, j) = (j steps of the model from X_i) + (j / m) v, and
-    X_{i+1} = (m steps) + v, as the prediction's docstring defines the disturbance.
-    """
-    Np, n = refs.shape
-    out = np.empty((Np, m, 2 * n))
-    states = [x0.copy()]
-    X = x0.copy()
-    for i in range(Np):
-        xl = X.copy()
-        for j in range(m):
-            xj = xl + (j / m) * v
-            out[i, j, :n] = xj[:n]
-            out[i, j, n:] = lin.T_x @ xj + lin.T_r @ refs[i] + lin.t_c
-            xl = lin.A_h @ xl + lin.B_h @ refs[i] + lin.c_h
-        X = xl + v
-        states.append(X.copy())
-    return out, np.asarray(states)
-
-
-@pytest.fixture(scope="module")
-def prediction_cases(arm, linearizer):
-    """Seeded (prediction, lin, x0, z, v) at a few states, Np = 60, Nu = 4, m = 50."""
-    rng = np.random.default_rng(21)
-    cases = []
-    for k, (x, r) in enumerate(_random_states(arm, seed=20, count=4)):
-        lin = linearizer.linearize(x, r)
-        v = np.zeros(4) if k == 0 else rng.normal(size=4) * 1e-3
-        p = predict(lin, x0=x, r_prev=r, v=v, substeps=50, horizon=60, control_horizon=4)
-        z = rng.uniform(-0.3, 0.3, 8)
-        cases.append((p, lin, x, z, v))
-    return cases
-
-
-def test_prediction_matches_brute_force_rollout(prediction_cases):
-    for p, lin, x0, z, v in prediction_cases:
-        out, states = _brute_force(lin, x0, p.references(z), v, p.substeps)
-        # ~3000 chained one-step products each add ~2e-16 relative; measured <= 6e-13
-        # relative per channel. Bound 1e-10: an off-by-one physics step gives ~1e-3.
-        scale = np.abs(out).max(axis=(0, 1))
-        rel = np.abs(p.outputs(z) - out).max(axis=(0, 1)) / scale
-        assert np.all(rel <= 1e-10), rel
-        rel_x = np.abs(p.states(z) - states).max(axis=0) / np.abs(states).max(axis=0)
-        assert np.all(rel_x <= 1e-10), rel_x
-
-
-def test_prediction_rows_agree_with_outputs(prediction_cases):
-    rng = np.random.default_rng(9)
-    for p, _, _, z, _ in prediction_cases:
-        out = p.outputs(z)
-        i = rng.integers(0, p.horizon, 200)
-        j = rng.integers(0, p.substeps, 200)
-        y = rng.integers(0, 4, 200)
-        g, G = p.rows(i, j, y)
-        # same numbers through different products: rounding only (measured 4e-16 rel)
-        assert np.abs(g + G @ z - out[i, j, y]).max() <= 1e-12 * np.abs(out).max()
-        # and g is the value at z = 0
-        assert np.abs(g - p.outputs(np.zeros_like(z))[i, j, y]).max() <= 1e-12 * np.abs(out).max()
-
-
-def test_bound_rows_and_excess_agree(arm, prediction_cases):
-    """A bound's rows (G, h) at every physics step give, at their worst step per sample,
-    the scaled excess that :meth:`OutputBound.excess` reports from the outputs."""
-    bounds = [
-        joint_limits(2, arm.joint_limits_rad),
-        torque_limits(2, arm.torque_limits_nm, arm.coulomb_nm),
-    ]
-    for p, _, _, z, _ in prediction_cases:
-        Y = p.outputs_by_step(z)  # (m, ny, Np)
-        m, Np = p.substeps, p.horizon
-        for bound in bounds:
-            excess = bound.excess(Y.max(axis=0), Y.min(axis=0))  # (2k, Np)
-            for col in range(excess.shape[0]):
-                i, j = np.meshgrid(np.arange(Np), np.arange(m), indexing="ij")
-                G, h = bound.rows(p, i.ravel(), j.ravel(), np.full(i.size, col))
-                worst = (G @ z - h).reshape(Np, m).max(axis=1)
-                scale = np.abs(excess[col]).max()
-                assert np.abs(worst - excess[col]).max() <= 1e-12 * max(scale, 1.0), (bound, col)
-
-
-def test_prediction_references_hold_after_nu_moves(prediction_cases):
-    for p, _, _, z, _ in prediction_cases:
-        dr = z.reshape(p.control_horizon, p.n)
-        refs = p.references(z)
-        assert refs.shape == (p.horizon, p.n)
-        expected = p.r_prev + np.cumsum(dr, axis=0)
-        np.testing.assert_allclose(refs[: p.control_horizon], expected, rtol=0, atol=1e-14)
-        np.testing.assert_allclose(
-            refs[p.control_horizon - 1 :],
-            np.broadcast_to(expected[-1], refs[p.control_horizon - 1 :].shape),
-            rtol=0,
-            atol=1e-14,
-        )
-
-
-def test_prediction_state_zero_is_current_state(prediction_cases):
-    for p, _, x0, z, _ in prediction_cases:
-        np.testing.assert_array_equal(p.states(z)[0], x0)
-        np.testing.assert_array_equal(p.outputs(z)[0, 0, :2], x0[:2])
-
-
-# ----------------------------------------------------------------------- 7. solvers
-
-
-def test_unknown_solver_names_installed_ones():
-    installed = available_solvers()
-    assert {"clarabel", "daqp", "osqp"} <= set(installed)
-    with pytest.raises(ConfigError) as info:
-        check_solver("nope")
-    message = str(info.value)
-    assert "'nope'" in message
-    for name in installed:
-        assert name in message
-    assert check_solver("clarabel") == "clarabel"
-
-
-@pytest.mark.parametrize("solver", available_solvers())
-def test_solve_tiny_qp_every_solver(solver):
-    # min (x - 1)^2  s.t. x <= 0.5  ->  x = 0.5. Measured |x - 0.5| <= 2.5e-9 (OSQP,
-    # Clarabel); bound FEASIBILITY_TOL, the accuracy solve_qp checks for.
-    result = solve_qp(
-        np.array([[2.0]]), np.array([-2.0]), np.array([[1.0]]), np.array([0.5]), solver
-    )
-    assert result.found, result.status
-    assert result.solver == solver
-    assert result.solve_ms >= 0
-    assert abs(result.x[0] - 0.5) <= FEASIBILITY_TOL
-    # two variables, one active and one inactive constraint: (0.5, -2)
-    result = solve_qp(
-        np.diag([2.0, 2.0]),
-        np.array([-2.0, 4.0]),
-        np.array([[1.0, 0.0], [1.0, 1.0]]),
-        np.array([0.5, 10.0]),
-        solver,
-    )
-    assert result.found, result.status
-    np.testing.assert_allclose(result.x, [0.5, -2.0], rtol=0, atol=FEASIBILITY_TOL)
-
-
-@pytest.mark.parametrize("solver", available_solvers())
-def test_infeasible_qp_is_a_failed_result(solver):
-    # x <= -1 and x >= 1
-    result = solve_qp(
-        np.array([[2.0]]),
-        np.array([-2.0]),
-        np.array([[1.0], [-1.0]]),
-        np.array([-1.0, -1.0]),
-        solver,
-    )
-    assert result.found is False
-    assert result.x is None
-    assert result.status
-
-
-@pytest.mark.parametrize("solver", available_solvers())
-def test_nan_qp_is_a_failed_result(solver):
-    result = solve_qp(
-        np.array([[np.nan]]), np.array([-2.0]), np.array([[1.0]]), np.array([0.5]), solver
-    )
-    assert result.found is False
-    assert result.x is None
-
-
-# ------------------------------------------------------------------- 8. determinism
+# ------------------------------------------------------------------------ determinism
 
 
 def test_governor_runs_are_bitwise_deterministic(runs, tmp_path_factory):
     first = _constrained(runs, "paper")
-    second = _run_isolated(tmp_path_factory, RunConfig("governor-constrained"))
+    second = run_in_scratch(tmp_path_factory, RunConfig("governor-constrained"))
     assert mujoco.get_mjcb_control() is None
     a, b = first.arrays(), second.arrays()
     assert a.keys() == b.keys()
@@ -874,13 +380,21 @@ def test_governor_runs_are_bitwise_deterministic(runs, tmp_path_factory):
         assert first.metrics["governor"][key] == second.metrics["governor"][key]
 
 
-# --------------------------------------------------------- 9. property over targets
+def test_same_config_same_run(arm):
+    a = run(RunConfig("governor-constrained", duration_s=1.0, **SWING), arm)
+    b = run(RunConfig("governor-constrained", duration_s=1.0, **SWING), arm)
+    np.testing.assert_array_equal(a.q, b.q)
+    np.testing.assert_array_equal(a.tau_cmd, b.tau_cmd)
+    assert (
+        a.metrics["governor"]["nsl"]["evaluations"] == b.metrics["governor"]["nsl"]["evaluations"]
+    )
+
+
+# -------------------------------------------------------------- property over targets
 
 
 @settings(
     max_examples=8,
-    deadline=None,
-    derandomize=True,
     # the per-test fixtures (scratch cwd, callback-leak check) are fine to share
     suppress_health_check=[HealthCheck.function_scoped_fixture],
 )
@@ -894,6 +408,79 @@ def test_constraints_hold_for_any_target(q1, q2):
     assert not result.metrics["diverged"]
     assert result.metrics["governor"]["steps"] == 60
     _assert_torque_within_limits(result)
-    violation = _joint_violation(result)
-    assert np.all(violation <= JOINT_TOL_RAD), f"target ({q1}, {q2}): violation {violation}"
+    violation = joint_violation_rad(result)
+    assert np.all(violation <= FRICTION_CREEP_RAD), f"target ({q1}, {q2}): violation {violation}"
     assert result.metrics["governor"]["refinement_cap_steps"] == 0, f"target ({q1}, {q2})"
+
+
+# ----------------------------------------------------------- the disturbance estimate
+
+
+DRIFT = np.array([2e-3, -1e-3, 2e-2, -1e-2])  # per sample: rad, rad, rad/s, rad/s
+STEPS = 12
+
+
+def _model_step(linearizer: Linearizer, x: np.ndarray, r_prev: np.ndarray, r: np.ndarray, m: int):
+    """The governor's nominal model over one sample, written out: linearised at (x,
+    r_prev), the new reference r held for m physics steps (no disturbance)."""
+    lin = linearizer.linearize(x, r_prev)
+    for _ in range(m):
+        x = lin.A_h @ x + lin.B_h @ r + lin.c_h
+    return x
+
+
+def _drive(arm, alpha: float):
+    """Run the governor against model + DRIFT; returns (errors (STEPS, 4), governor)."""
+    config = RunConfig(
+        "governor-constrained",
+        target_rad=(0.5, 0.4),
+        initial_rad=(0.3, 0.2),
+        # the one-sample prediction of the linear model: MPC-NSL's is the simulated
+        # plant's (friction included), which this test's "plant" (that model) is not
+        prediction="point",
+        extra={"disturbance_gain": alpha},
+    )
+    reference = Step(np.array(config.initial_rad), np.array(config.target_rad))
+    gov = build_governor(config, arm, reference)
+    model = Linearizer(arm, np.array(config.kp), np.array(config.kd))
+    m = round(config.sample_time_s / arm.timestep_s)
+    x = np.array([*config.initial_rad, 0.0, 0.0])
+    r_prev = x[:2].copy()
+    errors = []
+    for k in range(STEPS):
+        r, _, _ = gov.update(k * config.sample_time_s, x[:2].copy(), x[2:].copy())
+        predicted = gov.x_pred.copy()  # its one-sample prediction, v included
+        x = _model_step(model, x, r_prev, r, m) + DRIFT  # what the "plant" does
+        r_prev = r
+        errors.append(x - predicted)
+        if np.abs(errors[-1]).max() > 10 * np.abs(DRIFT).max():
+            break  # diverging (a wrong update): stop before the states get absurd
+    return np.asarray(errors), gov
+
+
+@pytest.mark.parametrize("alpha", [0.3, 0.5, 1.0])
+def test_prediction_error_shrinks_by_one_minus_alpha(arm, alpha):
+    errors, gov = _drive(arm, alpha)
+    assert len(errors) == STEPS, f"the prediction error grew: {errors[-1]}"
+    assert gov.events == []  # every step was a plain solve: the test is about v alone
+    # the first prediction knows no drift: its error is the drift itself
+    np.testing.assert_allclose(errors[0], DRIFT, rtol=1e-6, atol=1e-9)
+    # then e(k+1) = (1 - alpha) e(k): v(k) converges to the drift
+    np.testing.assert_allclose(errors[1:], (1 - alpha) * errors[:-1], rtol=1e-4, atol=1e-9)
+    # v is updated at the start of every step but the first: STEPS - 1 updates so far
+    expected_v = DRIFT * (1 - (1 - alpha) ** (STEPS - 1))
+    np.testing.assert_allclose(gov.v, expected_v, rtol=1e-4, atol=1e-9)
+
+
+def test_without_the_estimate_the_error_stays(arm):
+    errors, gov = _drive(arm, 0.0)
+    np.testing.assert_array_equal(gov.v, np.zeros(4))
+    np.testing.assert_allclose(errors, np.tile(DRIFT, (STEPS, 1)), rtol=1e-6, atol=1e-9)
+
+
+def test_the_gain_reaches_the_governor_from_the_run_config():
+    result = run(RunConfig("governor-constrained", duration_s=0.5, extra={"disturbance_gain": 0.5}))
+    gov = result.supervisor
+    assert result.metrics["governor"]["disturbance_gain"] == 0.5
+    assert gov.settings.disturbance_gain == 0.5
+    assert np.abs(gov.v).max() > 0  # the plant differs from the linear model: v moved

@@ -1,5 +1,5 @@
-"""The robust governor (``RunConfig.robust``, ``refgov run --robust``): the limits hold
-for every plant of the stated uncertainty set.
+"""The robust governor (``RunConfig.robust``, refgov.governor.robust): the limits hold for
+every plant of the stated uncertainty set.
 
 * a hypothesis property over plants drawn from the set (inertia x0.7-1.3, payload 0-1
   kg, 0.5 mrad encoder noise), its corners included, with random starts and targets
@@ -9,38 +9,34 @@ for every plant of the stated uncertainty set.
 * the nominal governor on the same plants does pass the limits (the property is not
   vacuous);
 * a set of one point, the nominal plant, is the nominal governor (same trajectory);
-* the estimate of the plant finds a corner plant; the set, its text and its errors.
+* the estimate of the plant finds a corner plant; every certificate covers every member.
 """
 
 from __future__ import annotations
-
-import math
 
 import numpy as np
 import pytest
 from hypothesis import HealthCheck, example, given, settings
 from hypothesis import strategies as st
 
-from helpers import spec_strategy, study
-from refgov.cli import main
-from refgov.errors import ConfigError
+from helpers.checks import (
+    SET_JOINT_RAD,
+    SET_TORQUE_FRACTION,
+    SETTLED_RAD,
+    assert_limits_hold,
+    assert_settled,
+)
+from helpers.motions import spec_strategy, study
+from helpers.runs import UNCERTAINTY_SET
 from refgov.simulation import RunConfig, run
-from refgov.uncertainty import UncertaintySet
-
-SET = "inertia=0.7:1.3,payload=0:1,noise_q=5e-4"
-SETTLED_RAD = math.radians(1.0)
 
 
 def check_robust_run(result) -> None:
+    """The robust governor's guarantee on one run (the module docstring's first point)."""
     m = result.metrics
     limit = np.asarray(m["torque_limit_nm"])
-    over = np.abs(result.tau_cmd).max(axis=0) - limit
-    assert np.all(over <= 1e-3 * limit), f"commanded torque over its limit by {over} N m"
-    lim = result.arm.joint_limits_rad
-    beyond = np.maximum(result.q.max(axis=0) - lim[:, 1], lim[:, 0] - result.q.min(axis=0))
-    assert np.all(beyond <= 1e-3), f"joints {beyond} rad beyond their limits"
-    error = np.abs(m["final_admissible_error_rad"])
-    assert np.all(error <= SETTLED_RAD), f"final error {error} rad from the admissible target"
+    assert_limits_hold(result, torque_nm=SET_TORQUE_FRACTION * limit, joint_rad=SET_JOINT_RAD)
+    assert_settled(result)
     last = result.q[result.t >= result.t[-1] - 1.0]
     swing = last.max(axis=0) - last.min(axis=0)
     assert np.all(swing <= SETTLED_RAD), f"still moving {swing} rad over the last second"
@@ -56,7 +52,7 @@ def check_robust_motion(initial, target, **fields) -> None:
             target_rad=target,
             initial_rad=initial,
             duration_s=4.0,
-            robust=SET,
+            robust=UNCERTAINTY_SET,
             **fields,
         )
     )
@@ -81,10 +77,9 @@ CORNERS = [
 ]
 
 
+@pytest.mark.slow
 @settings(
     max_examples=40,  # with the 5 examples: a 10 % failure rate unseen with p = 0.9^45 = 0.9 %
-    deadline=None,
-    derandomize=True,  # the same cases every run
     suppress_health_check=[HealthCheck.too_slow],
 )
 @given(cases())
@@ -123,6 +118,7 @@ BATTERY = [
 ]
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize(("initial", "target", "inertia", "payload", "noise", "seed"), BATTERY)
 def test_the_battery_motions_that_once_failed(initial, target, inertia, payload, noise, seed):
     check_robust_motion(
@@ -145,7 +141,7 @@ def test_on_the_lightest_corner_the_cost_leaves_an_unmoved_joint_alone():
             "governor-constrained",
             target_rad=(0.27, 0.0),
             plant_inertia_scale=0.7,
-            robust=SET,
+            robust=UNCERTAINTY_SET,
             duration_s=4.0,
         )
     )
@@ -159,7 +155,9 @@ def test_the_nominal_governor_passes_the_limits_on_plants_of_the_set():
     heavy = run(RunConfig("governor-constrained", duration_s=2.0, plant_inertia_scale=1.3))
     assert max(heavy.metrics["torque_violation_nm"]) > 10.0  # measured: 25 N m
     robust = run(
-        RunConfig("governor-constrained", duration_s=2.0, plant_inertia_scale=1.3, robust=SET)
+        RunConfig(
+            "governor-constrained", duration_s=2.0, plant_inertia_scale=1.3, robust=UNCERTAINTY_SET
+        )
     )
     assert max(robust.metrics["torque_violation_nm"]) == 0.0
 
@@ -197,74 +195,6 @@ def test_the_estimate_finds_a_corner_plant(inertia, payload):
     assert np.linalg.norm(found - corner) < 0.5 * np.linalg.norm(corner - [1.0, 0.0])
 
 
-def test_the_set_reads_back_from_its_text():
-    s = UncertaintySet.parse("inertia=0.8:1.2, payload=0:0.5,noise_q=1e-3,noise_qd=0.01")
-    assert s == UncertaintySet((0.8, 1.2), (0.0, 0.5), 1e-3, 0.01)
-    assert UncertaintySet.parse(s.text()) == s
-    assert UncertaintySet.coerce(s.to_dict()) == s
-    assert UncertaintySet.coerce({"inertia": (0.9, 1.1)}) == UncertaintySet((0.9, 1.1))
-    assert sorted(s.vertices()) == [(0.8, 0.0), (0.8, 0.5), (1.2, 0.0), (1.2, 0.5)]
-    # the nominal (1, 0) is predicted anyway: a corner on it is not a vertex
-    assert UncertaintySet.parse("inertia=1:1.3").vertices() == [(1.3, 0.0)]
-
-
-@pytest.mark.parametrize(
-    ("text", "named"),
-    [
-        ("inertia=1.3:0.7", "inertia=1.3:0.7"),
-        ("payload=-1:1", "payload=-1:1"),
-        ("friction=1:2", "friction=1:2"),
-        ("inertia=0:1", "inertia=0:1"),
-        ("inertia=a:b", "inertia='a:b'"),
-        ("noise_q=-1e-3", "noise_q=-0.001"),
-        ("inertia=0.7:1.3,inertia=0.8:1.2", "inertia given twice"),
-        ("", "''"),
-    ],
-)
-def test_a_bad_set_raises_naming_it(text, named):
-    with pytest.raises(ConfigError, match="robust") as info:
-        RunConfig("governor-constrained", robust=text)
-    assert named in str(info.value)
-
-
-@pytest.mark.parametrize(
-    ("argv", "named"),
-    [
-        (["--robust", "inertia=1.3:0.7"], "--robust inertia=1.3:0.7"),
-        (["--robust", "payload=-1:1"], "--robust payload=-1:1"),
-        (["--robust", "stiffness=2"], "--robust 'stiffness=2'"),
-        (["--payload-kg", "-1"], "--payload-kg '-1'"),
-        (["--plant-inertia-scale", "0"], "--plant-inertia-scale '0'"),
-        (["--noise-q", "nan"], "--noise-q 'nan'"),
-        (["--noise-qd", "-0.1"], "--noise-qd '-0.1'"),
-        (["--seed", "1.5"], "--seed '1.5'"),
-    ],
-)
-def test_cli_bad_robust_or_plant_input_exits_2_with_one_line(argv, named, tmp_path, capsys):
-    code = main(["run", "governor-constrained", "--out", str(tmp_path / "r"), *argv])
-    err = capsys.readouterr().err.strip().splitlines()
-    assert code == 2
-    assert len(err) == 1 and named in err[0], err
-    assert not (tmp_path / "r").exists()
-
-
-def test_cli_robust_run_writes_the_set_and_the_plant(tmp_path, capsys):
-    import json
-
-    out = tmp_path / "r"
-    argv = ["run", "governor-constrained", "--duration", "1", "--out", str(out)]
-    argv += ["--robust", SET, "--plant-inertia-scale", "1.3", "--payload-kg", "0.5"]
-    argv += ["--noise-q", "5e-4", "--seed", "3", "--no-recording"]
-    assert main(argv) == 0
-    config = json.loads((out / "config.json").read_text())
-    assert config["robust"] == UncertaintySet.parse(SET).to_dict()
-    assert (config["plant_inertia_scale"], config["payload_kg"]) == (1.3, 0.5)
-    assert (config["noise_q_rad"], config["seed"]) == (5e-4, 3)
-    metrics = json.loads((out / "metrics.json").read_text())
-    assert metrics["governor"]["robust"]["set"] == config["robust"]
-    assert max(metrics["torque_violation_nm"]) == 0.0
-
-
 def test_every_certificate_covers_the_nominal_and_every_member_plant(monkeypatch):
     """The robust governor certifies each plan it applies on the nominal plant and on
     every member vertex's: each simulated certificate holds the states of 1 + members
@@ -287,7 +217,7 @@ def test_every_certificate_covers_the_nominal_and_every_member_plant(monkeypatch
             target_rad=(0.1302, -2.9649),
             initial_rad=(0.9474, 2.5116),
             duration_s=1.0,
-            robust=SET,
+            robust=UNCERTAINTY_SET,
             plant_inertia_scale=0.7969,
             payload_kg=0.276,
             noise_q_rad=5e-4,

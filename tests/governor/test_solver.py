@@ -1,5 +1,8 @@
-"""solve_qp's own checks of a backend's answer: a result the backend calls a success is
-still rejected when its x breaks a row, is not finite or has the wrong shape."""
+"""solve_qp and the solver registry (refgov.governor.solver): every installed backend solves
+a tiny QP, an infeasible or non-finite QP is a failed result, an unknown solver names the
+installed ones; and solve_qp's own checks of a backend's answer: a result the backend
+calls a success is still rejected when its x breaks a row, is not finite or has the
+wrong shape."""
 
 from __future__ import annotations
 
@@ -7,7 +10,73 @@ import numpy as np
 import pytest
 import qpsolvers
 
-from refgov.governor.solver import FEASIBILITY_TOL, solve_qp
+from refgov.errors import ConfigError
+from refgov.governor.solver import (
+    FEASIBILITY_TOL,
+    available_solvers,
+    check_solver,
+    solve_qp,
+)
+
+
+def test_unknown_solver_names_installed_ones():
+    installed = available_solvers()
+    assert {"clarabel", "daqp", "osqp"} <= set(installed)
+    with pytest.raises(ConfigError) as info:
+        check_solver("nope")
+    message = str(info.value)
+    assert "'nope'" in message
+    for name in installed:
+        assert name in message
+    assert check_solver("clarabel") == "clarabel"
+
+
+@pytest.mark.parametrize("solver", available_solvers())
+def test_solve_tiny_qp_every_solver(solver):
+    # min (x - 1)^2  s.t. x <= 0.5  ->  x = 0.5. Measured |x - 0.5| <= 2.5e-9 (OSQP,
+    # Clarabel); bound FEASIBILITY_TOL, the accuracy solve_qp checks for.
+    result = solve_qp(
+        np.array([[2.0]]), np.array([-2.0]), np.array([[1.0]]), np.array([0.5]), solver
+    )
+    assert result.found, result.status
+    assert result.solver == solver
+    assert result.solve_ms >= 0
+    assert abs(result.x[0] - 0.5) <= FEASIBILITY_TOL
+    # two variables, one active and one inactive constraint: (0.5, -2)
+    result = solve_qp(
+        np.diag([2.0, 2.0]),
+        np.array([-2.0, 4.0]),
+        np.array([[1.0, 0.0], [1.0, 1.0]]),
+        np.array([0.5, 10.0]),
+        solver,
+    )
+    assert result.found, result.status
+    np.testing.assert_allclose(result.x, [0.5, -2.0], rtol=0, atol=FEASIBILITY_TOL)
+
+
+@pytest.mark.parametrize("solver", available_solvers())
+def test_infeasible_qp_is_a_failed_result(solver):
+    # x <= -1 and x >= 1
+    result = solve_qp(
+        np.array([[2.0]]),
+        np.array([-2.0]),
+        np.array([[1.0], [-1.0]]),
+        np.array([-1.0, -1.0]),
+        solver,
+    )
+    assert result.found is False
+    assert result.x is None
+    assert result.status
+
+
+@pytest.mark.parametrize("solver", available_solvers())
+def test_nan_qp_is_a_failed_result(solver):
+    result = solve_qp(
+        np.array([[np.nan]]), np.array([-2.0]), np.array([[1.0]]), np.array([0.5]), solver
+    )
+    assert result.found is False
+    assert result.x is None
+
 
 # min (x - 1)^2 s.t. x <= 0.5
 P, Q, G, H = np.array([[2.0]]), np.array([-2.0]), np.array([[1.0]]), np.array([0.5])
@@ -51,7 +120,6 @@ def test_a_success_within_the_tolerance_is_taken(monkeypatch):
     np.testing.assert_array_equal(result.x, [0.5 + 0.5 * FEASIBILITY_TOL])
 
 
-# ---------------------------------------------------------------- the soft QP (qp.assemble)
 def test_a_soft_row_that_holds_costs_nothing_and_one_that_cannot_is_relaxed_exactly():
     """Soft rows get slacks s >= 0 priced SLACK_WEIGHT (s + s^2): where the hard optimum
     keeps a row its slack is 0 and the optimum is the hard one; a row no x can keep

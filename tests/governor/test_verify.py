@@ -1,81 +1,33 @@
-"""The pieces of MPC-NSL's verification of the applied sample (refgov.governor.simulate
-and PlanVerifier.near_bounds / sample_excess):
+"""MPC-NSL's verification of the applied sample (refgov.governor.verify: PlanVerifier's
+near_bounds / sample_excess):
 
-* the friction bounds cover, with their safety factor, how far the model's one
-  unmodelled force (MuJoCo's frictionloss fs plus the PD's compensation fs, at most 2 fs
-  per joint) moves the arm and its PD torque over one sample;
-* a sample is "near" a bound when it comes within those bounds of it, on either side,
-  each channel with its own (rad for the angles, N m for the torques);
+* a sample is "near" a bound when it comes within the friction bounds of it, on either
+  side, each channel with its own (rad for the angles, N m for the torques);
 * a verified sample may pass its rows by ``VERIFIED_SLACK`` of their margins, never past
   the real limit (a joint bound relaxed onto the limit has no slack);
 * after the verification, the probes of a sample far from the bounds are the nonlinear
-  model's, whether the model was too low or too high there.
+  model's, whether the model was too low or too high there;
+* in real runs, the sample a plan applies is the plant's at every physics step where it
+  comes near a bound, and a sample far from every bound is left to the model, off by no
+  more than the friction bound says.
 """
 
 from __future__ import annotations
 
-import itertools
-
-import mujoco
 import numpy as np
 import pytest
 
+from helpers.paper import SWING
 from refgov.governor.constraints import JOINT_MARGIN_RAD, TORQUE_MARGIN
-from refgov.governor.linearization import Linearizer
 from refgov.governor.refinement import VERIFIED_SLACK
-from refgov.governor.simulate import SAFETY, friction_bounds
 from refgov.governor.verify import PlanVerifier
 from refgov.simulation import RunConfig, run
-
-KP = np.array([450.0, 60.0])
-KD = np.array([10.0, 0.7])
-SAMPLE_S = 0.05
-SWING = {"target_rad": (0.49, 3.248), "initial_rad": (0.655, -2.601)}  # the elbow swing
 
 
 @pytest.fixture(scope="module")
 def gov():
     """A governor after one step of the paper's case (its bounds and settings)."""
     return run(RunConfig("governor-constrained", duration_s=0.05)).supervisor
-
-
-@pytest.mark.parametrize("q", [(0.0, 0.0), (0.9, -2.5), (-0.3, 2.8)])
-def test_friction_bounds_cover_the_drift_of_2_fs_with_their_safety_factor(arm, q):
-    """Open loop on the frictionless model from rest, gravity held: a constant 2 fs per
-    joint (every sign pattern) moves the angles, the velocities and so the PD torque
-    M (Kp dq + Kd dqd) over one sample; the bounds are SAFETY times that worst drift (to
-    10 %: M(q) changes within the sample)."""
-    linearizer = Linearizer(arm, KP, KD)
-    model, data = linearizer.model, linearizer.data
-    n = arm.n
-    x = np.concatenate((np.asarray(q), np.zeros(n)))
-    lin = linearizer.linearize(x, x[:n])
-    mass = lin.T_r / KP[None, :]
-    dq_bound, dtau_bound = friction_bounds(mass, lin.inv_mass, KP, KD, arm.coulomb_nm, SAMPLE_S)
-    steps = round(SAMPLE_S / model.opt.timestep)
-
-    def rollout(force: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        mujoco.mj_resetData(model, data)
-        data.qpos[arm.qpos_ids] = x[:n]
-        mujoco.mj_forward(model, data)
-        hold = data.qfrc_bias[arm.dof_ids].copy()  # gravity at the start, held
-        for _ in range(steps):
-            data.ctrl[arm.actuator_ids] = (hold + force) / arm.gear
-            mujoco.mj_step(model, data)
-        return data.qpos[arm.qpos_ids].copy(), data.qvel[arm.dof_ids].copy()
-
-    q0, qd0 = rollout(np.zeros(n))
-    drift_q = np.zeros(n)
-    drift_tau = np.zeros(n)
-    for signs in itertools.product((-1.0, 1.0), repeat=n):
-        q1, qd1 = rollout(2.0 * arm.coulomb_nm * np.asarray(signs))
-        dq, dqd = q1 - q0, qd1 - qd0
-        drift_q = np.maximum(drift_q, np.abs(dq))
-        drift_tau = np.maximum(drift_tau, np.abs(mass @ (KP * dq + KD * dqd)))
-    assert np.all(dq_bound >= 0.9 * SAFETY * drift_q), (dq_bound, drift_q)
-    assert np.all(dtau_bound >= 0.9 * SAFETY * drift_tau), (dtau_bound, drift_tau)
-    # and not far more (the bound decides when a sample is simulated)
-    assert np.all(dq_bound <= 1.5 * SAFETY * drift_q), (dq_bound, drift_q)
 
 
 def _inside(gov) -> np.ndarray:
@@ -193,3 +145,48 @@ def test_after_verification_the_sample_end_is_the_nonlinear_models(monkeypatch):
     run(RunConfig("governor-constrained", duration_s=2.0, **SWING))
     assert gaps and max(gaps) <= 1.0 + 1e-9, max(gaps)
     assert sum(corrected) >= 2, corrected  # the case exercises the correction
+
+
+def test_verification_makes_the_applied_sample_the_plants(arm):
+    """The sample a plan applies is checked on the nonlinear closed loop; where it comes
+    near a bound it is simulated, and then the model of that sample is what the plant
+    does: the plant's commanded torque (its Coulomb term aside) and joint angles over the
+    next Ts equal the verified model's."""
+    # 0.2 s: the last plan (t = 0.15 s) is the first one's near-limit elbow swing, and
+    # its whole sample (physics steps 150..199) is simulated by the run
+    for duration in (0.05, 1.0):
+        result = run(RunConfig("governor-constrained", duration_s=duration, **SWING), arm)
+        gov = result.supervisor
+        plan = gov.last_plan
+        xa = plan.prediction.augmented(plan.z)
+        _, y = plan.prediction.first_sample(xa)
+        k = len(result.t) - 50
+        qd = result.qd[k:]
+        coulomb = arm.coulomb_nm * np.where(np.abs(qd) > 0.01, np.sign(qd), 0.0)
+        gap_tau = np.abs(result.tau_cmd[k:] - coulomb - y[:, 2:]).max()
+        gap_q = np.abs(result.q[k:] - y[:, :2]).max()
+        assert gov.simulator.calls > 0
+        # bit for bit but for the constraint solver's warm start (measured 6e-17 N m)
+        assert gap_tau <= 1e-9, (duration, gap_tau)
+        assert gap_q <= 1e-12, (duration, gap_q)
+
+
+def test_verification_leaves_a_sample_far_from_the_bounds_to_the_model(arm):
+    """Far from every bound the friction (the model's one unmodelled force) cannot carry
+    a sample over: no simulation, and the model is then off by no more than the bound
+    on that friction says (measured: 0.6 N m against a 6.8 N m bound)."""
+    result = run(RunConfig("governor-constrained", duration_s=0.35, **SWING), arm)
+    gov = result.supervisor
+    plan = gov.last_plan
+    xa = plan.prediction.augmented(plan.z)
+    _, y = plan.prediction.first_sample(xa)
+    k = len(result.t) - 50
+    qd = result.qd[k:]
+    coulomb = arm.coulomb_nm * np.where(np.abs(qd) > 0.01, np.sign(qd), 0.0)
+    gap = np.abs(result.tau_cmd[k:] - coulomb - y[:, 2:]).max(axis=0)
+    ctx = gov.last_step
+    assert not gov.verifier.near_bounds(ctx, y)
+    dq, dtau = ctx.friction_by[1][:2]
+    assert np.all(gap <= dtau), (gap, dtau)
+    assert np.all(np.abs(result.q[k:] - y[:, :2]).max(axis=0) <= dq)
+    assert np.any(gap > 1e-3)  # the model really is off there (no simulation)

@@ -106,6 +106,7 @@ def test_casadi_rollout_matches_numpy(arm):
 # ------------------------------------------------------------------ the paper's case
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("peer", ["casadi", "slsqp"])
 def test_peer_keeps_the_limits_and_tracks(peer_runs, arm, peer):
     result = peer_runs[peer]
@@ -143,6 +144,7 @@ def test_peer_keeps_the_limits_and_tracks(peer_runs, arm, peer):
     assert gov["max_plan_violation"]["joint_rad"] < 1e-6
 
 
+@pytest.mark.slow
 def test_peers_solve_the_same_problem(peer_runs):
     """Same state, same previous reference: IPOPT and SLSQP return the same increments."""
     ipopt = peer_runs["casadi"].supervisor
@@ -157,6 +159,7 @@ def test_peers_solve_the_same_problem(peer_runs):
     np.testing.assert_allclose(a.dr, b.dr, atol=1e-4)
 
 
+@pytest.mark.slow
 def test_peers_give_the_same_response(peer_runs):
     """Both peers' trajectories coincide (same problem, same optimum), within 1 mrad."""
     qa = peer_runs["casadi"].q

@@ -1,12 +1,15 @@
-"""The default layout of recording.rrd, read back from the file with rerun's own reader:
-every view's query finds logged entities, the fallback log says when there was none,
-legends stay off the data and are few, plots open on the transient with value ranges
-from their data, many joints fit without tabs, the 3D labels stand apart and the
-scenario text states the plant and the uncertainty set. Checked on a paper run, a Panda
-run and a robust run written by ``save``."""
+"""The default layout of recording.rrd (refgov.recording.blueprint), read back from the file
+with rerun's own reader: every view's query finds logged entities, the fallback log says
+when there was none (and the fallback markers are queried only when they exist), legends
+stay off the data and are few, plots open on the transient with value ranges from their
+data, many joints fit without tabs (seven joints: two grids of small plots and their key
+cells), the 3D labels stand apart and the scenario text states the plant and the
+uncertainty set. Checked on a paper run, a Panda run and a robust run written by
+``save``."""
 
 from __future__ import annotations
 
+import dataclasses
 import itertools
 from pathlib import Path
 
@@ -16,41 +19,23 @@ import pytest
 import rerun.blueprint as rrb
 from rerun.chunk import RrdReader
 
-from helpers import rrd_entities, rrd_matching, rrd_views
-from refgov.recording.blueprint import build_layout
+from helpers.rrd import first_temporal, rrd_entities, rrd_matching, rrd_views
+from refgov.recording import GovernorTrace, RecordingData, write_recording
+from refgov.recording.blueprint import build_blueprint, build_layout
 from refgov.recording.recorder import LABEL_SHARE
 from refgov.recording.style import COLOR_ACTUAL, joint_color
 from refgov.recording.validation import validate
-from refgov.rundir import recording_data, run_settings, save
-from refgov.simulation import RunConfig, run
+from refgov.rundir import recording_data, run_settings
+from refgov.simulation import RunConfig
 
-ROBUST = "inertia=0.7:1.3,payload=0:1,noise_q=0.001,noise_qd=0.01"
 INDEPENDENT, LINKED = 1, 2  # rerun's LinkAxis codes, as stored in the blueprint
 
 
 @pytest.fixture(scope="module")
-def recordings(tmp_path_factory):
+def recordings(saved):
     """The paper's step, the Panda's default motion and the robust governor under noise,
-    1 s each, written by ``save``."""
-    root = tmp_path_factory.mktemp("layout")
-    configs = {
-        "paper": RunConfig("governor-constrained", duration_s=1.0),
-        "panda": RunConfig("governor-constrained", model="panda", duration_s=1.0),
-        "robust": RunConfig(
-            "governor-constrained",
-            duration_s=1.0,
-            robust=ROBUST,
-            noise_q_rad=1e-3,
-            noise_qd_rad_s=1e-2,
-        ),
-    }
-    out = {}
-    with pytest.MonkeyPatch.context() as mp:
-        mp.chdir(root)
-        for name, config in configs.items():
-            result = run(config)
-            out[name] = (result, save(result, root / name) / "recording.rrd")
-    return out
+    1 s each, written by ``save`` (``helpers.runs.SAVED``)."""
+    return {name: saved(name) for name in ("paper", "panda", "robust")}
 
 
 def _rows(path: Path, entity: str, component: str) -> list[tuple[float | None, object]]:
@@ -273,3 +258,60 @@ def test_run_settings_name_a_varied_plant() -> None:
         "plant: inertia x1.3, payload 0.5 kg, against the controller's nominal model "
         "(x1, no payload)",
     )
+
+
+def _blueprint_views(node) -> list:
+    """Every view of a blueprint, depth first."""
+    if isinstance(node, rrb.Blueprint):
+        node = node.root_container
+    if isinstance(node, rrb.View):
+        return [node]
+    return [view for child in node.contents for view in _blueprint_views(child)]
+
+
+def test_seven_joints_get_grids_without_legends_and_key_cells(panda_run):
+    """Seven joints: two grids of small plots (angles, torques) whose legends are left
+    out, each closed by a key cell of text; seven prediction plots and their key."""
+    result, _ = panda_run
+    v = validate(recording_data(result))
+    views = _blueprint_views(build_blueprint(v))
+    series = [view for view in views if isinstance(view, rrb.TimeSeriesView)]
+    per_joint = [view for view in series if str(view.origin).startswith(("/joints/", "/torques/"))]
+    assert len(per_joint) == 14
+    shown = [
+        view.properties["PlotLegend"].visible.as_arrow_array().to_pylist()[0] for view in per_joint
+    ]
+    assert shown == [False] * 14
+    keys = sorted(str(view.origin) for view in views if isinstance(view, rrb.TextDocumentView))
+    assert keys == ["/keys/angles", "/keys/predictions", "/keys/torques", "/scenario"]
+    assert len([view for view in views if isinstance(view, rrb.Spatial2DView)]) == 7
+
+
+def test_fallback_markers_are_queried_only_when_they_exist(paper_run, tmp_path):
+    result, rrd = paper_run
+    data = recording_data(result)
+    gov = data.governor
+    assert gov is not None and gov.fallback_t_s.size == 0
+    (summary,) = first_temporal(rrd, "/governor/fallbacks/summary", "TextLog:text")
+    assert summary.startswith("no fallback in this run")
+
+    def queries(d: RecordingData) -> str:
+        return " ".join(
+            str(view.contents) for view in _blueprint_views(build_blueprint(validate(d)))
+        )
+
+    assert "fallback_marker" not in queries(data)
+    with_fallback = dataclasses.replace(
+        data,
+        governor=GovernorTrace(
+            **{
+                **{f.name: getattr(gov, f.name) for f in dataclasses.fields(gov)},
+                "fallback_t_s": np.array([0.3]),
+                "fallback_kind": ["soft"],
+            }
+        ),
+    )
+    assert "fallback_marker" in queries(with_fallback)
+    write_recording(tmp_path / "f.rrd", with_fallback)
+    (text,) = first_temporal(tmp_path / "f.rrd", "/governor/fallbacks/summary", "TextLog:text")
+    assert text.startswith("1 fallback in 20 governor updates (soft: 1)")

@@ -1,6 +1,6 @@
-"""Which constraints were active, in recording.rrd: with the trace's ``active_rows`` the
-count of each joint's rows by kind (angle, torque, increment) and side, beside the total;
-and the robust estimate in one plot per unit."""
+"""The governor's part of recording.rrd (refgov.recording.governor): with the trace's
+``active_rows`` the count of each joint's rows by kind (angle, torque, increment) and
+side, beside the total; and the robust estimate in one plot per unit."""
 
 from __future__ import annotations
 
@@ -10,18 +10,17 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from helpers import check_documented_recording, rrd_matching, rrd_scalars, rrd_views
+from helpers.rrd import check_documented_recording, rrd_matching, rrd_scalars, rrd_views
+from helpers.synthetic import synthetic_data, with_robust
 from refgov.recording import RecordingError, write_recording
 from refgov.recording.data import ACTIVE_KINDS, ACTIVE_SIDES
-from test_recording import _data
-from test_recording_robust import _with_robust
 
 
 def _with_rows(n: int = 3):
     """Synthetic data whose active rows are split: the shoulder's torque upper rows take
     half of each update's count (rounded down), the last joint's angle lower rows the
     rest, and the elbow's increment rows none."""
-    data = _data(n, governor=True)
+    data = synthetic_data(n, governor=True)
     gov = data.governor
     active = gov.active_constraints
     rows = np.zeros((active.shape[0], n, len(ACTIVE_KINDS), len(ACTIVE_SIDES)), dtype=int)
@@ -56,7 +55,7 @@ def test_each_active_kind_and_side_is_its_own_series(tmp_path: Path) -> None:
 
 
 def test_without_the_split_only_the_count_is_recorded(tmp_path: Path) -> None:
-    data = _data(2, governor=True)
+    data = synthetic_data(2, governor=True)
     out = tmp_path / "run.rrd"
     write_recording(out, data)
     paths = rrd_matching(out, ["+ /governor/active_constraints/**"])
@@ -89,7 +88,7 @@ def test_bad_active_rows_are_refused(tmp_path: Path, mutate, message: str) -> No
 
 
 def test_the_robust_estimate_has_one_plot_per_unit(tmp_path: Path) -> None:
-    data, _ = _with_robust(2)
+    data, _ = with_robust(2)
     out = tmp_path / "run.rrd"
     write_recording(out, data)
     plots = [v for v in rrd_views(out) if v["origin"] == "/governor/robust"]

@@ -22,7 +22,7 @@ from refgov.recording.ranges import (
     value_range,
 )
 
-SETTINGS = settings(max_examples=120, deadline=None, derandomize=True)
+SETTINGS = settings(max_examples=120)
 
 
 @st.composite
@@ -62,7 +62,7 @@ def test_the_window_ends_after_every_series_settles(data) -> None:
 
 
 @given(st.floats(1e-4, 1e4))
-@settings(max_examples=200, derandomize=True)
+@settings(max_examples=200)
 def test_round_up_is_a_round_number_not_below(x) -> None:
     up = round_up(x)
     step = 10.0 ** np.floor(np.log10(x))

@@ -1,6 +1,7 @@
-"""recording.rrd holds what the run-directory contract promises: every documented entity
-path (and no other), read back from the file with rerun's own reader, and limit lines at
-the arm's limits. Checked on synthetic data and on real runs written by ``save``."""
+"""recording.rrd holds what the run-directory contract promises (refgov.recording's
+write_recording): every documented entity path (and no other), read back from the file
+with rerun's own reader, and limit lines at the arm's limits. Checked on synthetic data
+and on real runs written by ``save``; MPC-NSL's entities appear on an NSL run only."""
 
 from __future__ import annotations
 
@@ -10,18 +11,20 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from helpers import (
+from helpers.paper import SWING
+from helpers.rrd import (
     PREDICTION_FRAME,
     check_documented_recording,
     documented_entities,
     rrd_entities,
     rrd_scalars,
+    temporal_rows,
 )
+from helpers.synthetic import JOINT_NAMES, synthetic_data
 from refgov.recording import write_recording
 from refgov.recording.traces import governor_trace
 from refgov.rundir import save
 from refgov.simulation import RunConfig, run
-from test_recording import JOINT_NAMES, _data
 
 
 @pytest.mark.parametrize("n", [2, 3])
@@ -29,7 +32,7 @@ from test_recording import JOINT_NAMES, _data
 def test_synthetic_recording_holds_the_documented_entities(
     tmp_path: Path, n: int, with_governor: bool
 ) -> None:
-    data = _data(n, governor=with_governor)
+    data = synthetic_data(n, governor=with_governor)
     out = tmp_path / "run.rrd"
     write_recording(out, data)
     kinds = set(data.governor.fallback_kind) if data.governor is not None else set()
@@ -43,7 +46,7 @@ def test_synthetic_recording_holds_the_documented_entities(
 
 
 def test_fallback_markers_sit_at_the_fallback_times(tmp_path: Path) -> None:
-    data = _data(2, governor=True)
+    data = synthetic_data(2, governor=True)
     out = tmp_path / "run.rrd"
     write_recording(out, data)
     gov = data.governor
@@ -61,7 +64,7 @@ def test_fallback_markers_sit_at_the_fallback_times(tmp_path: Path) -> None:
 
 def test_unlimited_sides_drop_only_their_limit_lines(tmp_path: Path) -> None:
     data = dataclasses.replace(
-        _data(2, governor=True),
+        synthetic_data(2, governor=True),
         torque_limits_nm=np.array([np.inf, 2.0]),
         joint_limits_rad=np.array([[-np.inf, 1.0], [-1.0, 1.0]]),
     )
@@ -202,3 +205,24 @@ def test_relinearisation_markers_are_at_the_segment_starts(written_runs) -> None
         np.testing.assert_allclose(times, gov.t_log[k] + ts * np.asarray(starts), atol=1e-9)
         marked += len(starts)
     assert marked > 0
+
+
+def test_recording_shows_what_mpc_nsl_added(tmp_path, arm):
+    from refgov.rundir import save
+
+    result = run(RunConfig("governor-constrained", duration_s=1.0, **SWING), arm)
+    out = save(result, tmp_path / "nsl")
+    rows = temporal_rows(out / "recording.rrd")
+    steps = result.metrics["governor"]["steps"]
+    for joint in ("shoulder", "elbow"):
+        assert rows[f"/governor/nsl/{joint}/point_gap"] == steps
+        assert rows[f"/governor/nsl/{joint}/correction"] == steps
+        assert rows[f"/governor/prediction/{joint}/relinearized"] == steps
+    assert rows["/governor/nsl/segments"] == rows["/governor/nsl/simulated"] == steps
+    trace = governor_trace(result.supervisor)
+    # the swing is relinearised along its way, and its near-limit samples simulated
+    assert trace.nsl.relinearized.any() and trace.nsl.simulated.any()
+    assert trace.nsl.point_gap_nm.max() > 10.0  # what the single point missed, N m
+    point = run(RunConfig("governor-constrained", duration_s=1.0, prediction="point", **SWING), arm)
+    rows = temporal_rows(save(point, tmp_path / "point") / "recording.rrd")
+    assert not any(path.startswith("/governor/nsl") for path in rows)

@@ -1,7 +1,14 @@
-"""The robust governor's part of recording.rrd: the uncertainty set's predicted torques of
-the applied sample next to the nominal model's, its angle envelope in the prediction
-plots and the plant estimate; none of it for the nominal governor. Checked on real runs
-written by ``save`` (read back with rerun's own reader) and on synthetic data."""
+"""The robust governor's part of recording.rrd (refgov.recording.robust): the uncertainty
+set's predicted torques of the applied sample next to the nominal model's, its angle
+envelope in the prediction plots and the plant estimate; none of it for the nominal
+governor. Checked on real runs written by ``save`` (read back with rerun's own reader)
+and on synthetic data.
+
+The torque envelope against the torque the PD commands: the governor predicts the PD's
+torque without its Coulomb compensation fs sign(qdot) (the torque rows are tightened by
+fs instead), so the commanded torque leaves the predicted envelope by up to fs; the
+recording widens the envelope by the trace's ``coulomb_nm`` (the arm's Coulomb levels)
+and ``noise_torque_nm``."""
 
 from __future__ import annotations
 
@@ -14,15 +21,16 @@ import pytest
 import rerun.blueprint as rrb
 from rerun.chunk import RrdReader
 
-from helpers import check_documented_recording, rrd_entities, rrd_scalars
-from refgov.recording import GovernorTrace, RecordingError, RobustTrace, write_recording
+from helpers.rrd import check_documented_recording, rrd_entities, rrd_scalars
+from helpers.synthetic import synthetic_data, with_robust
+from refgov.pd import COULOMB_DEADBAND_RAD_S, coulomb_sign
+from refgov.recording import GovernorTrace, RecordingError, write_recording
 from refgov.recording.blueprint import build_blueprint
 from refgov.recording.data import ROBUST_ENVELOPE
 from refgov.recording.traces import governor_trace
 from refgov.recording.validation import validate
-from refgov.rundir import save
+from refgov.rundir import recording_data, save
 from refgov.simulation import RunConfig, run
-from test_recording import _data, _governor
 
 ROBUST = "inertia=0.7:1.3,payload=0:1"
 TORQUES = ("torque_lo", "torque_nominal_lo", "torque_nominal_hi", "torque_hi")
@@ -147,38 +155,10 @@ def test_recorded_estimate_is_the_runs(runs) -> None:
     assert all(m == round(m) and 0 <= m <= 4 for m in members)
 
 
-# ------------------------------------------------------------------ synthetic data
-
-
-def _robust(k: int, n_pred: int, n: int) -> RobustTrace:
-    base = np.linspace(-1.0, 1.0, k * n_pred * n).reshape(k, n_pred, n)
-    return RobustTrace(
-        q_lo_rad=0.5 * base - 0.05,
-        q_hi_rad=0.5 * base + 0.05,
-        torque_lo_nm=3.0 * base - 2.0,
-        torque_hi_nm=3.0 * base + 2.0,
-        torque_nominal_lo_nm=3.0 * base - 1.0,
-        torque_nominal_hi_nm=3.0 * base + 1.0,
-        inertia_estimate=np.linspace(1.0, 1.2, k),
-        payload_estimate_kg=np.linspace(0.0, 0.5, k),
-        members=np.arange(k) % 5,
-    )
-
-
-def _with_robust(n: int = 2, **fields) -> tuple:
-    gov = _governor(n)
-    k, n_pred = gov.predicted_t_s.shape
-    robust = dataclasses.replace(_robust(k, n_pred, n), **fields)
-    data = dataclasses.replace(
-        _data(n, governor=False), governor=dataclasses.replace(gov, robust=robust)
-    )
-    return data, robust
-
-
 def test_updates_without_a_prediction_are_left_out(tmp_path: Path) -> None:
     """NaN marks an update (or a sample) without a prediction: its scalars are not sent
     and its samples are skipped in the strips."""
-    data, robust = _with_robust()
+    data, robust = with_robust()
     gov = data.governor
     assert isinstance(gov, GovernorTrace)
     k, n_pred, _ = robust.q_lo_rad.shape
@@ -249,7 +229,7 @@ def test_updates_without_a_prediction_are_left_out(tmp_path: Path) -> None:
 def test_validation_names_the_field_and_the_expected_shape(
     tmp_path: Path, field: str, bad: np.ndarray, message: str
 ) -> None:
-    data, _ = _with_robust(**{field: bad})
+    data, _ = with_robust(**{field: bad})
     out = tmp_path / "run.rrd"
     with pytest.raises(RecordingError, match=message):
         write_recording(out, data)
@@ -257,7 +237,7 @@ def test_validation_names_the_field_and_the_expected_shape(
 
 
 def test_validation_rejects_another_type(tmp_path: Path) -> None:
-    data, _ = _with_robust()
+    data, _ = with_robust()
     bad = dataclasses.replace(data, governor=dataclasses.replace(data.governor, robust={}))
     with pytest.raises(RecordingError, match=r"governor\.robust must be a RobustTrace or None"):
         write_recording(tmp_path / "run.rrd", bad)
@@ -275,7 +255,7 @@ def _view_contents(node) -> list[str]:
 def test_layout_shows_the_set_beside_the_torque_limits() -> None:
     """Robust: each torque plot adds the joint's set torques (its limit lines are in that
     plot already) and the governor's row an estimate plot; nominal: neither."""
-    data, _ = _with_robust()
+    data, _ = with_robust()
     queries = " ".join(_view_contents(build_blueprint(validate(data))))
     for part in ("shoulder", "elbow"):
         assert f"/governor/robust/{part}/**" in queries
@@ -285,6 +265,100 @@ def test_layout_shows_the_set_beside_the_torque_limits() -> None:
 
 
 def test_robust_is_a_reserved_joint_name(tmp_path: Path) -> None:
-    data = dataclasses.replace(_data(2, governor=False), joint_names=["robust", "elbow"])
+    data = dataclasses.replace(synthetic_data(2, governor=False), joint_names=["robust", "elbow"])
     with pytest.raises(RecordingError, match=r"joint_names\[0\]='robust' is reserved"):
         write_recording(tmp_path / "run.rrd", data)
+
+
+NEAR_LIMIT = 0.5
+"""Physics steps whose commanded torque is at least this share of its limit: there the
+applied sample is simulated on the nonlinear closed loop (far from the limits the
+linearised prediction is off by up to 0.23 N m, which no row needs)."""
+
+
+@pytest.fixture(scope="module")
+def envelope_runs():
+    """The robust governor (no noise) on the nominal plant, a heavy one and one with a
+    payload: the paper's step, 1 s each."""
+    plants = {"nominal": {}, "heavy": {"plant_inertia_scale": 1.3}, "payload": {"payload_kg": 1.0}}
+    return {
+        name: run(RunConfig("governor-constrained", duration_s=1.0, robust=ROBUST, **kw))
+        for name, kw in plants.items()
+    }
+
+
+def _envelope_excess(result, lo: np.ndarray, hi: np.ndarray, tau: np.ndarray) -> np.ndarray:
+    """(T, n) how far ``tau`` leaves the per-update band [lo, hi] (K, n), at each physics
+    step of the update's applied sample (-inf where no update covers a step)."""
+    m = result.supervisor.substeps
+    out = np.full(tau.shape, -np.inf)
+    for k in range(lo.shape[0]):
+        idx = np.arange(k * m, min((k + 1) * m, tau.shape[0]))
+        out[idx] = np.maximum(tau[idx] - hi[k], lo[k] - tau[idx])
+    return out
+
+
+def test_the_gap_to_the_envelope_is_the_coulomb_term(envelope_runs) -> None:
+    """The commanded torque passes the predicted envelope by about fs; less its Coulomb
+    term it stays inside wherever it nears its limit."""
+    result = envelope_runs["nominal"]
+    robust = governor_trace(result.supervisor).robust
+    lo, hi = robust.torque_lo_nm[:, 0], robust.torque_hi_nm[:, 0]
+    fs = result.arm.coulomb_nm
+    near = np.abs(result.tau_cmd) >= NEAR_LIMIT * result.arm.torque_limits_nm
+    gap = _envelope_excess(result, lo, hi, result.tau_cmd)
+    assert np.all(gap.max(axis=0) >= 0.9 * fs)
+    without = result.tau_cmd - fs * coulomb_sign(result.qd, COULOMB_DEADBAND_RAD_S)
+    assert near.any(axis=0).all()
+    assert np.all(_envelope_excess(result, lo, hi, without)[near] <= 0.0)
+
+
+@pytest.mark.parametrize("plant", ["nominal", "heavy", "payload"])
+def test_the_recorded_band_holds_the_commanded_torque(envelope_runs, plant, tmp_path: Path) -> None:
+    """Read back from the file, the set's band (widened by fs) holds the commanded torque
+    at every physics step near its limit, on every plant of the set."""
+    result = envelope_runs[plant]
+    data = recording_data(result)
+    np.testing.assert_array_equal(data.governor.robust.coulomb_nm, result.arm.coulomb_nm)
+    out = tmp_path / "run.rrd"
+    write_recording(out, data)
+    near = np.abs(result.tau_cmd) >= NEAR_LIMIT * result.arm.torque_limits_nm
+    assert near.any()
+    for j, name in enumerate(result.arm.joint_names):
+        t_lo, lo = rrd_scalars(out, f"/governor/robust/{name}/torque_lo")
+        t_hi, hi = rrd_scalars(out, f"/governor/robust/{name}/torque_hi")
+        for times in (t_lo, t_hi):  # one value per update
+            np.testing.assert_allclose(times, result.supervisor.t_log, atol=1e-9)
+        gap = _envelope_excess(
+            result, np.asarray(lo)[:, None], np.asarray(hi)[:, None], result.tau_cmd[:, j : j + 1]
+        )
+        assert np.all(gap[near[:, j : j + 1]] <= 0.0), name
+
+
+def test_the_band_is_widened_by_both_and_says_so(tmp_path: Path) -> None:
+    """With fs and the noise's effect the recorded band is the predicted one widened by
+    their sum, on both sides, and the series' names say which widening is in."""
+    from rerun.chunk import RrdReader
+
+    data, robust = with_robust(2)
+    k = robust.torque_hi_nm.shape[0]
+    coulomb = np.array([1.5, 0.9])
+    noise = np.linspace(0.0, 2.0, 2 * k).reshape(k, 2)
+    widened = dataclasses.replace(robust, coulomb_nm=coulomb, noise_torque_nm=noise)
+    gov = dataclasses.replace(data.governor, robust=widened)
+    out = tmp_path / "run.rrd"
+    write_recording(out, dataclasses.replace(data, governor=gov))
+    for j, name in enumerate(("shoulder", "elbow")):
+        for leaf, key, sign in (
+            ("torque_hi", "torque_hi_nm", 1.0),
+            ("torque_lo", "torque_lo_nm", -1.0),
+            ("torque_nominal_hi", "torque_nominal_hi_nm", 1.0),
+        ):
+            _, values = rrd_scalars(out, f"/governor/robust/{name}/{leaf}")
+            expected = getattr(robust, key)[:, 0, j] + sign * (coulomb[j] + noise[:, j])
+            np.testing.assert_allclose(values, expected, rtol=0, atol=1e-12)
+    names = set()
+    for chunk in RrdReader(out).stream():
+        if chunk.entity_path.startswith("/governor/robust/shoulder/") and chunk.is_static:
+            names.update(chunk.to_record_batch().column("SeriesLines:names").to_pylist()[0])
+    assert names == {"set: predicted ± fs ± noise", "nominal: predicted ± fs ± noise"}

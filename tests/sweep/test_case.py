@@ -15,7 +15,7 @@ from typing import Any
 
 import pytest
 
-from helpers import call
+from helpers.cli import call
 from refgov.arm import load_arm
 from refgov.defaults import resolve
 from refgov.errors import ConfigError, OutputError

@@ -23,7 +23,7 @@ import psutil
 import pyarrow as pa
 import pytest
 
-from helpers import call
+from helpers.cli import call
 from refgov.cli import main
 from refgov.errors import ConfigError
 from refgov.simulation import RunConfig, run
@@ -34,6 +34,8 @@ from refgov.sweep.journal import lock
 from refgov.sweep.report import case_command
 from refgov.sweep.results import read_results, timing_columns
 from refgov.sweep.spec import load_spec
+
+pytestmark = pytest.mark.slow  # end-to-end sweeps: worker processes, Dask clusters, kills
 
 SPEC = """
 name = "mismatch"

@@ -11,7 +11,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from helpers import call
+from helpers.cli import call
 from refgov.errors import ConfigError
 from refgov.simulation import RunConfig
 from refgov.sweep.command import cli_command, python_command, reproduce_command
@@ -75,7 +75,7 @@ def test_grid_multiplies_the_draws_and_pairs_them() -> None:
     assert spec.case(1).config["reference"] == "quintic"  # the last grid key varies fastest
 
 
-@settings(max_examples=40, deadline=None)
+@settings(max_examples=40)
 @given(
     lo=st.lists(st.floats(-3.0, 3.0), min_size=2, max_size=2),
     span=st.lists(st.floats(0.0, 2.0), min_size=2, max_size=2),

@@ -9,7 +9,7 @@ from pathlib import Path
 
 import pytest
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 TOOL = ROOT / "tools" / "readme_results.py"
 SPEC = importlib.util.spec_from_file_location("readme_results", TOOL)
 assert SPEC is not None and SPEC.loader is not None
