@@ -45,7 +45,9 @@ FAST_SUBSET = [
     "-q",
     "-p",
     "no:cacheprovider",
-    "--ignore=tests/test_peers.py",  # the CasADi/SLSQP peers: ~20 s, no mutated module
+    "-m",
+    "",  # the slow group too (pyproject's addopts leave it out of a plain run)
+    "--ignore=tests/peers/test_peers.py",  # the CasADi/SLSQP peers: ~20 s, no mutated module
     "--ignore=tests/test_comparison.py",  # report and figures: ~6 s, no mutated module
 ]
 
