@@ -393,6 +393,7 @@ def test_same_config_same_run(arm):
 # -------------------------------------------------------------- property over targets
 
 
+@pytest.mark.slow
 @settings(
     max_examples=8,
     # the per-test fixtures (scratch cwd, callback-leak check) are fine to share

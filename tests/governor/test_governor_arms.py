@@ -56,6 +56,7 @@ HARD_MOVES = {
 ARMS = {name: load_arm(name) for name in ("ur5e", "panda")}
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("move", list(HARD_MOVES))
 def test_moves_into_the_shoulder_torque_limits(move):
     model, target = HARD_MOVES[move]

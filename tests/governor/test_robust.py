@@ -195,6 +195,7 @@ def test_the_estimate_finds_a_corner_plant(inertia, payload):
     assert np.linalg.norm(found - corner) < 0.5 * np.linalg.norm(corner - [1.0, 0.0])
 
 
+@pytest.mark.slow
 def test_every_certificate_covers_the_nominal_and_every_member_plant(monkeypatch):
     """The robust governor certifies each plan it applies on the nominal plant and on
     every member vertex's: each simulated certificate holds the states of 1 + members
