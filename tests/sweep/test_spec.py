@@ -225,13 +225,13 @@ def test_command_is_refgov_run_when_the_cli_has_every_flag(capsys) -> None:
 
 
 def test_command_is_python_when_a_setting_has_no_flag() -> None:
-    config = {"scenario": "pd-saturated", "horizon": 30, "noise_q_rad": 0.001}
+    config = {"scenario": "pd-saturated", "control_horizon": 3, "noise_q_rad": 0.001}
     config["seed"] = 5
     assert cli_command(config) is None
     cmd = reproduce_command(config)
     assert cmd == python_command(config)
     code = shlex.split(cmd)[2]
-    assert "horizon=30" in code and "seed=5" in code  # noise: the seed matters
+    assert "control_horizon=3" in code and "seed=5" in code  # noise: the seed matters
     assert cmd.startswith('python -c "from refgov.simulation import RunConfig, run;')
 
 
