@@ -199,13 +199,15 @@ def test_the_deadline_pauses_the_planning_between_units(monkeypatch):
 
 
 def test_a_tiny_deadline_applies_the_certified_plan_and_is_counted():
-    """A budget of 1 us is spent before any unit but a step's first: no plan is ever
-    ready, every step applies the certified plan (holding the initial pose), each is
-    counted, and each step's planning is left unfinished."""
+    """A budget of 1 us is spent before any unit but a step's first: each step does one
+    unit, over its deadline (counted); the planning goes on over the steps, planned far
+    ahead, and within 1 s no plan reaches its step, so every step applies the certified
+    plan (holding the initial pose)."""
     config = RunConfig("governor-constrained", duration_s=1.0, deadline_ms=1e-3)
     result = run(config)
     gov = result.metrics["governor"]
-    assert gov["deadline_steps"] == gov["steps"] == gov["held_steps"] == 20
+    assert gov["steps"] == gov["held_steps"] == 20
+    assert 0 < gov["deadline_steps"] < 20  # some steps finish a plan (for a later step)
     assert gov["deadline_overruns"] == 20 and gov["overrun_ms"]["max"] > 0.0
     assert gov["uncertified_steps"] == 0 and gov["deadline_ms"] == 1e-3
     np.testing.assert_array_equal(result.q_ref, np.zeros_like(result.q_ref))
