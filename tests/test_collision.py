@@ -12,7 +12,7 @@ import mujoco
 import numpy as np
 import pytest
 
-from helpers import call
+from helpers.cli import call
 from refgov.arm import load_arm, model_path
 from refgov.collision import DEFAULT_MIN_DISTANCE_M, FAR_M, CollisionPairs, contact_pairs
 from refgov.errors import ConfigError
@@ -176,7 +176,7 @@ def test_the_certifiers_watched_model_steps_bit_for_bit_like_the_plant(table_pai
 
 
 def test_the_certification_rejects_a_plan_into_the_table_and_passes_one_above_it():
-    from refgov.governor.certified import _finish
+    from refgov.governor.step import finish as _finish
 
     gov, config = _governor(RunConfig("governor-constrained", model=TABLE, duration_s=1.0))
     certifier = gov.certified.certifier

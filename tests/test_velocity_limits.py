@@ -12,7 +12,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from helpers import call
+from helpers.cli import call
 from refgov.arm import load_arm
 from refgov.config import resolve
 from refgov.errors import ConfigError, ModelError
@@ -156,7 +156,7 @@ def test_the_terminal_set_holds_only_inside_the_speed_limit():
 
 
 def test_the_certification_rejects_a_plan_over_the_speed_limit():
-    from refgov.governor.certified import _finish
+    from refgov.governor.step import finish as _finish
 
     gov = _governor(velocity_limit_rad_s=FR3_SPEEDS_RAD_S)
     r = np.asarray(resolve(RunConfig(model=FR3), gov.arm).initial_rad)

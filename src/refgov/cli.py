@@ -18,6 +18,7 @@ from refgov.arguments import (
     join_negative_values,
     parse_amount,
     parse_angles,
+    parse_count,
     parse_erg,
     parse_float,
     parse_robust,
@@ -56,6 +57,16 @@ def _cmd_arms() -> int:
     return 0
 
 
+def _timing(args: argparse.Namespace) -> dict[str, object]:
+    """``--ts`` and ``--horizon`` as RunConfig fields (absent: RunConfig's defaults)."""
+    out: dict[str, object] = {}
+    if args.ts is not None:
+        out["sample_time_s"] = parse_amount("--ts", args.ts, "time > 0 s")
+    if args.horizon is not None:
+        out["horizon"] = parse_count("--horizon", args.horizon, "a whole number of samples >= 1", 1)
+    return out
+
+
 def _cmd_run(args: argparse.Namespace) -> int:
     from refgov.arm import DEFAULT_MODEL, load_arm
     from refgov.metrics import exceeded
@@ -92,6 +103,10 @@ def _cmd_run(args: argparse.Namespace) -> int:
         deadline_ms=None
         if args.deadline_ms is None
         else parse_float("--deadline-ms", args.deadline_ms),
+        work_budget=None
+        if args.work_budget is None
+        else parse_count("--work-budget", args.work_budget, "a whole number of units >= 0", 0),
+        **_timing(args),
         robust=parse_robust(args.robust),
         plant_inertia_scale=parse_amount(
             "--plant-inertia-scale", args.plant_inertia_scale, "factor > 0"
@@ -232,6 +247,7 @@ def _cmd_bench(args: argparse.Namespace) -> int:
 
     from refgov.arm import DEFAULT_MODEL, load_arm
     from refgov.bench import (
+        deadline_methods,
         erg_method,
         format_table,
         mj_step_floor_us,
@@ -254,6 +270,7 @@ def _cmd_bench(args: argparse.Namespace) -> int:
     if json_path is not None and json_path.exists() and json_path.is_dir():
         raise ConfigError(f"--json {args.json!r} is a directory: expected a file path")
     models = list(dict.fromkeys(args.model or []))
+    deadlines = [parse_amount("--deadline-ms", d, "time > 0 ms") for d in args.deadline_ms or []]
     paper = load_arm(DEFAULT_MODEL)
     duration = 1.0 if args.quick else 5.0
     solvers = available_solvers()
@@ -262,11 +279,13 @@ def _cmd_bench(args: argparse.Namespace) -> int:
         methods.append(point_method(duration_s=duration))
         methods.append(robust_method(duration_s=duration))
         methods.append(erg_method(duration_s=duration))
+        methods += deadline_methods(deadlines, duration_s=duration)
         reference = "refgov/clarabel"
     else:  # the paper's arm (clarabel) as the reference, then each arm, every backend
         reference = f"{paper.name}/refgov/clarabel"
         methods = solver_methods(["clarabel"], duration_s=duration, prefix=f"{paper.name}/")
         methods.append(erg_method(duration_s=duration, prefix=f"{paper.name}/"))
+        methods += deadline_methods(deadlines, duration_s=duration, prefix=f"{paper.name}/")
         for model in models:
             arm = load_arm(model)
             arm_methods = solver_methods(
@@ -282,6 +301,9 @@ def _cmd_bench(args: argparse.Namespace) -> int:
             methods += arm_methods
             methods.append(
                 erg_method(duration_s=duration, model=model, prefix=f"{arm.name}/", arm=arm)
+            )
+            methods += deadline_methods(
+                deadlines, duration_s=duration, model=model, prefix=f"{arm.name}/", arm=arm
             )
     if args.peers:
         methods += peer_methods(duration_s=duration)

@@ -20,7 +20,8 @@ declared measurement noise, inside the envelope of the plants it was simulated o
 once in the terminal set, when the measured state is in it.
 
 The simulation is done sample by sample: :meth:`Certifier.certify` is a generator that
-yields after each sample, so that the governor can spread it over its budget.
+announces each sample before simulating it, so that a budgeted governor can spread it
+over its steps (:mod:`refgov.governor.budget`).
 """
 
 from __future__ import annotations
@@ -33,6 +34,7 @@ import numpy as np
 
 from refgov.arm import Arm
 from refgov.collision import CollisionPairs
+from refgov.governor.budget import Work
 from refgov.governor.terminal import TerminalSet
 from refgov.pd import PDGains, PDLayer, PDMode
 
@@ -216,6 +218,13 @@ class Certifier:
         self._floor = np.full(len(pairs), self.min_distance_m)  # this certification's
         self._zero = np.zeros(arm.n)
         self._mass = np.zeros((nominal.nv, nominal.nv))
+        self._direct = bool(
+            np.array_equal(arm.qpos_ids, np.arange(nominal.nq))
+            and np.array_equal(arm.dof_ids, np.arange(nominal.nv))
+            and np.array_equal(arm.actuator_ids, np.arange(nominal.nu))
+            and nominal.nq == nominal.nv == nominal.nu == arm.n
+            and np.all(arm.gear == 1.0)
+        )
         self._q_hi = arm.joint_limits_rad[:, 1] - JOINT_MARGIN_RAD
         self._q_lo = arm.joint_limits_rad[:, 0] + JOINT_MARGIN_RAD
         self._tau = arm.torque_limits_nm * (1.0 - TORQUE_MARGIN_FRACTION)
@@ -248,14 +257,16 @@ class Certifier:
         x0: np.ndarray,
         refs: np.ndarray,
         members: list[int] | None = None,
-        collect: bool = False,
-    ) -> Generator[None, None, Certification]:
+        collect: int = 0,
+    ) -> Generator[Work, None, Certification]:
         """Simulate ``refs`` (L, n) from ``x0``, then the braking tail, on the plants
         ``members`` (0 the nominal, k the k-th of :attr:`plants`; default all), one
-        sample at a time (yielding after each); the :class:`Certification` is the
-        generator's return value. With ``collect``, a plan that breaks a limit is
-        simulated on along itself (its last reference held, to the horizon), so that its
-        outputs cover the samples after the first broken one too. No references (L = 0):
+        sample at a time (each announced as :class:`~refgov.governor.budget.Work`, one
+        unit per plant, before it is simulated); the :class:`Certification` is the
+        generator's return value. With ``collect`` > 0, a plan that breaks a limit is
+        simulated on along itself (its last reference held) for that many samples past
+        the first broken one, within the horizon, so that its outputs cover the samples
+        after it too. No references (L = 0):
         the braking tail from the start.
 
         After the plan's L samples it holds the plan's last reference, as the plan does,
@@ -291,7 +302,7 @@ class Certifier:
         failure: tuple[str, int] | None = None  # the first broken limit, when collecting
         end = self.horizon + BRAKE_SAMPLES
         for i in range(end + 1):
-            if failure is not None and i >= self.horizon:
+            if failure is not None and i >= min(self.horizon, failure[1] + 1 + collect):
                 break
             if i >= len(refs) and failure is None:  # past the plan: hold for ever if safe
                 now = states[:, i]
@@ -307,6 +318,7 @@ class Certifier:
                 ref = refs[min(i, len(refs) - 1)]
             if i == end:
                 break
+            yield Work("sample", len(plants))
             used.append(ref)
             for p, plant in enumerate(plants):
                 q, qd, tau, coulomb, x_end, near = self._sample(plant, ref)
@@ -319,7 +331,6 @@ class Certifier:
                     return Certification(None, broken, i, _stack(outputs, m, n), simulated)
                 if broken:
                     failure = (broken, i)
-            yield
         if failure is not None:
             return Certification(None, failure[0], failure[1], _stack(outputs, m, n), simulated)
         return Certification(
@@ -329,6 +340,19 @@ class Certifier:
             _stack(outputs, m, n),
             simulated,
         )
+
+    def advance(
+        self, x0: np.ndarray, refs: np.ndarray, samples: int
+    ) -> Generator[Work, None, np.ndarray]:
+        """The nominal plant's state ``samples`` samples on from ``x0`` under the plan
+        ``refs`` (L, n; the last held), announcing each sample."""
+        plant = self._plants[0]
+        self._start(plant, x0)
+        x = np.asarray(x0, dtype=float)
+        for i in range(samples):
+            yield Work("sample")
+            _, _, _, x = self._sample(plant, refs[min(i, len(refs) - 1)])
+        return x
 
     def _issue(
         self,
@@ -438,31 +462,42 @@ class Certifier:
         q = np.empty((m, n))
         qd = np.empty((m, n))
         tau = np.empty((m, n))
-        qpos_ids, dof_ids, act, gear = arm.qpos_ids, arm.dof_ids, arm.actuator_ids, arm.gear
-        watch = bool(self._pairs)
+        step1, step2, torque = mujoco.mj_step1, mujoco.mj_step2, pd.torque
+        watch = bool(self._pairs)  # the distances: MuJoCo's contacts within the gap
         worst, which = 0.0, -1
-        for j in range(m):
-            mujoco.mj_step1(model, data)
-            if watch and data.ncon:
-                short, pair = self._near(data)
-                if short > worst:
-                    worst, which = short, pair
-            self._first = False
-            q[j] = data.qpos[qpos_ids]
-            qd[j] = data.qvel[dof_ids]
-            if cmodel is not None and cdata is not None:  # the PD computes on its own model
-                cdata.qpos[:] = data.qpos
-                cdata.qvel[:] = data.qvel
-                mujoco.mj_fwdPosition(cmodel, cdata)
-                mujoco.mj_fwdVelocity(cmodel, cdata)
-                tau[j] = pd.torque(cmodel, cdata)
-            else:
-                tau[j] = pd.torque(model, data)
-            data.ctrl[act] = tau[j] / gear
-            mujoco.mj_step2(model, data)
+        if cmodel is None and self._direct and not watch:  # every DoF an actuated joint, unit gear
+            qpos, qvel, ctrl = data.qpos, data.qvel, data.ctrl
+            for j in range(m):
+                step1(model, data)
+                q[j] = qpos
+                qd[j] = qvel
+                tau[j] = ctrl[:] = torque(model, data)
+                step2(model, data)
+        else:
+            qpos_ids, dof_ids = arm.qpos_ids, arm.dof_ids
+            act, gear = arm.actuator_ids, arm.gear
+            for j in range(m):
+                step1(model, data)
+                if watch and data.ncon:
+                    short, pair = self._near(data)
+                    if short > worst:
+                        worst, which = short, pair
+                self._first = False
+                q[j] = data.qpos[qpos_ids]
+                qd[j] = data.qvel[dof_ids]
+                if cmodel is not None and cdata is not None:  # the PD on its own model
+                    cdata.qpos[:] = data.qpos
+                    cdata.qvel[:] = data.qvel
+                    mujoco.mj_fwdPosition(cmodel, cdata)
+                    mujoco.mj_fwdVelocity(cmodel, cdata)
+                    tau[j] = torque(cmodel, cdata)
+                else:
+                    tau[j] = torque(model, data)
+                data.ctrl[act] = tau[j] / gear
+                step2(model, data)
         band = pd.coulomb_deadband
         coulomb = arm.coulomb_nm * np.where(np.abs(qd) > band, np.sign(qd), 0.0)
-        end = np.concatenate((data.qpos[qpos_ids], data.qvel[dof_ids]))
+        end = np.concatenate((data.qpos[arm.qpos_ids], data.qvel[arm.dof_ids]))
         near = ""
         if which >= 0 and self.collision is not None:
             near = (

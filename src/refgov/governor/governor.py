@@ -3,28 +3,33 @@
 Every Ts the governor
 
 1. reads the state x = [q; qdot] and updates the disturbance estimate v (paper eq. 4):
-   v <- v + alpha (x - x_pred), x_pred being last step's one-sample prediction;
-2. linearises the closed loop (arm + PD) about x with MuJoCo
-   (:mod:`refgov.governor.linearization`);
-3. predicts Np samples ahead, with every physics step inside them
-   (:mod:`refgov.governor.prediction`); with ``prediction="nsl"`` (the default) the free
-   response is the nonlinear model's along the nominal plan, and the moves' effect is
-   linearised along it (:mod:`refgov.governor.free_response`);
-4. finds the plan: the QP for Nu reference increments, its fallbacks when a solve fails
-   or the budget is spent (:mod:`refgov.governor.fallback`), each plan checked on the
-   nonlinear model (:mod:`refgov.governor.verify`), and applies its first move:
-   r = r_prev + dr_0.
+   v <- v + alpha (x - x_pred), x_pred being the applied plan's prediction of it;
+2. plans (:mod:`refgov.governor.planner`): linearises the closed loop (arm + PD) with
+   MuJoCo (:mod:`refgov.governor.linearization`), predicts Np samples ahead at every
+   physics step (:mod:`refgov.governor.prediction`), with ``prediction="nsl"`` the free
+   response the nonlinear model's along the nominal plan and the moves linearised along
+   it (:mod:`refgov.governor.free_response`), solves the QP for Nu reference increments
+   with its fallbacks (:mod:`refgov.governor.fallback`, each plan's applied sample checked
+   on the nonlinear model by :mod:`refgov.governor.verify`), and certifies the plan over
+   its whole horizon on the nonlinear closed loop (:mod:`refgov.governor.certified`);
+3. applies the plan's first move, r = r_prev + dr_0, or, when its plan is not ready or
+   not certified, the certified plan one sample on.
+
+The planning is a job of units of work (:mod:`refgov.governor.job`): without a budget
+it runs to its end within the step, from the measured state; with ``deadline_ms`` or
+``work_budget`` (:mod:`refgov.governor.budget`) a step does what fits and the job plans
+for a later step, from the state the certified plan leads to there.
 
 :class:`Governor` composes those parts: it owns the state between steps (the reference,
-the disturbance estimate, the last plan, the working set) and the run's
-:class:`~refgov.governor.log.GovernorLog`; each step's working values live in a
-:class:`~refgov.governor.step.StepContext`. With an uncertainty set, the set's models
-are :class:`~refgov.governor.robust.RobustModels`.
+the disturbance estimate, the last plan and its certificate, the working set, the job)
+and the run's :class:`~refgov.governor.log.GovernorLog`. With an uncertainty set, the
+set's models are :class:`~refgov.governor.robust.RobustModels`.
 """
 
 from __future__ import annotations
 
 import time
+from collections import deque
 from dataclasses import dataclass, field, replace
 from typing import Any
 
@@ -33,8 +38,11 @@ import numpy as np
 from refgov.arm import Arm
 from refgov.collision import CollisionPairs
 from refgov.errors import ConfigError
-from refgov.governor.certified import CertifiedPlans
-from refgov.governor.certify import Certifier
+from refgov.governor.budget import Budget
+from refgov.governor.certified import (
+    CertifiedPlans,
+)
+from refgov.governor.certify import Certificate
 from refgov.governor.constraints import (
     TORQUE_MARGIN,
     IncrementBound,
@@ -44,14 +52,18 @@ from refgov.governor.constraints import (
     velocity_limits,
 )
 from refgov.governor.cost import TrackingCost
-from refgov.governor.distance import DistanceBound, distance_limits, middle_angles
+from refgov.governor.distance import DistanceBound, distance_limits
 from refgov.governor.fallback import FallbackChain
-from refgov.governor.free_response import SKIP_FRACTION, FreeResponse, nominal_plan
+from refgov.governor.free_response import (
+    SKIP_FRACTION,
+    FreeResponse,
+    FreeResponseInfo,
+)
+from refgov.governor.job import JOB_HISTORY, Job, Planned, drive, plan_delay
 from refgov.governor.linearization import Linearizer
 from refgov.governor.log import EventKind, GovernorLog
-from refgov.governor.plan import Plan, PlanSource
-from refgov.governor.prediction import predict
-from refgov.governor.qp import CostWeights
+from refgov.governor.plan import Plan, PlanSource, shifted_moves
+from refgov.governor.planner import Planner
 from refgov.governor.refinement import Refiner
 from refgov.governor.robust import RobustModels, Vertex, shrink
 from refgov.governor.settings import GovernorSettings
@@ -59,11 +71,10 @@ from refgov.governor.simulate import SampleSimulator
 from refgov.governor.solver import check_solver
 from refgov.governor.step import StepContext
 from refgov.governor.summary import governor_summary, linearization_drift
-from refgov.governor.terminal import TerminalSet
 from refgov.governor.uncertainty import SIGMAS
-from refgov.governor.verify import VERIFY_FRACTION, PlanVerifier
+from refgov.governor.verify import PlanVerifier
 from refgov.pd import PDGains, PDMode
-from refgov.reference import Reference
+from refgov.reference import Reference, Step
 
 __all__ = ["Governor"]
 
@@ -116,8 +127,12 @@ class Governor:
     certified: CertifiedPlans | None = field(init=False, default=None)
     distance: DistanceBound | None = field(init=False, default=None, repr=False)
     _distance_models: dict[int, Any] = field(init=False, default_factory=dict, repr=False)
+    budget: Budget = field(init=False)
+    _job: Job | None = field(init=False, default=None, repr=False)
+    _job_costs: deque[tuple[int, float]] = field(init=False, repr=False)
+    _pred: np.ndarray = field(init=False, repr=False)
     log: GovernorLog = field(init=False, default_factory=GovernorLog)
-    last_step: StepContext | None = field(init=False, default=None, repr=False)
+    planner: Planner = field(init=False, repr=False)
 
     def __post_init__(self) -> None:
         n = self.arm.n
@@ -135,8 +150,7 @@ class Governor:
         self.noise_sigmas = SIGMAS * np.repeat(np.asarray(noise), n)  # (nx,) on [q; qdot]
         self.robust_models = RobustModels.build(self.arm, self.kp, self.kd, s, self.noise_sigmas)
         pairs = CollisionPairs(self.arm) if s.constrained and s.collisions else None
-        pairs = pairs if pairs is not None and len(pairs) else None
-        if pairs is not None:
+        if pairs is not None and len(pairs):
             self.distance = distance_limits(pairs, s.min_distance_m, 0)
         self.refiner = self._new_refiner()
         margin_nm = TORQUE_MARGIN * self.arm.torque_limits_nm
@@ -148,57 +162,52 @@ class Governor:
                 PDMode(s.pd_mode),
                 s.coulomb_deadband_rad_s,
             )
-        self.verifier = PlanVerifier(
-            arm=self.arm,
-            kp=self.kp,
-            kd=self.kd,
-            sample_time_s=s.sample_time_s,
-            linearizer=self.linearizer,
-            simulator=self.simulator,
-            tol_nm=VERIFY_FRACTION * margin_nm,
-            robust=self.robust_models,
-            log=self.log,
+        self.chain = FallbackChain.build(
+            self.arm,
+            s,
+            self.kp,
+            self.kd,
+            self.linearizer,
+            self.simulator,
+            self.increment,
+            self.robust_models,
+            self.log,
         )
-        weights = CostWeights.build(s.psi, s.lam, s.horizon, s.control_horizon)
-        self.cost = TrackingCost(n, weights, self.robust_models)
-        self.chain = FallbackChain(
-            arm=self.arm,
-            settings=s,
-            increment=self.increment,
-            verifier=self.verifier,
-            cost=self.cost,
-            robust=self.robust_models,
-            log=self.log,
-        )
+        self.verifier, self.cost = self.chain.verifier, self.chain.cost
         self.v = np.zeros(2 * n)
-        if s.constrained and s.prediction == "nsl" and PDMode(s.pd_mode) is PDMode.PHYSICS:
-            speed = None if s.velocity_limit_rad_s is None else np.asarray(s.velocity_limit_rad_s)
-            checked = None if pairs is None else CollisionPairs(self.arm)
-            terminal = TerminalSet(
-                self.arm,
-                self.kp,
-                self.kd,
-                velocity_limit=speed,
-                collision=checked,
-                min_distance_m=s.min_distance_m,
-            )
-            certifier = Certifier(
-                arm=self.arm,
-                gains=PDGains(self.kp, self.kd),
-                mode=PDMode(s.pd_mode),
-                coulomb_deadband=s.coulomb_deadband_rad_s,
-                terminal=terminal,
-                substeps=self.substeps,
-                horizon=s.horizon,
-                plants=[v.plant for v in self.vertices],
-                noise=self.noise_sigmas,
-                velocity_limit=speed,
-                collision=checked,
-                min_distance_m=s.min_distance_m,
-            )
-            self.certified = CertifiedPlans(
-                certifier, self.chain, self.robust_models, self.log, s.control_horizon
-            )
+        self.budget = Budget(deadline_ms=s.deadline_ms, work=s.work_budget)
+        self._job_costs = deque(maxlen=JOB_HISTORY)
+        self._pred = np.zeros((s.horizon, n))
+        self.certified = CertifiedPlans.build(
+            self.arm,
+            self.kp,
+            self.kd,
+            s,
+            self.substeps,
+            self.chain,
+            self.robust_models,
+            self.log,
+            self.noise_sigmas,
+        )
+        self.planner = Planner(
+            self.arm,
+            s,
+            self.substeps,
+            self.linearizer,
+            self.free_response,
+            self.robust_models,
+            self.cost,
+            self.increment,
+            self.chain,
+            self.certified,
+            self.log,
+            self.noise_sigmas,
+        )
+
+    @property
+    def last_step(self) -> StepContext | None:
+        """The last plan's context (for inspection)."""
+        return self.planner.last_step
 
     @property
     def horizon_t(self) -> np.ndarray:
@@ -243,92 +252,57 @@ class Governor:
 
     # ------------------------------------------------------------------ the step
     def update(
-        self, t_s: float, q: np.ndarray, qd: np.ndarray
+        self, t_s: float, q: np.ndarray, qd: np.ndarray, target: np.ndarray | None = None
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """One governor step at time ``t_s``; returns the PD reference (r, 0, 0)."""
+        """One governor step at time ``t_s`` from the measured ``q`` (rad), ``qd``
+        (rad/s); returns the PD reference (r, 0, 0). ``target``: hold the desired
+        angles at these from now on (:meth:`retarget`); None keeps the reference.
+
+        The plan is a job (:meth:`_planning`): with no budget it runs to its end within
+        the step, from the measured state. With a budget it plans for a later step,
+        from the state the certified plan leads to there (:meth:`_delay` samples on),
+        and runs unit by unit as the budget allows, over as many steps as it takes;
+        meanwhile each step applies the certified plan one sample on."""
         t0 = time.perf_counter()
         n = self.arm.n
         s = self.settings
         log = self.log
+        budget = self.budget
+        if target is not None:
+            self.retarget(target)
+        budget.start(t0)
         x = np.concatenate((q, qd))
+        step = len(log.t_log)
         if self.r_prev is None:
             self.r_prev = q.copy()  # the reference starts where the arm rests
+            self._pred = np.repeat(q[None, :], s.horizon, axis=0)
         if self.x_pred is not None and s.disturbance_gain > 0:
             self.v = self.v + s.disturbance_gain * (x - self.x_pred)
         robust = self.robust_models
         if robust is not None and robust.observe(x, s.sample_time_s, t_s):
             self.refiner = self._new_refiner()  # the rows of the vertices now members
+        certified = self.certified
+        held = certified.held(x, first=step == 0) if certified is not None else None
 
-        lin = self.linearizer.linearize(x, self.r_prev)
-        self.refiner.start_step(q, shrink(self.noise_sigmas, lin, 1 + len(self.members)), qd)
-        log.drift_log.append((lin.closed, lin.torque))  # fresh arrays, never written
-        ctx = StepContext(
-            t_s=t_s,
-            started_s=t0,
-            lin=lin,
-            refiner=self.refiner,
-            q_des=np.zeros((s.horizon + 1, n)),
-            nominal_r0=np.zeros(n),
-        )
-        self.last_step = ctx
-        t1 = time.perf_counter()
-        # a prediction that overflows (an unstable linearisation) is caught below
-        with np.errstate(over="ignore", invalid="ignore"):
-            prediction = predict(
-                lin,
-                x0=x,
-                r_prev=self.r_prev,
-                v=self.v,
-                substeps=self.substeps,
-                horizon=s.horizon,
-                control_horizon=s.control_horizon,
-            )
-            finite = bool(np.isfinite(prediction.XA0).all() and np.isfinite(prediction.SA).all())
-            if self.free_response is not None and finite:
-                last = self.last_plan
-                previous = None if last is None or last.source is PlanSource.HOLD else last.z
-                z_nominal = nominal_plan(previous, n, prediction.nz)
-                ctx.nominal_r0 = self.r_prev + z_nominal[:n]
-                log.nsl_log.append(self.free_response.apply(prediction, lin, z_nominal))
-            else:
-                z_nominal = np.zeros(prediction.nz)
-
-            if robust is not None:
-                robust.multi = (
-                    robust.vertex_predictions(
-                        prediction, x, z_nominal, self.r_prev, self.v, self.substeps, s
-                    )
-                    if finite
-                    else None
-                )
-            if self.distance is not None and finite:
-                # each model's distance rows are linearised along its nominal plan
-                view = robust.multi if robust is not None and robust.multi is not None else None
-                for bound in self.refiner.base_bounds:
-                    if isinstance(bound, DistanceBound) and bound.distances is not None:
-                        own = prediction if view is None else view.models[bound.model]
-                        bound.distances.nominal = middle_angles(own, z_nominal)
-            q_des = self.reference.positions(t_s + s.sample_time_s * np.arange(0, s.horizon + 1))
-            if robust is not None and s.constrained:
-                q_des = robust.admissible(q_des)
-            ctx.q_des = q_des
-            P, qv = self.cost(prediction, q_des, self.last_plan)
-        box = self.increment.box(prediction.nz)
-        t2 = time.perf_counter()
-
-        if finite and np.isfinite(P).all() and np.isfinite(qv).all():
-            plan, build_extra, solve_ms = self.chain.plan(
-                ctx, prediction, P, qv, box, self.last_plan
-            )
-        else:  # never a silent garbage plan: say why the reference is held
-            finite = False
-            detail = f"prediction not finite at q = {np.round(q, 6).tolist()} rad"
-            log.event(t_s, EventKind.HOLD, detail)
-            plan = Plan(np.zeros(prediction.nz), prediction, PlanSource.HOLD, 0, 0)
-            build_extra, solve_ms = 0.0, 0.0
-        if self.certified is not None and finite:
-            plan = self.certified.admit(ctx, x, plan, P, qv, box, self.last_plan, self.members)
-        z = plan.z
+        job = self._job
+        if job is not None and job.start < step:
+            # planned for a step gone by: the next job plans farther ahead (its cost so far
+            # is a lower bound of what a job takes)
+            self._job_costs.append((2 * job.units, 2 * job.ms))
+            job = self._job = None
+            log.late_jobs += 1
+        if job is None:
+            job = self._job = self._new_job(step, t_s, x, held)
+        spent = drive(job, budget, log)
+        if job.result is not None:
+            self._job_costs.append((job.units, job.ms))
+        planned = job.result if job.start == step else None
+        if job.result is not None and job.start == step:
+            self._job = None
+        elif job.result is None:
+            log.deadline_steps += 1
+        applied = self._apply(t_s, x, planned, held)
+        z = applied.z
         dr0 = z[:n]
         at_bound = s.max_increment_rad * (1 - 1e-6)
         if float(np.abs(z).max()) >= at_bound:
@@ -336,27 +310,110 @@ class Governor:
             if float(np.abs(dr0).max()) >= at_bound:
                 log.box_applied_steps += 1
         r = self.r_prev + dr0
-        xa = plan.xa if plan.xa is not None else plan.prediction.augmented(z)
-        # the next step's disturbance estimate compares its state with this one-sample
-        # prediction; an overflowed one would poison v (and every later prediction)
-        self.x_pred = xa[: 2 * n, 1] if finite else None  # this step's own array
-        if robust is not None:
-            robust.record(xa, z, finite, s.horizon)
         self.r_prev = r
-        self.last_plan = plan
-
+        self.last_plan = applied
         log.t_log.append(t_s)
         log.r_log.append(r)  # a new array every step (r_prev + dr0), never written
-        log.pred_log.append(xa[:n, 1:].T.copy())
-        log.active_log.append(plan.active)
-        log.refinements.append(plan.refinements)
-        log.simulated_log.append(ctx.simulated)
-        t3 = time.perf_counter()
-        log.timings["linearize_ms"].append((t1 - t0) * 1e3)
-        log.timings["build_ms"].append((t2 - t1) * 1e3 + build_extra)
-        log.timings["solve_ms"].append(solve_ms)
-        log.timings["step_ms"].append((t3 - t0) * 1e3)
+        log.pred_log.append(self._pred.copy())
+        log.active_log.append(applied.active)
+        rows = applied.active_rows
+        log.active_rows_log.append(rows if rows is not None else np.zeros((n, 3, 2), dtype=int))
+        log.refinements.append(applied.refinements)
+        log.simulated_log.append(bool(spent.get("simulated", 0.0)))
+        log.timings["linearize_ms"].append(spent.get("predict", 0.0))
+        log.timings["build_ms"].append(spent.get("build", 0.0))
+        log.timings["solve_ms"].append(spent.get("solve", 0.0))
+        log.timings["certify_ms"].append(spent.get("certify", 0.0))
+        step_ms = (time.perf_counter() - t0) * 1e3
+        log.timings["step_ms"].append(step_ms)
+        if s.deadline_ms is not None and step_ms > s.deadline_ms:
+            log.deadline_overruns += 1
         return r, np.zeros(n), np.zeros(n)
+
+    def retarget(self, target: np.ndarray) -> None:
+        """Track ``target`` (n,) rad from now on: the desired angles held there.
+
+        Raises:
+            ConfigError: not one finite angle per joint.
+        """
+        goal = np.asarray(target, dtype=float).reshape(-1)
+        if goal.size != self.arm.n or not np.all(np.isfinite(goal)):
+            raise ConfigError(
+                f"target {np.asarray(target).tolist()}: expected {self.arm.n} finite angles "
+                f"(rad) for joints {list(self.arm.joint_names)}"
+            )
+        if not isinstance(self.reference, Step) or not np.array_equal(self.reference.goal, goal):
+            self.reference = Step(goal, goal)
+
+    def _new_job(self, step: int, t_s: float, x: np.ndarray, held: Certificate | None) -> Job:
+        """A job planning for step ``step + delay``, from the state the certified plan
+        ``held`` reaches there (the measured ``x`` now, with no delay)."""
+        ready = held is not None and self.certified is not None
+        delay = plan_delay(self.budget, self._job_costs, ready)
+        r_prev = self.r_prev if self.r_prev is not None else x[: self.arm.n]
+        work = self.planner.plan(
+            t_s, x, held, delay, r_prev.copy(), self.last_plan, self.refiner, self.v, self.reference
+        )
+        return Job(step + delay, r_prev.copy(), work)
+
+    def _apply(
+        self, t_s: float, x: np.ndarray, planned: Planned | None, held: Certificate | None
+    ) -> Plan:
+        """The plan this step applies: the job's planned for it (when its certificate
+        covers the measured state), else the certified plan one sample on, else the last
+        plan shifted, unchecked; the records that go with it."""
+        n, s, log = self.arm.n, self.settings, self.log
+        robust, certified = self.robust_models, self.certified
+        r_prev = self.r_prev if self.r_prev is not None else x[:n]
+        admission = planned.admission if planned is not None else None
+        if (
+            planned is not None
+            and admission is not None
+            and certified is not None
+            and admission.certificate is not None
+            and not admission.certificate.covers(x, certified.certifier.terminal)
+        ):
+            log.late_jobs += 1  # planned from a state the arm did not reach
+            planned, admission = None, None
+        if planned is not None:
+            if admission is not None and certified is not None:
+                certified.record(t_s, admission)
+            plan, xa = planned.plan, planned.xa
+            if planned.nsl is not None:
+                log.nsl_log.append(planned.nsl)
+            # the next step's disturbance estimate compares its state with this one-sample
+            # prediction; an overflowed one would poison v (and every later prediction)
+            self.x_pred = xa[: 2 * n, 1] if planned.finite else None  # this step's array
+            if robust is not None:
+                robust.record(xa, plan.z, planned.finite, s.horizon)
+            self._pred = xa[:n, 1:].T.copy()
+            noise = shrink(self.noise_sigmas, planned.ctx.lin, 1)
+            log.noise_torque_log.append(np.zeros(n) if noise is None else noise[n : 2 * n])
+            return plan
+        log.noise_torque_log.append(np.zeros(n))
+        if self.free_response is not None:
+            log.nsl_log.append(FreeResponseInfo())  # no plan of its own this step
+        self._pred = np.vstack([self._pred[1:], self._pred[-1:]])
+        if robust is not None:
+            robust.record_held(s.horizon)
+        nu, nz = s.control_horizon, n * s.control_horizon
+        if held is not None and certified is not None:
+            log.held_steps += 1
+            certified.certificate = held
+            states = held.states
+            ahead = states is not None and states.shape[1] > 1
+            self.x_pred = states[0, 1].copy() if states is not None and ahead else None
+            return Plan(held.moves(r_prev, nu), None, PlanSource.CERTIFIED, 0, 0)
+        if certified is not None:
+            log.uncertified_steps += 1
+            log.event(t_s, EventKind.UNCERTIFIED, "no plan within the budget, none certified")
+            certified.certificate = None
+        else:
+            log.event(t_s, EventKind.DEADLINE, "no plan within the budget: the last one shifted")
+        self.x_pred = None
+        shifted = shifted_moves(self.last_plan, n, nz)
+        moves = shifted if shifted is not None else np.zeros(nz)
+        return Plan(moves, None, PlanSource.SHIFTED, 0, 0)
 
     # ------------------------------------------------------------------ views
     @property
@@ -380,25 +437,32 @@ class Governor:
         :func:`refgov.governor.summary.linearization_drift`)."""
         return linearization_drift(self.log.drift_log, 2 * self.arm.n)
 
-    t_log = _logged("t_log", "Step times, s.")
-    r_log = _logged("r_log", "Applied references, one (n,) per step.")
-    pred_log = _logged("pred_log", "The applied plans' predicted angles, one (Np, n) per step.")
-    active_log = _logged("active_log", "Active rows per step.")
-    nsl_log = _logged("nsl_log", "The free response's information per step.")
-    verify_log = _logged("verify_log", "The verification's largest torque correction, N m.")
-    simulated_log = _logged("simulated_log", "Whether the step simulated the closed loop.")
-    events = _logged("events", "The run's events (t_s, kind, detail).")
-    timings = _logged("timings", "Step, linearise, build and solve times, ms.")
-    refinements = _logged("refinements", "Re-solves per step.")
-    solve_calls_ms = _logged("solve_calls_ms", "Every QP solve's time, ms.")
-    qp_failures = _logged("qp_failures", "Steps whose hard QP failed.")
-    box_active_steps = _logged("box_active_steps", "Steps with the increment box active.")
-    box_applied_steps = _logged("box_applied_steps", "Steps applying a move on the box.")
-    closed_form_steps = _logged("closed_form_steps", "Steps that took the closed form.")
-    refinement_cap_steps = _logged("refinement_cap_steps", "Steps at the re-solve cap.")
-    deadline_steps = _logged("deadline_steps", "Steps that reached the deadline.")
-
     # ------------------------------------------------------------------ reports
     def summary(self) -> dict[str, Any]:
         """The ``governor`` entry of ``metrics.json``."""
         return governor_summary(self.log, self.settings, self.robust_models, self.arm.n)
+
+
+LOGGED = (
+    ("t_log", "Step times, s."),
+    ("r_log", "Applied references, one (n,) per step."),
+    ("pred_log", "The applied plans' predicted angles, one (Np, n) per step."),
+    ("active_log", "Active rows per step."),
+    ("nsl_log", "The free response's information per step."),
+    ("verify_log", "The verification's largest torque correction, N m."),
+    ("simulated_log", "Whether the step simulated the closed loop."),
+    ("events", "The run's events (t_s, kind, detail)."),
+    ("timings", "Step, linearise, build and solve times, ms."),
+    ("refinements", "Re-solves per step."),
+    ("solve_calls_ms", "Every QP solve's time, ms."),
+    ("qp_failures", "Steps whose hard QP failed."),
+    ("box_active_steps", "Steps with the increment box active."),
+    ("box_applied_steps", "Steps applying a move on the box."),
+    ("closed_form_steps", "Steps that took the closed form."),
+    ("refinement_cap_steps", "Steps at the re-solve cap."),
+    ("deadline_steps", "Steps that reached the deadline."),
+)
+"""The log's records the governor shows under their own names (read-only views)."""
+
+for _name, _doc in LOGGED:
+    setattr(Governor, _name, _logged(_name, _doc))

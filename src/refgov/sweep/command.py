@@ -28,13 +28,16 @@ CLI_FLAGS: dict[str, str] = {
     "lam": "--lam",
     "prediction": "--prediction",
     "deadline_ms": "--deadline-ms",
+    "work_budget": "--work-budget",
+    "sample_time_s": "--ts",
+    "horizon": "--horizon",
+    "torque_limit_nm": "--torque-limit",
     "robust": "--robust",
     "plant_inertia_scale": "--plant-inertia-scale",
     "payload_kg": "--payload-kg",
     "noise_q_rad": "--noise-q",
     "noise_qd_rad_s": "--noise-qd",
     "seed": "--seed",
-    "torque_limit_nm": "--torque-limit",
     "velocity_limit_rad_s": "--velocity-limit",
     "min_distance_m": "--min-distance",
 }
@@ -134,7 +137,8 @@ def cli_command(config: dict[str, Any], out: str | None = None) -> str | None:
             if value is None:  # the arm's default: the flag left out means the same
                 continue
             # --flag=VALUE: a negative angle list is not taken for an option
-            text = str(int(value)) if key == "seed" else _flag_value(value)
+            whole = key in ("seed", "work_budget", "horizon")
+            text = str(int(value)) if whole else _flag_value(value)
             parts.append(f"{flag}={shlex.quote(text)}")
     for key, (value, flag) in SWITCHES.items():
         if key in settings and settings[key] == value:
