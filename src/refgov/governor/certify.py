@@ -216,6 +216,8 @@ class Certifier:
         for (a, b), k in self._pairs.items():
             self._pair_of[a, b] = k
         self._floor = np.full(len(pairs), self.min_distance_m)  # this certification's
+        self._floor_max = self.min_distance_m
+        self._first = False
         self._zero = np.zeros(arm.n)
         self._mass = np.zeros((nominal.nv, nominal.nv))
         self._direct = bool(
@@ -351,7 +353,7 @@ class Certifier:
         x = np.asarray(x0, dtype=float)
         for i in range(samples):
             yield Work("sample")
-            _, _, _, x = self._sample(plant, refs[min(i, len(refs) - 1)])
+            x = self._sample(plant, refs[min(i, len(refs) - 1)])[4]
         return x
 
     def _issue(
