@@ -73,3 +73,51 @@ def test_the_torque_bound_holds_on_the_level_set(terminal_setup):
             mujoco.mj_forward(model, data)
             tau = pd.torque(model, data)
             assert np.all(np.abs(tau) <= bound + 1e-9), (tau, bound)
+
+
+def test_the_widened_chain_check_implies_every_references_own(terminal_setup):
+    """``chain`` first judges all references at r_0 with the errors widened by
+    |r_k - r_0|: whenever that passes, each reference's own set (its levels through the
+    switches) keeps every limit too; a plan of nearly equal references (an arm at rest)
+    passes it with one model evaluation, a far-reaching one does not."""
+    arm, kp, _, terminal = terminal_setup
+    rng = np.random.default_rng(5)
+    n = arm.n
+    lo, hi = joint_ranges(arm)
+    half_kp = np.sqrt(0.5 * kp)
+    passed = failed = 0
+    for _ in range(60):
+        r0 = lo + (hi - lo) * (0.1 + 0.8 * rng.random(n))
+        spread = rng.choice([1e-9, 1e-4, 1e-2, 0.3])
+        refs = r0 + spread * rng.normal(size=(8, n))
+        x = np.concatenate((r0 + rng.choice([0.0, 1e-3]) * rng.normal(size=n), np.zeros(n)))
+        energy = error_energy(x[:n], x[n:], refs[0], kp)
+        levels = [energy]
+        for k in range(1, len(refs)):
+            energy = (np.sqrt(energy) + half_kp * np.abs(refs[k] - refs[k - 1])) ** 2
+            levels.append(energy)
+        if terminal._widened(refs, np.array(levels)):
+            passed += 1
+            assert all(terminal.holds(r, c) for r, c in zip(refs, levels, strict=True))
+        else:
+            failed += 1
+    assert passed and failed, (passed, failed)
+    # toward a joint limit: r_1 is 0.7 d closer to it than r_0 (d from r_0 to the limit),
+    # its set's error bound is the jump itself, so r_1's set crosses the limit
+    d = 0.05
+    r0 = 0.5 * (lo + hi)
+    r0[0] = arm.joint_limits_rad[0, 1] - d
+    refs = np.array([r0, r0 + 0.7 * d * np.eye(n)[0]])
+    rest = np.concatenate((r0, np.zeros(n)))
+    assert not terminal.holds(refs[1], 0.5 * kp * (refs[1] - r0) ** 2 * (1.0 - SHRINK))
+    assert not terminal.chain(rest, refs)
+    calls = []
+    real = terminal.mass_gravity
+    terminal.mass_gravity = lambda q: calls.append(1) or real(q)
+    try:
+        r0 = 0.5 * (lo + hi)
+        refs = r0 + 1e-9 * rng.normal(size=(60, n))
+        assert terminal.chain(np.concatenate((r0, np.zeros(n))), refs)
+        assert len(calls) <= 1, len(calls)
+    finally:
+        del terminal.mass_gravity

@@ -134,10 +134,21 @@ class TerminalSet:
     def _bound(self, mass: np.ndarray, grav: np.ndarray, levels: np.ndarray) -> np.ndarray:
         """(n,) the torque bound over {V_i <= levels_i} about a reference where M = ``mass``
         and g = ``grav`` (module docstring)."""
-        kp, kd, arm, bounds = self.kp, self.kd, self.arm, self.bounds
-        err = np.sqrt(2.0 * levels / kp)
-        speed = np.sqrt(2.0 * levels)
-        u = np.sqrt(2.0 * levels * (kp + kd * kd))
+        kp, kd = self.kp, self.kd
+        return self._bound_of(
+            mass,
+            grav,
+            np.sqrt(2.0 * levels / kp),
+            np.sqrt(2.0 * levels),
+            np.sqrt(2.0 * levels * (kp + kd * kd)),
+        )
+
+    def _bound_of(
+        self, mass: np.ndarray, grav: np.ndarray, err: np.ndarray, speed: np.ndarray, u: np.ndarray
+    ) -> np.ndarray:
+        """(n,) the torque bound over the states within ``err`` of the reference where
+        M = ``mass`` and g = ``grav``, with speeds within ``speed`` and |u_i| within ``u``."""
+        bounds, arm = self.bounds, self.arm
         return (
             bounds.mass_bound(mass, err) @ u
             + bounds.gravity_bound(grav, err)
@@ -209,19 +220,52 @@ class TerminalSet:
         While r_k is held, V about r_k does not grow; switching to r_{k+1} changes each
         error by the jump, so sqrt(V) grows by at most sqrt(Kp / 2) |r_{k+1} - r_k| per
         joint. Starting from V about r_0 at ``x``, every sample's bound must lie inside
-        the set of r_k that keeps every limit (:meth:`holds`)."""
+        the set of r_k that keeps every limit (:meth:`holds`).
+
+        The check first tries one evaluation at r_0 (:meth:`_widened`): it covers every
+        r_k's set at once, so a plan of nearly equal references (an arm at rest) costs
+        one model evaluation instead of one per reference; only when it fails are the
+        references checked one by one."""
         n = self.arm.n
-        refs = np.atleast_2d(refs)
+        refs = np.atleast_2d(np.asarray(refs, dtype=float))
         energy = error_energy(x[:n], x[n:], refs[0], self.kp)
         half_kp = np.sqrt(0.5 * self.kp)
-        previous = None
-        for r in refs:
-            if previous is not None:
-                jump = np.abs(r - previous)
-                if not jump.any():
-                    continue
-                energy = (np.sqrt(energy) + half_kp * jump) ** 2
-            if not self.holds(r, energy):
-                return False
-            previous = r
-        return True
+        levels = [energy]
+        kept = [refs[0]]
+        for r in refs[1:]:
+            jump = np.abs(r - kept[-1])
+            if not jump.any():
+                continue
+            energy = (np.sqrt(energy) + half_kp * jump) ** 2
+            levels.append(energy)
+            kept.append(r)
+        if len(kept) > 1 and self._widened(np.array(kept), np.array(levels)):
+            return True
+        return all(self.holds(r, c) for r, c in zip(kept, levels, strict=True))
+
+    def _widened(self, refs: np.ndarray, energies: np.ndarray) -> bool:
+        """Whether the sets {V_i <= energies_ki / (1 - SHRINK)} about each ``refs[k]``
+        all keep every limit, judged at refs[0] alone: a state within E_k of r_k is
+        within E_k + |r_k - r_0| of r_0, so the bounds about r_0 with the widened error
+        E* = max_k (E_k + |r_k - r_0|), the largest speed bound W* and the largest
+        |u| bound U* cover every set (the mean value theorem on M and g, as in the
+        module docstring). Sound and conservative; cheap: one cached model evaluation."""
+        at = self._at(refs[0])
+        if at is None:
+            return False
+        mass, grav, joint, pairs = at
+        kp, kd = self.kp, self.kd
+        levels = energies / (1.0 - SHRINK)
+        speed = np.sqrt(2.0 * levels).max(axis=0)
+        err = (np.sqrt(2.0 * levels / kp) + np.abs(refs - refs[0])).max(axis=0)
+        if np.any(0.5 * kp * err * err > joint) or np.any(0.5 * speed * speed > joint):
+            return False
+        if (
+            pairs.size
+            and self.collision is not None
+            and np.any(pairs - np.dot(self.collision.levers, err) < self.min_distance_m)
+        ):
+            return False
+        u = np.sqrt(2.0 * levels * (kp + kd * kd)).max(axis=0)
+        bound = self._bound_of(mass, grav, err, speed, u)
+        return bool(np.all(bound <= self.arm.torque_limits_nm * (1.0 - TORQUE_MARGIN_FRACTION)))
