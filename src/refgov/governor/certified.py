@@ -179,7 +179,7 @@ class CertifiedPlans:
             log,
             s.control_horizon,
             rounds=CERTIFY_ROUNDS if unlimited else BUDGET_ROUNDS,
-            collect=BUDGET_COLLECT,
+            collect=s.horizon if unlimited else BUDGET_COLLECT,
         )
 
     def held(self, x: np.ndarray, first: bool) -> Certificate | None:
