@@ -1,0 +1,1 @@
+"""The mutation check: the runner (:mod:`run`) and its catalogue (``catalogue.toml``)."""
