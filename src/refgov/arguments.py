@@ -10,10 +10,13 @@ import math
 import re
 import sys
 from collections.abc import Sequence
-from typing import NoReturn
+from typing import TYPE_CHECKING, NoReturn
 
 from refgov.errors import ConfigError
 from refgov.scenarios import SCENARIOS
+
+if TYPE_CHECKING:  # imported when parsed: `refgov --help` stays quick
+    from refgov.uncertainty import UncertaintySet
 
 EXIT_BAD_INPUT = 2
 
@@ -320,7 +323,7 @@ def parse_seed(text: str) -> int:
     return value
 
 
-def parse_robust(text: str | None) -> object:
+def parse_robust(text: str | None) -> UncertaintySet | None:
     from refgov.uncertainty import UncertaintySet
 
     if text is None:

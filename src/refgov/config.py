@@ -275,10 +275,18 @@ class RunConfig:
     def scenario_spec(self) -> Scenario:
         return get_scenario(self.scenario)
 
+    @property
+    def uncertainty_set(self) -> UncertaintySet | None:
+        """``robust`` as the uncertainty set it is once constructed (``__post_init__``
+        reads its text or dict into one), typed as such."""
+        robust = self.robust
+        return robust if isinstance(robust, UncertaintySet) else None
+
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready form (written as ``config.json``)."""
         d = asdict(self)
-        d["robust"] = None if self.robust is None else self.robust.to_dict()
+        robust = self.uncertainty_set
+        d["robust"] = None if robust is None else robust.to_dict()
         return {k: (list(v) if isinstance(v, tuple) else v) for k, v in d.items()}
 
 

@@ -29,8 +29,8 @@ it has them filled in at construction, so ``RunConfig().kp == (450.0, 60.0)``.
 
 from __future__ import annotations
 
-from dataclasses import replace
-from typing import Any, Protocol, TypeVar
+from dataclasses import Field, replace
+from typing import Any, ClassVar, Protocol, TypeVar
 
 import numpy as np
 
@@ -39,16 +39,25 @@ from refgov.errors import ConfigError, ModelError
 
 
 class Resolvable(Protocol):
-    """What :func:`resolve` reads of a run's configuration (a RunConfig dataclass)."""
+    """What :func:`resolve` reads of a run's configuration (a frozen RunConfig dataclass:
+    read-only fields)."""
 
-    initial_rad: tuple[float, ...] | None
-    target_rad: tuple[float, ...] | None
-    kp: tuple[float, ...] | None
-    kd: tuple[float, ...] | None
-    psi: tuple[float, ...] | None
-    lam: tuple[float, ...] | None
-    keyframe: str | None
-    __dataclass_fields__: dict[str, Any]
+    __dataclass_fields__: ClassVar[dict[str, Field[Any]]]
+
+    @property
+    def initial_rad(self) -> tuple[float, ...] | None: ...
+    @property
+    def target_rad(self) -> tuple[float, ...] | None: ...
+    @property
+    def kp(self) -> tuple[float, ...] | None: ...
+    @property
+    def kd(self) -> tuple[float, ...] | None: ...
+    @property
+    def psi(self) -> tuple[float, ...] | None: ...
+    @property
+    def lam(self) -> tuple[float, ...] | None: ...
+    @property
+    def keyframe(self) -> str | None: ...
 
 
 C = TypeVar("C", bound=Resolvable)

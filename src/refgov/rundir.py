@@ -172,7 +172,8 @@ def write_files(result: RunResult, folder: Path, *, recording: bool = True) -> N
     """Write the run's files into ``folder`` (which must exist)."""
     (folder / METRICS_FILE).write_text(json.dumps(result.metrics, indent=2) + "\n")
     (folder / CONFIG_FILE).write_text(json.dumps(resolved_config(result), indent=2) + "\n")
-    np.savez_compressed(folder / TRAJECTORY_FILE, **result.arrays())
+    arrays: dict[str, Any] = result.arrays()  # names: arrays (not numpy's keyword options)
+    np.savez_compressed(folder / TRAJECTORY_FILE, **arrays)
     if recording:
         from refgov.recording import write_recording
 

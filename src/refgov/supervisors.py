@@ -84,7 +84,7 @@ def governor_settings(config: RunConfig) -> GovernorSettings:
         coulomb_deadband_rad_s=float(
             config.extra.get("coulomb_deadband_rad_s", COULOMB_DEADBAND_RAD_S)
         ),
-        robust=config.robust,
+        robust=config.uncertainty_set,
     )
 
 

@@ -111,7 +111,8 @@ class UncertaintySet:
         if isinstance(value, str):
             return cls.parse(value)
         if isinstance(value, dict):
-            fields = {KEYS.get(k, k): v for k, v in value.items()}
+            given: dict[str, Any] = value
+            fields = {KEYS.get(k, k): v for k, v in given.items()}
             unknown = sorted(set(fields) - {f for f in cls.__dataclass_fields__})
             if unknown:
                 raise ConfigError(

@@ -14,7 +14,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from refgov.errors import ConfigError
-from refgov.governor.prediction import Prediction
+from refgov.governor.prediction import View
 from refgov.governor.solver import FEASIBILITY_TOL
 
 
@@ -84,7 +84,7 @@ class OutputBound:
         )
 
     def rows(
-        self, prediction: Prediction, i: np.ndarray, j: np.ndarray, col: np.ndarray
+        self, prediction: View, i: np.ndarray, j: np.ndarray, col: np.ndarray
     ) -> tuple[np.ndarray, np.ndarray]:
         """(G, h) for the selected (i, j, col), col as in :meth:`excess`."""
         g, G = prediction.rows(i, j, self._col_channel[col])

@@ -55,6 +55,7 @@ from refgov.governor.robust import RobustModels, model_view
 from refgov.governor.settings import GovernorSettings
 from refgov.governor.solver import QPResult, solve_qp
 from refgov.governor.step import DeadlineReached, StepContext
+from refgov.governor.uncertainty import MultiPrediction
 from refgov.governor.verify import PlanVerifier
 
 __all__ = [
@@ -241,7 +242,7 @@ class FallbackChain:
     ) -> tuple[int, int]:
         """:meth:`Refiner.screen` of plan ``z`` (nominal ``xa``) on every model."""
         view = model_view(self.robust, prediction)
-        if view is not prediction:
+        if isinstance(view, MultiPrediction):  # the nominal's and the member vertices'
             vertices = [p.augmented(z) for p in view.models[1:]]
             xa = np.concatenate([xa, *vertices])
         return ctx.refiner.screen(view, z, skip_first, xa)

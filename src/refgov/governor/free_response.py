@@ -288,9 +288,9 @@ class FreeResponse:
                 point_exact.append((rest, exact_rest))
             info.evaluations += int(rest.size)
             if far < Np - 1:
-                starts = np.arange(far, Np - 1)
-                ends = starts * J.size + J.size - 1
-                nxt = (starts + 1) * J.size  # the next sample's start: same state, same r
+                first = np.arange(far, Np - 1)
+                ends = first * J.size + J.size - 1
+                nxt = (first + 1) * J.size  # the next sample's start: same state, same r
                 done = np.zeros(X.shape[0], dtype=bool)
                 done[probes] = True
                 done[rest] = True

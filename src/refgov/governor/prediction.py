@@ -31,8 +31,9 @@ only for the (i, j) the QP needs.
 from __future__ import annotations
 
 import itertools
-from collections.abc import Callable
+from collections.abc import Callable, Hashable
 from dataclasses import dataclass
+from typing import Protocol
 
 import numpy as np
 
@@ -72,6 +73,25 @@ def _power(squares: list[np.ndarray], e: int) -> np.ndarray:
     if result is None:
         return np.eye(squares[0].shape[0])
     return result
+
+
+class View(Protocol):
+    """What the working set, the screening and the output bounds read of a prediction:
+    a :class:`Prediction`, or the nominal and vertex models as one set of channels
+    (:class:`refgov.governor.uncertainty.MultiPrediction`)."""
+
+    @property
+    def version(self) -> Hashable:
+        """Changes whenever the outputs change (row caches key on it)."""
+        ...
+
+    def outputs_by_step(self, z: np.ndarray, xa: np.ndarray | None = None) -> np.ndarray:
+        """(m, ny, Np) the outputs of plan ``z`` at every physics step."""
+        ...
+
+    def rows(self, i: np.ndarray, j: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(g, G): output y at physics step j of sample i is g + G z."""
+        ...
 
 
 @dataclass

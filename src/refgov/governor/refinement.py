@@ -24,7 +24,7 @@ from refgov.governor.constraints import (
     IncrementBound,
     OutputBound,
 )
-from refgov.governor.prediction import Prediction
+from refgov.governor.prediction import Prediction, View
 from refgov.governor.qp import WorkingSet
 from refgov.governor.solver import FEASIBILITY_TOL
 
@@ -191,7 +191,7 @@ class Refiner:
                 working.rows[name] = rows[rows[:, 0] > 0]
             self.working = working
 
-    def output_rows(self, prediction: Prediction) -> list[tuple[np.ndarray, np.ndarray]]:
+    def output_rows(self, prediction: View) -> list[tuple[np.ndarray, np.ndarray]]:
         """(G, h) of every bound's working-set rows (G z <= h)."""
         return [
             self.rows(prediction, bound)
@@ -222,7 +222,7 @@ class Refiner:
         """Output rows in the working set."""
         return self.working.size()
 
-    def rows(self, prediction: Prediction, bound: OutputBound) -> tuple[np.ndarray, np.ndarray]:
+    def rows(self, prediction: View, bound: OutputBound) -> tuple[np.ndarray, np.ndarray]:
         """(G, h) of ``bound``'s working-set rows, computing only rows added since last call.
 
         Within one step the working set only grows by appending, so the rows built for it
@@ -243,7 +243,7 @@ class Refiner:
         return G, h
 
     def _bound_rows(
-        self, prediction: Prediction, bound: OutputBound, rows: np.ndarray
+        self, prediction: View, bound: OutputBound, rows: np.ndarray
     ) -> tuple[np.ndarray, np.ndarray]:
         """``bound.rows`` of (i, j, col) ``rows``, the applied sample's (i = 0) with its
         room (:data:`VERIFIED_SLACK`)."""
@@ -267,7 +267,7 @@ class Refiner:
     # ------------------------------------------------------------------ screening
     def screen(
         self,
-        prediction: Prediction,
+        prediction: View,
         z: np.ndarray,
         skip_first: bool,
         xa: np.ndarray | None = None,
@@ -346,7 +346,7 @@ class Refiner:
             room -= fresh
         return violated, added
 
-    def _make_room(self, prediction: Prediction, z: np.ndarray, needed: int) -> int:
+    def _make_room(self, prediction: View, z: np.ndarray, needed: int) -> int:
         """Room for ``needed`` new rows under :data:`MAX_ROWS`: when full, the working
         rows with the most slack at ``z`` (beyond KEEP_TOL) leave first. Returns the room.
 
@@ -361,7 +361,7 @@ class Refiner:
             if self.working.get(bound.name).size:
                 G, h = self.rows(prediction, bound)
                 s = h - G @ z
-                slack += [(float(s[k]), bound.name, k) for k in np.flatnonzero(s > KEEP_TOL)]
+                slack += [(float(s[k]), bound.name, int(k)) for k in np.flatnonzero(s > KEEP_TOL)]
         slack.sort(key=lambda e: -e[0])
         drop: dict[str, list[int]] = {}
         for _, name, k in slack[: needed - room]:
@@ -388,7 +388,7 @@ class Refiner:
         self.box_rows = keep
         return int(active)
 
-    def keep_active(self, prediction: Prediction, z: np.ndarray) -> int:
+    def keep_active(self, prediction: View, z: np.ndarray) -> int:
         """Count active rows; carry near-active ones to the next step."""
         box_active = self._keep_box_rows(z)
         if not any(rows.size for rows in self.working.rows.values()):

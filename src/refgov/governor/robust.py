@@ -72,6 +72,12 @@ heaviest weight, once it has fitted MEMBER_FITS informative samples
 (:meth:`RobustModels.update_members`)."""
 
 
+Envelope = tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, int]
+"""One step's predicted outputs over the set (:meth:`RobustModels.envelope`): the lowest
+and highest angle, the lowest and highest torque, the nominal's lowest and highest torque
+(Np, n) each, and the member count."""
+
+
 @dataclass
 class Vertex:
     """A corner of the uncertainty set: that plant under the governor's PD law."""
@@ -151,7 +157,7 @@ class RobustModels:
     estimate: PlantEstimate = field(init=False)
     member_log: list[tuple[float, tuple[int, ...]]] = field(init=False, default_factory=list)
     estimate_log: list[np.ndarray] = field(init=False, default_factory=list)
-    robust_log: list[tuple[np.ndarray, ...]] = field(init=False, default_factory=list)
+    robust_log: list[Envelope] = field(init=False, default_factory=list)
     multi: MultiPrediction | None = field(init=False, default=None)
     hard: np.ndarray | None = field(init=False, default=None)
     vertex_linear: list[Prediction] = field(init=False, default_factory=list)
@@ -383,7 +389,7 @@ class RobustModels:
         self.estimate_log.append(self.estimate.weights.copy())
         self.robust_log.append(self.envelope(z, horizon))
 
-    def envelope(self, z: np.ndarray, horizon: int) -> tuple[np.ndarray, ...]:
+    def envelope(self, z: np.ndarray, horizon: int) -> Envelope:
         """The applied plan's predicted outputs over the set, per predicted sample i
         (Np, n) each: the lowest and highest angle and commanded torque of any model in
         the rows (the nominal and the member vertices) over the sample's physics steps,

@@ -21,6 +21,8 @@ the joint angles and torques the plant will see, to the constraint solver's tole
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import mujoco
 import numpy as np
 
@@ -109,17 +111,20 @@ class SampleSimulator:
         q = np.empty((total, n))
         qd = np.empty((total, n))
         tau = np.empty((total, n))
-        step1, step2, torque = mujoco.mj_step1, mujoco.mj_step2, pd.torque
+        step1, step2 = mujoco.mj_step1, mujoco.mj_step2
+        torque: Callable[[mujoco.MjModel, mujoco.MjData], np.ndarray] = pd.torque
         cmodel, cdata = self._ctrl_model, self._ctrl_data
         if cmodel is not None and cdata is not None:  # the PD computes on its own model
             fwd_pos, fwd_vel = mujoco.mj_fwdPosition, mujoco.mj_fwdVelocity
 
-            def torque(model: mujoco.MjModel, d: mujoco.MjData) -> np.ndarray:
+            def on_own_model(model: mujoco.MjModel, d: mujoco.MjData) -> np.ndarray:
                 cdata.qpos[:] = d.qpos
                 cdata.qvel[:] = d.qvel
                 fwd_pos(cmodel, cdata)
                 fwd_vel(cmodel, cdata)
                 return pd.torque(cmodel, cdata)
+
+            torque = on_own_model
 
         if self._direct:  # every DoF an actuated joint in order, unit gear
             qpos, qvel, ctrl = data.qpos, data.qvel, data.ctrl

@@ -25,7 +25,7 @@ DEFAULT_SOLVER = "clarabel"
 FEASIBILITY_TOL = 1e-6
 """Largest accepted violation of a (dimensionless) constraint row."""
 
-SOLVER_OPTIONS: dict[str, dict[str, object]] = {
+SOLVER_OPTIONS: dict[str, dict[str, Any]] = {
     # OSQP's default tolerances leave violations far above FEASIBILITY_TOL (see M-037).
     "osqp": {"eps_abs": 1e-9, "eps_rel": 1e-9, "max_iter": 20000},
     "scs": {"eps_abs": 1e-9, "eps_rel": 1e-9},
@@ -96,11 +96,13 @@ def _csc_fast(M: np.ndarray) -> sp.csc_matrix:
     rows, cols = M.shape
     indices, indptr = _dense_pattern(rows, cols)
     out = sp.csc_matrix.__new__(sp.csc_matrix)
-    out._shape = (rows, cols)
+    # the fields scipy's constructor sets, set directly: its private shape and its print
+    # limit (Final in the stubs) are what the constructor would set
+    out._shape = (rows, cols)  # type: ignore[attr-defined]
     out.data = M.ravel(order="F")
     out.indices = indices
     out.indptr = indptr
-    out.maxprint = 50
+    out.maxprint = 50  # type: ignore[misc]
     return out
 
 
@@ -131,7 +133,8 @@ def _status(solution: qpsolvers.Solution) -> str:
 def _as(M: Any, sparse: bool) -> Any:
     """``M`` in the form the backend takes: CSC for sparse backends, dense otherwise."""
     if sp.issparse(M):
-        return M.tocsc() if sparse else M.toarray()
+        matrix: Any = M  # issparse narrows to scipy's bare SparseABC (no methods in the stubs)
+        return matrix.tocsc() if sparse else matrix.toarray()
     return _csc(M) if sparse else M
 
 

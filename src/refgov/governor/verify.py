@@ -214,7 +214,7 @@ class PlanVerifier:
                 robust.verify_vertices(
                     z,
                     skip_first,
-                    lambda y, samples=1: self.near_bounds(ctx, y, samples),
+                    partial(self.near_bounds, ctx),
                     partial(self.sample_excess, ctx.refiner),
                 ),
             )

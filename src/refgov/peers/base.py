@@ -62,6 +62,8 @@ class PeerGovernor:
         init=False, default_factory=lambda: {"torque_nm": 0.0, "joint_rad": 0.0}
     )
     prediction_error: list[np.ndarray] = field(init=False, default_factory=list)
+    # the model's one-sample map (x, r) -> x+ (a CasADi function), set by _build
+    _sample: Any = field(init=False, default=None, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         self.par = arm_parameters(self.arm)

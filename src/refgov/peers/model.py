@@ -195,7 +195,7 @@ class PeerSettings:
         # the same checks as refgov's own runs: joint counts, Ts a whole number of steps
         config = resolve(config, arm)
         substeps = substeps_per_sample(config, arm)
-        check_weights(config.psi, config.lam)
+        check_weights(config.psi or (), config.lam or ())  # resolved: never None
         extra = dict(config.extra or {})
         return cls(
             sample_time_s=float(config.sample_time_s),

@@ -154,7 +154,8 @@ class SlsqpNMPC(PeerGovernor):
             return np.vstack([-JT, JT, -T, T])
 
         t0 = time.perf_counter()
-        res = minimize(
+        # scipy-stubs types a constraint's fun as scalar-valued; SLSQP takes a vector
+        res = minimize(  # type: ignore[call-overload]
             fun,
             L.T @ z0,
             jac=jac,

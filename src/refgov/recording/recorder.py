@@ -173,7 +173,9 @@ def _log_arm(stream: rr.RecordingStream, v: Validated) -> None:
         static=True,
         strict=True,
     )
-    send_columns(stream, "arm", v.t_s, rr.LineStrips3D.columns(strips=v.arm_points_m))
+    # rerun takes the (frames, points, 3) array; its annotation names sequences only
+    strips = rr.LineStrips3D.columns(strips=v.arm_points_m)  # type: ignore[arg-type]
+    send_columns(stream, "arm", v.t_s, strips)
     points, labels = _merged_points(v.arm_points_m, _chain_labels(v.names, v.arm_points_m.shape[1]))
     labels = _shared_labels(points, labels)
     n_steps, n_points, _ = points.shape
@@ -225,6 +227,7 @@ def _log_geoms(stream: rr.RecordingStream, geoms: ArmGeoms) -> None:
         quat = geoms.quaternions_xyzw[:, idx]
         parts = np.full(frames_n, idx.size)
         flat_q = quat.reshape(-1, 4)
+        static: rr.Capsules3D | rr.Cylinders3D | rr.Boxes3D | rr.Ellipsoids3D
         if kind == "capsule":
             # rerun's capsule runs from its origin along +z; MuJoCo's is centred
             start = pos - _rotate_z(quat) * size[None, :, 1:2]

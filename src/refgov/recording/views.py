@@ -261,7 +261,12 @@ def status_views(v: Validated, gov: ValidatedGovernor, plot_px: Px) -> list[rrb.
     data: list[Series] = [(gov.t_s, gov.active_constraints.astype(np.float64))]
     if gov.active_rows is not None:
         data += [
-            (gov.t_s, gov.active_rows[:, j, ACTIVE_KINDS.index(kind), ACTIVE_SIDES.index(side)])
+            (
+                gov.t_s,
+                gov.active_rows[:, j, ACTIVE_KINDS.index(kind), ACTIVE_SIDES.index(side)].astype(
+                    np.float64
+                ),
+            )
             for j, kind, side in rows
         ]
     entries = 1 + len(rows) + len(set(gov.fallback_kind))

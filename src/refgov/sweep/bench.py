@@ -187,11 +187,10 @@ def _start_cluster(folder: Path) -> tuple[str, list[subprocess.Popen[bytes]]]:
     dask = str(Path(sys.executable).with_name("dask"))
     sched = folder / "scheduler.json"
     log = open(folder / "dask.log", "wb")  # noqa: SIM115  (closed with the processes)
-    common = {"stdout": log, "stderr": log, "start_new_session": True}
     procs = [
         subprocess.Popen(
             [dask, "scheduler", *LOOPBACK_FLAGS, "--port", "0", "--scheduler-file", str(sched)],
-            **common,
+            stdout=log, stderr=log, start_new_session=True,
         )
     ]  # fmt: skip
     deadline = time.monotonic() + 60
@@ -203,7 +202,7 @@ def _start_cluster(folder: Path) -> tuple[str, list[subprocess.Popen[bytes]]]:
         subprocess.Popen(
             [dask, "worker", address, "--nthreads", "1", "--nworkers", "2", *LOOPBACK_FLAGS,
              "--local-directory", str(folder / "worker")],
-            **common,
+            stdout=log, stderr=log, start_new_session=True,
         )
     )  # fmt: skip
     return address, procs

@@ -186,7 +186,8 @@ def check_scheduler(address: str, security: Any) -> None:
         from distributed.security import Security
 
         configured = Security()  # Dask's configuration: distributed.comm.tls.*
-        if not (configured.tls_ca_file and configured.tls_client_cert):
+        # set by Security.__init__ from the configuration; the class does not declare them
+        if not (configured.tls_ca_file and configured.tls_client_cert):  # type: ignore[attr-defined]
             raise ConfigError(
                 f"--scheduler {address}: TLS needs --tls-ca-file, --tls-cert and --tls-key "
                 "(or distributed.comm.tls.ca-file and distributed.comm.tls.client.cert in "

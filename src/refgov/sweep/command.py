@@ -65,7 +65,7 @@ def robust_text(value: Any) -> str:
     the set itself), every number written exactly."""
     from refgov.simulation import RunConfig
 
-    robust = RunConfig(robust=value).robust
+    robust = RunConfig(robust=value).uncertainty_set
     if robust is None:
         return ""
     (i_lo, i_hi), (p_lo, p_hi) = robust.inertia, robust.payload_kg
