@@ -47,7 +47,7 @@ ROOT = Path(__file__).resolve().parents[2]
 CATALOGUE = Path(__file__).with_name("catalogue.toml")
 PACKAGE = Path("src") / "refgov"
 MODULE = "<module>"
-COPY = ("src", "tests", "models", "pyproject.toml", "README.md")
+COPY = ("src", "tests", "tools", "models", "pyproject.toml", "README.md")
 PYTEST = ["-q", "-p", "no:cacheprovider"]
 FAST_SUBSET = [
     "-x",
@@ -295,7 +295,7 @@ def _copy_repo(dest: Path) -> None:
     for name in COPY:
         src = ROOT / name
         if src.is_dir():
-            shutil.copytree(src, dest / name, ignore=shutil.ignore_patterns("__pycache__"))
+            shutil.copytree(src, dest / name, ignore=shutil.ignore_patterns("__pycache__", ".venv"))
         else:
             shutil.copy2(src, dest / name)
 
