@@ -350,3 +350,21 @@ def test_reference_rejects_mismatched_or_bad_vectors(cls):
         cls(np.zeros(2), np.zeros(3), *extra)
     with pytest.raises(ConfigError):
         cls(np.zeros(2), np.array([0.0, np.nan]), *extra)
+
+
+def test_extra_takes_its_known_keys_and_refuses_others_naming_them():
+    """A typo in ``extra`` is an error naming the key and the known keys, never ignored;
+    a known key takes a value of its type and range."""
+    from refgov.config import EXTRA_KEYS
+
+    config = RunConfig(
+        "governor-constrained", extra={"disturbance_gain": 0.1, "closed_form": False}
+    )
+    assert config.extra == {"disturbance_gain": 0.1, "closed_form": False}
+    with pytest.raises(ConfigError, match="'disturbence_gain'") as err:
+        RunConfig("governor-constrained", extra={"disturbence_gain": 0.1})
+    assert all(key in str(err.value) for key in EXTRA_KEYS)
+    with pytest.raises(ConfigError, match="closed_form='no': expected a bool"):
+        RunConfig("governor-constrained", extra={"closed_form": "no"})
+    with pytest.raises(ConfigError, match=r"disturbance_gain=1.5: expected a number in \[0, 1\]"):
+        RunConfig("governor-constrained", extra={"disturbance_gain": 1.5})
