@@ -13,12 +13,12 @@ from refgov.governor.solver import FEASIBILITY_TOL, solve_qp
 P, Q, G, H = np.array([[2.0]]), np.array([-2.0]), np.array([[1.0]]), np.array([0.5])
 
 
-def _backend_answers(monkeypatch, x) -> None:
-    """A backend that reports success with the given x."""
+def _backend_answers(monkeypatch, x, found: bool = True) -> None:
+    """A backend that reports success (or, with ``found`` False, failure) with the given x."""
 
     def solve_problem(problem, solver, **kwargs):
         solution = qpsolvers.Solution(problem)
-        solution.found = True
+        solution.found = found
         solution.x = None if x is None else np.asarray(x, dtype=float)
         solution.extras = {"status": "Solved"}
         return solution
@@ -42,6 +42,24 @@ def test_a_reported_success_is_checked(monkeypatch, x, reason):
     assert result.x is None
     assert reason in result.status
     assert "Solved" in result.status  # the backend's own word is kept
+
+
+def test_a_reported_failure_is_a_failure_even_with_an_x_that_holds(monkeypatch):
+    """qpsolvers' ``found`` is the backend's verdict: an x that satisfies the rows does not
+    overrule a backend that says it failed (its x may be an unconverged iterate)."""
+    _backend_answers(monkeypatch, [0.0], found=False)
+    result = solve_qp(P, Q, G, H, "clarabel")
+    assert result.found is False
+    assert result.x is None
+
+
+def test_a_success_a_thousandth_over_a_row_is_refused(monkeypatch):
+    """In the rows' own units (rad, N m) a thousandth over a row is a limit passed: such
+    an x is refused whatever the backend says."""
+    _backend_answers(monkeypatch, [0.5 + 1e-3])
+    result = solve_qp(P, Q, G, H, "clarabel")
+    assert result.found is False
+    assert "infeasible x" in result.status
 
 
 def test_a_success_within_the_tolerance_is_taken(monkeypatch):
