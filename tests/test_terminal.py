@@ -1,7 +1,8 @@
 """refgov.governor.terminal: the level sets where holding a reference keeps every limit.
 
 * the torque bound of a level set holds at states drawn inside it (the PD law on the
-  arm's own model), on the paper's arm, the UR5e and the Panda;
+  arm's own model), on the paper's arm, the UR5e and the Panda, and on the boundary of
+  large sets of the paper's arm;
 * a set that holds keeps its error bounds inside the joint limits and its torque bound
   inside the torque limits, up to the edge of what holds; a reference past a limit has
   no set;
@@ -61,15 +62,20 @@ def _edge(accept, lo: float = 0.0, hi: float = 1.0, steps: int = 40) -> float:
     return lo
 
 
-def _commanded(arm, kp, kd, r, q, qd) -> np.ndarray:
-    """The PD law's torque at (q, qd) holding r, on the arm's own model."""
+def _commanded(arm, kp, kd):
+    """torque(r, q, qd): the PD law's torque at (q, qd) holding r, on the arm's own model."""
     model = arm.new_model()
     data = mujoco.MjData(model)
     pd = PDLayer(arm, PDGains(kp, kd))
-    pd.set_reference(r, np.zeros(arm.n), np.zeros(arm.n))
-    data.qpos[arm.qpos_ids], data.qvel[arm.dof_ids] = q, qd
-    mujoco.mj_forward(model, data)
-    return pd.torque(model, data)
+    zero = np.zeros(arm.n)
+
+    def torque(r, q, qd):
+        pd.set_reference(r, zero, zero)
+        data.qpos[arm.qpos_ids], data.qvel[arm.dof_ids] = q, qd
+        mujoco.mj_forward(model, data)
+        return pd.torque(model, data)
+
+    return torque
 
 
 def _on_plant(arm, kp, kd, substeps, refs, q0, qd0, hold_s=HOLD_S):
@@ -104,17 +110,39 @@ def _assert_limits(arm, q, tau, what) -> None:
 def test_the_torque_bound_holds_inside_the_set(name):
     """|tau| under the PD law at states of {V_i <= c_i} stays within torque_bound(r, c),
     from sets at rest scale (the dead band's speeds, where the Coulomb term counts) to
-    sets a joint limit allows."""
+    sets far larger than a joint limit allows (where the mass matrix's change and the
+    Coriolis torques count); most states on the set's boundary."""
     arm, kp, kd, _ = _setup(name)
     sets = TerminalSet(arm, kp, kd)
-    rng = np.random.default_rng(11)
-    for _ in range(12):
+    torque = _commanded(arm, kp, kd)
+    rng = np.random.default_rng(1)
+    for _ in range(40):
         r = _reference(arm, rng)
-        levels = 0.5 * rng.uniform(0.02, 2.0, arm.n) ** 2 * rng.choice([1e-3, 1.0, 5.0])
+        scale = rng.choice([1e-3, 1.0, 5.0, 50.0])
+        levels = 0.5 * rng.uniform(0.02, 2.0, arm.n) ** 2 * scale
         bound = sets.torque_bound(r, levels)
-        for _ in range(30):
-            q, qd = _state_on_levels(r, levels, kp, rng, inside=rng.choice([1.0, rng.random()]))
-            tau = _commanded(arm, kp, kd, r, q, qd)
+        for k in range(40):
+            inside = 1.0 if k % 4 else rng.random()
+            q, qd = _state_on_levels(r, levels, kp, rng, inside=inside)
+            tau = torque(r, q, qd)
+            assert np.all(np.abs(tau) <= bound), (r, levels, np.abs(tau) - bound)
+
+
+def test_the_torque_bound_holds_on_the_boundary_of_large_sets():
+    """The same on the paper's arm for sets a hundred times larger than a joint limit
+    allows (errors past a radian, where M(q) changes most along the elbow), 300 states
+    on each set's boundary."""
+    arm, kp, kd, _ = _setup("two_link_arm.xml")
+    sets = TerminalSet(arm, kp, kd)
+    torque = _commanded(arm, kp, kd)
+    rng = np.random.default_rng(2)
+    for i in range(12):
+        r = _reference(arm, rng)
+        levels = 0.5 * rng.uniform(0.5, 2.0, arm.n) ** 2 * (50.0 if i % 2 else 200.0)
+        bound = sets.torque_bound(r, levels)
+        for _ in range(300):
+            q, qd = _state_on_levels(r, levels, kp, rng)
+            tau = torque(r, q, qd)
             assert np.all(np.abs(tau) <= bound), (r, levels, np.abs(tau) - bound)
 
 
