@@ -51,10 +51,11 @@ from mutation.catalogue import (
 )
 
 COPY = ("src", "tests", "tools", "models", "pyproject.toml", "README.md")
-PYTEST = ["-q", "-p", "no:cacheprovider"]
+# the slow group too (pyproject's addopts leave it out of a plain run, listed tests included)
+PYTEST = ["-q", "-p", "no:cacheprovider", "-m", ""]
 FAST_SUBSET = [
     "-x",
-    "--ignore=tests/test_peers.py",  # the CasADi/SLSQP peers: no mutated module
+    "--ignore=tests/peers/test_peers.py",  # the CasADi/SLSQP peers: no mutated module
     "--ignore=tests/test_comparison.py",  # report and figures: no mutated module
 ]
 

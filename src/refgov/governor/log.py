@@ -44,7 +44,7 @@ class Event(NamedTuple):
 
 
 def _timings() -> dict[str, list[float]]:
-    return {"step_ms": [], "linearize_ms": [], "build_ms": [], "solve_ms": []}
+    return {"step_ms": [], "linearize_ms": [], "build_ms": [], "solve_ms": [], "certify_ms": []}
 
 
 @dataclass
@@ -54,16 +54,24 @@ class GovernorLog:
     Per step (one entry each): ``t_log`` (s), ``r_log`` the applied reference (n,),
     ``pred_log`` the applied plan's predicted angles (Np, n), ``active_log`` the active
     rows, ``refinements`` the re-solves, ``simulated_log`` whether the closed loop was
-    simulated, ``drift_log`` the linearisation's (closed, torque) maps, and
-    ``timings`` (step, linearise, build, solve ms). Per event or call: ``nsl_log`` (the
+    simulated, ``drift_log`` the linearisation's (closed, torque) maps,
+    ``active_rows_log`` the active rows by joint, kind and side (n, 3, 2),
+    ``noise_torque_log`` how far the measurement noise can move each torque (n,), and
+    ``timings`` (ms: the step; its linearisation with the prediction and cost; the QP
+    stages' rows, screening and verification; the QP solver; the certification's
+    simulation). Per event or call: ``nsl_log`` (the
     free response's :class:`FreeResponseInfo`), ``verify_log`` (the verification's
     largest torque correction, N m), ``solve_calls_ms``, ``events``. Counters: the
     steps whose hard QP failed (``qp_failures``), that had the increment box active
     in the plan / in the applied move, that took the closed form, that reached the
-    re-solve cap, and that hit the deadline; and the certification's: the steps that
-    applied the certified plan in place of their own, that had no certified plan, that
-    certified a new plan (by simulation, or by the terminal sets alone), and the physics
-    steps simulated to certify.
+    re-solve cap, and that ended with their planning unfinished (``deadline_steps``); the
+    certification's: the steps that applied the certified plan in place of their own,
+    that had no certified plan, that certified a new plan (by simulation, or by the
+    terminal sets alone), that scaled their plan, and the physics steps simulated to
+    certify; the budget's: the steps that applied the certified plan one sample on
+    because no plan was ready for them (``held_steps``), the planning jobs dropped (their
+    step passed, or the arm was not where they planned from), and the steps whose wall
+    time passed ``deadline_ms`` (``deadline_overruns``).
     """
 
     t_log: list[float] = field(default_factory=list)
@@ -78,6 +86,8 @@ class GovernorLog:
     refinements: list[int] = field(default_factory=list)
     solve_calls_ms: list[float] = field(default_factory=list)
     drift_log: list[tuple[np.ndarray, np.ndarray]] = field(default_factory=list, repr=False)
+    active_rows_log: list[np.ndarray] = field(default_factory=list, repr=False)
+    noise_torque_log: list[np.ndarray] = field(default_factory=list, repr=False)
     qp_failures: int = 0
     box_active_steps: int = 0
     box_applied_steps: int = 0
@@ -86,6 +96,9 @@ class GovernorLog:
     deadline_steps: int = 0
     certified_fallback_steps: int = 0
     uncertified_steps: int = 0
+    held_steps: int = 0
+    late_jobs: int = 0
+    deadline_overruns: int = 0
     scaled_steps: int = 0
     certified_steps: int = 0
     chain_certified_steps: int = 0

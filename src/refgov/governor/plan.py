@@ -30,16 +30,19 @@ class PlanSource(StrEnum):
 
 @dataclass(frozen=True)
 class Plan:
-    """A solved step: increments ``z`` (Nu n,), the prediction they were computed on,
-    where they came from, the active rows, the re-solves, and ``xa`` =
-    ``prediction.augmented(z)`` when already computed."""
+    """A solved step: increments ``z`` (Nu n,), the prediction they were computed on
+    (None for a certified plan applied without a plan of the step's own), where they came
+    from, the active rows, the re-solves, ``xa`` = ``prediction.augmented(z)`` when
+    already computed, and the active rows by joint, kind and side (n, 3, 2)
+    (:attr:`refgov.governor.refinement.Refiner.active_rows`)."""
 
     z: np.ndarray
-    prediction: Prediction
+    prediction: Prediction | None
     source: PlanSource
     active: int
     refinements: int
     xa: np.ndarray | None = None
+    active_rows: np.ndarray | None = None
 
     @property
     def how(self) -> str:

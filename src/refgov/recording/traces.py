@@ -26,8 +26,8 @@ def _nsl_trace(gov: Governor) -> NslTrace | None:
     """MPC-NSL's part of the recording (None with the single-point prediction)."""
     if gov.free_response is None:
         return None
-    n, Np, K = gov.arm.n, gov.settings.horizon, len(gov.t_log)
-    log = gov.nsl_log[:K]
+    n, Np, K = gov.arm.n, gov.settings.horizon, len(gov.log.t_log)
+    log = gov.log.nsl_log[:K]
     zero = np.zeros(n)
     if len(log) < K:  # a step that held on a non-finite prediction has no entry
         return None
@@ -43,7 +43,7 @@ def _nsl_trace(gov: Governor) -> NslTrace | None:
             [zero if i.max_correction_nm is None else i.max_correction_nm for i in log]
         ).reshape(K, n),
         relinearized=relinearized,
-        simulated=np.asarray(gov.simulated_log[:K], dtype=bool),
+        simulated=np.asarray(gov.log.simulated_log[:K], dtype=bool),
     )
 
 
@@ -53,7 +53,7 @@ def _robust_trace(gov: Governor) -> RobustTrace | None:
     robust = gov.robust_models
     if robust is None:
         return None
-    n, Np, K = gov.arm.n, gov.settings.horizon, len(gov.t_log)
+    n, Np, K = gov.arm.n, gov.settings.horizon, len(gov.log.t_log)
     log, weights = robust.robust_log[:K], robust.estimate_log[:K]
     if len(log) < K or len(weights) < K:
         return None
@@ -75,21 +75,23 @@ def _robust_trace(gov: Governor) -> RobustTrace | None:
         members=np.asarray([entry[6] for entry in log], dtype=int).reshape(K),
         # the PD's Coulomb compensation, which the predicted torques leave out
         coulomb_nm=gov.arm.coulomb_nm.copy(),
+        noise_torque_nm=np.asarray(gov.log.noise_torque_log, dtype=float).reshape(K, n),
     )
 
 
 def governor_trace(gov: Governor) -> GovernorTrace:
     """The governor's data for the rerun recording."""
     n = gov.arm.n
-    K = len(gov.t_log)
-    t = np.asarray(gov.t_log)
-    fallback = [(tt, kind) for tt, kind, _ in gov.events if kind != "qp_failed"]
+    K = len(gov.log.t_log)
+    t = np.asarray(gov.log.t_log)
+    fallback = [(tt, kind) for tt, kind, _ in gov.log.events if kind != "qp_failed"]
     return GovernorTrace(
         t_s=t,
-        reference_rad=np.asarray(gov.r_log).reshape(K, n),
+        reference_rad=np.asarray(gov.log.r_log).reshape(K, n),
         predicted_t_s=t[:, None] + gov.horizon_t[None, :],
-        predicted_q_rad=np.asarray(gov.pred_log).reshape(K, gov.settings.horizon, n),
-        active_constraints=np.asarray(gov.active_log, dtype=int),
+        predicted_q_rad=np.asarray(gov.log.pred_log).reshape(K, gov.settings.horizon, n),
+        active_constraints=np.asarray(gov.log.active_log, dtype=int),
+        active_rows=np.asarray(gov.log.active_rows_log, dtype=int).reshape(K, n, 3, 2),
         fallback_t_s=np.asarray([tt for tt, _ in fallback], dtype=float),
         fallback_kind=[str(kind) for _, kind in fallback],
         nsl=_nsl_trace(gov),
