@@ -50,7 +50,7 @@ from mutation.catalogue import (
     mutated,
 )
 
-COPY = ("src", "tests", "tools", "models", "pyproject.toml", "README.md")
+COPY = ("src", "tests", "tools", "models", ".ci", "pyproject.toml", "README.md")
 # the slow group too (pyproject's addopts leave it out of a plain run, listed tests included)
 PYTEST = ["-q", "-p", "no:cacheprovider", "-m", ""]
 FAST_SUBSET = [
