@@ -11,6 +11,7 @@ import os
 import sys
 from collections.abc import Sequence
 from pathlib import Path
+from typing import Any
 
 from refgov.arguments import (
     EXIT_BAD_INPUT,
@@ -57,9 +58,16 @@ def _cmd_arms() -> int:
     return 0
 
 
-def _timing(args: argparse.Namespace) -> dict[str, object]:
+def _min_distance(args: argparse.Namespace) -> dict[str, Any]:
+    """RunConfig's min_distance_m from --min-distance, when given (else its default)."""
+    if args.min_distance is None:
+        return {}
+    return {"min_distance_m": parse_amount("--min-distance", args.min_distance, "distance >= 0 m")}
+
+
+def _timing(args: argparse.Namespace) -> dict[str, Any]:
     """``--ts`` and ``--horizon`` as RunConfig fields (absent: RunConfig's defaults)."""
-    out: dict[str, object] = {}
+    out: dict[str, Any] = {}
     if args.ts is not None:
         out["sample_time_s"] = parse_amount("--ts", args.ts, "time > 0 s")
     if args.horizon is not None:
@@ -118,15 +126,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
         torque_limit_nm=vector("--torque-limit", args.torque_limit, parse_torque_limit),
         velocity_limit_rad_s=vector("--velocity-limit", args.velocity_limit, parse_velocity_limit),
         collision_constraints=not args.no_collision_constraints,
-        **(
-            {}
-            if args.min_distance is None
-            else {
-                "min_distance_m": parse_amount(
-                    "--min-distance", args.min_distance, "distance >= 0 m"
-                )
-            }
-        ),
+        **_min_distance(args),
         extra=parse_erg(
             args.scenario,
             {

@@ -88,7 +88,7 @@ def governor_settings(config: RunConfig) -> GovernorSettings:
         coulomb_deadband_rad_s=float(
             config.extra.get("coulomb_deadband_rad_s", COULOMB_DEADBAND_RAD_S)
         ),
-        robust=config.robust,
+        robust=config.uncertainty_set,
         velocity_limit_rad_s=config.velocity_limit_rad_s,
         collisions=config.collision_constraints,
         min_distance_m=config.min_distance_m,
@@ -126,9 +126,10 @@ def governor_for(config: RunConfig, arm: Arm | None = None) -> Governor:
         )
     arm = limited_arm(arm if arm is not None else load_arm(config.model), config.torque_limit_nm)
     config = resolve(config, arm)
-    reference = Step(np.asarray(config.initial_rad), np.asarray(config.target_rad))
+    step = Step(np.asarray(config.initial_rad), np.asarray(config.target_rad))
+    reference: Reference = step
     if config.reference == "quintic":
-        reference = Quintic(reference.initial, reference.goal, config.quintic_time_s)
+        reference = Quintic(step.initial, step.goal, config.quintic_time_s)
     substeps_per_sample(config, arm)
     return build_governor(config, arm, reference)
 

@@ -213,7 +213,10 @@ class CertifiedPlans:
         step's own, ``last`` the previous step's, ``held`` the certified plan one sample
         on (:meth:`held`). Announces each unit of work; changes no state but the
         prediction's corrections (:meth:`record` keeps the outcome)."""
-        r_prev = plan.prediction.r_prev
+        prediction = plan.prediction  # the step's own plan: it has its prediction
+        if prediction is None:  # pragma: no cover - only held plans have none
+            raise ValueError("a plan to admit needs its prediction")
+        r_prev = prediction.r_prev
         n, nu = r_prev.size, self.control_horizon
         plants = [0, *(1 + k for k in members)]
         reason = ""
@@ -254,11 +257,11 @@ class CertifiedPlans:
                 break
             # the models of the simulated samples made the nonlinear plants', then the
             # hard QP again (a vertex's model is the set's view's, its members in order)
-            view = model_view(self.robust, plan.prediction)
+            view = model_view(self.robust, prediction)
             models = view.models if isinstance(view, MultiPrediction) else [view]
             for model, outputs in zip(models, full.outputs, strict=False):
                 _correct(model, plan.z, outputs[:, :, : model.horizon])
-            again = yield from self.chain.resolve(ctx, plan.prediction, P, qv, box, last)
+            again = yield from self.chain.resolve(ctx, prediction, P, qv, box, last)
             if again is None and self.certifier.extra_limits:
                 scaled_only = True
                 continue

@@ -19,7 +19,7 @@ from typing import Any, ClassVar
 import numpy as np
 
 from refgov.errors import ConfigError
-from refgov.governor.prediction import Prediction
+from refgov.governor.prediction import Prediction, View
 from refgov.governor.solver import FEASIBILITY_TOL
 
 
@@ -97,13 +97,23 @@ class OutputBound:
         )
 
     def rows(
-        self, prediction: Prediction, i: np.ndarray, j: np.ndarray, col: np.ndarray
+        self, prediction: View, i: np.ndarray, j: np.ndarray, col: np.ndarray
     ) -> tuple[np.ndarray, np.ndarray]:
         """(G, h) for the selected (i, j, col), col as in :meth:`excess`."""
         g, G = prediction.rows(i, j, self._col_channel[col])
         f = self._col_factor[col]
         G *= f[:, None]
         return G, self._col_h[col] - f * g
+
+    def at_start(self, state: np.ndarray) -> OutputBound:
+        """The bound at the step's measured ``state`` (a derived bound's speeds or
+        angles); a bound on the model's own outputs is the same at any state."""
+        return self
+
+    def values(self, prediction: View, xa: np.ndarray, outputs: np.ndarray) -> np.ndarray:
+        """A derived bound's values along the plan (:class:`VelocityBound`,
+        ``DistanceBound``); a plain bound reads ``outputs`` at its channels."""
+        raise NotImplementedError(f"the {self.name} bound reads the model's outputs")
 
 
 JOINT_MARGIN_RAD = 1e-3
@@ -221,7 +231,7 @@ class VelocityBound(OutputBound):
         return V
 
     def rows(
-        self, prediction: Prediction, i: np.ndarray, j: np.ndarray, col: np.ndarray
+        self, prediction: View, i: np.ndarray, j: np.ndarray, col: np.ndarray
     ) -> tuple[np.ndarray, np.ndarray]:
         """(G, h) for the selected (i, j, col), col as in :meth:`excess`."""
         nominal = model_of(prediction, self.model)

@@ -33,7 +33,7 @@ import numpy as np
 
 from refgov.collision import CollisionPairs
 from refgov.governor.constraints import OutputBound, model_of
-from refgov.governor.prediction import Prediction
+from refgov.governor.prediction import Prediction, View
 
 __all__ = [
     "DISTANCE_MARGIN_M",
@@ -154,8 +154,8 @@ class DistanceModel:
                 for table in (self._safe, self._row):
                     table[0][p, i], table[1][p, i], table[2][p, i] = d, g, q
                 self._have[p, i] = True
-        d, g, q = self._row
-        return d[pairs, samples], g[pairs, samples], q[pairs, samples]
+        dist, grad, at = self._row
+        return dist[pairs, samples], grad[pairs, samples], at[pairs, samples]
 
     def _boundary(self, p: int, i: int, lo: float, q_bad: np.ndarray) -> None:
         """Linearise pair p of sample i where the distance reaches ``lo`` between the
@@ -265,7 +265,7 @@ class DistanceBound(OutputBound):
         return self.distances.sample_values(outputs[:, first : first + n, :], self.lo)
 
     def rows(
-        self, prediction: Prediction, i: np.ndarray, j: np.ndarray, col: np.ndarray
+        self, prediction: View, i: np.ndarray, j: np.ndarray, col: np.ndarray
     ) -> tuple[np.ndarray, np.ndarray]:
         """(G, h) for the selected (i, j, col): the linearised distance on its model's
         predicted angles (:meth:`DistanceModel.entries`)."""

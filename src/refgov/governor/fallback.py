@@ -59,6 +59,7 @@ from refgov.governor.settings import GovernorSettings
 from refgov.governor.simulate import SampleSimulator
 from refgov.governor.solver import QPResult, solve_qp
 from refgov.governor.step import StepContext, finish
+from refgov.governor.uncertainty import MultiPrediction
 from refgov.governor.verify import VERIFY_FRACTION, PlanVerifier
 
 __all__ = [
@@ -281,7 +282,7 @@ class FallbackChain:
     ) -> tuple[int, int]:
         """:meth:`Refiner.screen` of plan ``z`` (nominal ``xa``) on every model."""
         view = model_view(self.robust, prediction)
-        if view is not prediction:
+        if isinstance(view, MultiPrediction):  # the nominal's and the member vertices'
             vertices = [p.augmented(z) for p in view.models[1:]]
             xa = np.concatenate([xa, *vertices])
         return ctx.refiner.screen(view, z, skip_first, xa)
@@ -393,7 +394,7 @@ class FallbackChain:
             if added == 0 or refinement == MAX_REFINEMENTS:
                 active = refiner.keep_active(model_view(robust, prediction), z)
                 source = PlanSource.QP if soft is Softening.NONE else PlanSource.SOFT
-                rows = refiner.active_rows.copy()
-                plan = Plan(z, prediction, source, active, refinement, xa, rows)
+                by_row = refiner.active_rows.copy()
+                plan = Plan(z, prediction, source, active, refinement, xa, by_row)
                 return plan, build_ms, solve_ms, result
         return None, build_ms, solve_ms, result  # pragma: no cover - loop always returns

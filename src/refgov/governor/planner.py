@@ -176,5 +176,5 @@ class Planner:
                 ctx, x, plan, P, qv, box, last, members, held
             )
             plan = admission.plan
-        xa = plan.xa if plan.xa is not None else plan.prediction.augmented(plan.z)
+        xa = plan.xa if plan.xa is not None else prediction.augmented(plan.z)
         return Planned(plan, admission, finite, xa, ctx, nsl)
