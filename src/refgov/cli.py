@@ -405,11 +405,6 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``refgov`` console script."""
     args = build_parser().parse_args(join_negative_values(sys.argv[1:] if argv is None else argv))
-    if args.command == "bench" and "numpy" not in sys.modules:
-        # One BLAS thread per process, so that every method is timed on one core alike
-        # (multithreaded BLAS made SLSQP's median step 63 ms instead of 37 ms here).
-        for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS"):
-            os.environ.setdefault(var, "1")
     try:
         if args.command == "scenarios":
             return _cmd_scenarios()
