@@ -46,8 +46,8 @@ sum_{j != i} |(M^-1)_ij| fs_j / Kp_i (:func:`friction_allowance`); a
 to R + allowance, so a state may leave its set by that much. This is a model of the
 disturbance's size, not a proof: the claim for the real plant is empirical (holding r
 from states on a set's boundary on the MuJoCo plant keeps every limit,
-``tests/test_invariant.py``; the ERG's random motions leave their sets by less than the
-allowance, ``tests/test_erg.py``). The UR5e and Panda have no ``frictionloss``: their
+``tests/test_invariant.py``; the ERG's random motions keep every limit,
+``tests/baselines/test_explicit_governor.py``). The UR5e and Panda have no ``frictionloss``: their
 allowance is 0. The torque rows include the compensation fs itself. The physics step
 (semi-implicit Euler, 1 ms) perturbs V by O(h sqrt(Kp)) relative, which the margins and
 the bounds' conservatism absorb (same tests).
@@ -296,8 +296,9 @@ def friction_allowance(arm: Arm, kp: np.ndarray, bounds: ModelBounds | None = No
     sum_{j != i} sup|(M^-1)_ij| fs_j / Kp_i, the static error offset that joint j's
     friction torque (up to fs_j while the joint is held inside the dead band) can force on
     joint i through M^-1. Zero on an arm without ``frictionloss``. A heuristic of the
-    disturbance's size, not a bound of its effect: ``tests/test_erg.py`` checks that the
-    ERG's random motions on the paper's arm leave their sets by less."""
+    disturbance's size, not a bound of its effect: what is tested is that the ERG's random
+    motions on the paper's arm keep every limit with it
+    (``tests/baselines/test_explicit_governor.py``)."""
     bounds = bounds if bounds is not None else cached_bounds(arm)
     cross = bounds.inverse_mass * (1.0 - np.eye(arm.n))
     return cross @ arm.coulomb_nm / np.asarray(kp, dtype=float)
