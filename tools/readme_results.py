@@ -50,7 +50,15 @@ COLUMNS = (
 )
 """(report column, README column) of the paper table; wall-clock columns are left out."""
 
-NOMINAL_CASES = ("paper", "outside-range", "near-q2-limit", "elbow-swing", "ur5e", "panda")
+NOMINAL_CASES = (
+    "paper",
+    "outside-range",
+    "near-q2-limit",
+    "elbow-swing",
+    "ur5e",
+    "panda",
+    "panda-table",
+)
 """The report's cases on the nominal plant (the model is the plant)."""
 
 MISMATCH_CASES = ("inertia+30", "inertia-30", "payload", "noise")
