@@ -238,22 +238,24 @@ def claims(cases: dict[str, Case]) -> list[str]:
 
 
 def mismatch_table(cases: dict[str, Case]) -> list[str]:
-    """The nominal and the robust governor on the plants that differ from the model."""
+    """The nominal and the robust governor on the plants that differ from the model: one
+    row per case, each violation as nominal, then robust."""
     rows = [c for c in MISMATCH_CASES if c in cases and "governor-robust" in cases[c].rows]
     if not rows:
         return []
-    cols = ("tau violation [N m]", "joint violation [rad]", "settling 2 % [s]", "IAE [rad s]")
     lines = [
-        "| case | governor | torque violation [N m] | joint violation [rad] | settling 2 % [s] "
-        "| IAE [rad s] |",
-        "|---|---|---|---|---|---|",
+        "| case | torque violation [N m]: nominal; robust | joint violation [rad]: nominal; "
+        "robust | IAE [rad s]: robust |",
+        "|---|---|---|---|",
     ]
     for name in rows:
         case = cases[name]
-        for method, label in (("governor-constrained", "nominal"), ("governor-robust", "robust")):
-            cells = " | ".join(case.cell(method, col) for col in cols)
-            title = f"`{name}`: {case.description.rstrip('.')}" if label == "nominal" else ""
-            lines.append(f"| {title} | {label} | {cells} |")
+        cells = [
+            "; ".join(case.cell(m, col) for m in ("governor-constrained", "governor-robust"))
+            for col in ("tau violation [N m]", "joint violation [rad]")
+        ]
+        cells.append(case.cell("governor-robust", "IAE [rad s]"))
+        lines.append(f"| `{name}` | " + " | ".join(cells) + " |")
     return lines
 
 
@@ -274,9 +276,9 @@ def block(report: str) -> str:
     if mismatch:
         parts += [
             "",
-            "Off the nominal plant (the PD and the governor keep the model; not in the paper), "
-            "the nominal governor has no margin, and the robust one keeps the limits for every "
-            "plant of its set:",
+            "Off the nominal plant (plant inertia +-30 %, a 1 kg payload, noise on q and qdot; "
+            "the PD and the governor keep the model; not in the paper), the nominal governor "
+            "has no margin, and the robust one keeps the limits for every plant of its set:",
             "",
             *mismatch,
         ]
