@@ -173,7 +173,23 @@ def _constraint_notes(config: object, arm: object) -> None:
     from refgov.collision import CollisionPairs
     from refgov.config import RunConfig, resolve
 
-    if not isinstance(config, RunConfig) or config.scenario_spec.governor != "constrained":
+    if not isinstance(config, RunConfig):
+        return
+    governor = config.scenario_spec.governor
+    if governor == "erg":
+        ignored = []
+        pairs = len(CollisionPairs(arm))  # type: ignore[arg-type]
+        if pairs:
+            ignored.append(f"the {pairs} geom pairs the arm can bring into contact")
+        if resolve(config, arm).velocity_limit_rad_s is not None:  # type: ignore[arg-type]
+            ignored.append("the joint speed limits")
+        if ignored:
+            sys.stderr.write(
+                "refgov: note: the ERG keeps the joint and torque limits only: it ignores "
+                f"{' and '.join(ignored)} (measured in metrics.json)\n"
+            )
+        return
+    if governor != "constrained":
         return
     pairs = len(CollisionPairs(arm))  # type: ignore[arg-type]
     if pairs and config.collision_constraints:

@@ -27,6 +27,19 @@ def test_run_erg_writes_its_run_directory(tmp_path, capsys):
     assert (out / "recording.rrd").is_file()
 
 
+def test_run_erg_says_which_limits_it_ignores(tmp_path, capsys):
+    """The ERG has no collision or speed rows: where the run has them, one note says so
+    (and none where it has neither)."""
+    argv = ["run", "erg", "--duration", "0.1", "--no-recording", "--model", "panda_table"]
+    code, _, err = call([*argv, "--velocity-limit", "2", "--out", tmp_path / "a"], capsys)
+    assert code == 0, err
+    notes = [line for line in err.splitlines() if "the ERG keeps" in line]
+    assert len(notes) == 1, err
+    assert "geom pairs" in notes[0] and "joint speed limits" in notes[0]
+    code, _, err = call(["run", "erg", "--duration", "0.1", "--out", tmp_path / "b"], capsys)
+    assert code == 0 and "the ERG keeps" not in err, err
+
+
 def test_run_erg_takes_its_flags_the_arm_and_the_gains(tmp_path, capsys):
     out = tmp_path / "run"
     argv = [
