@@ -140,7 +140,17 @@ def test_resume_after_ctrl_c_and_sigkill_gives_the_same_table(
     argv += ["--workers", "2"]
 
     def start() -> subprocess.Popen[str]:
-        spawned.append(subprocess.Popen(argv, stderr=subprocess.PIPE, text=True, cwd=tmp_path))
+        # Ctrl-C acts in the sweep even where the test runs with SIGINT ignored (a job a
+        # non-interactive shell put in the background passes SIG_IGN on to its children)
+        spawned.append(
+            subprocess.Popen(
+                argv,
+                stderr=subprocess.PIPE,
+                text=True,
+                cwd=tmp_path,
+                preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
+            )
+        )
         return spawned[-1]
 
     def stop_after(proc: subprocess.Popen[str], lines: int, sig: int) -> int:
