@@ -18,7 +18,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from helpers.checks import JOINT_ROUNDING_RAD, TORQUE_ROUNDING_NM, assert_limits_hold
-from helpers.motions import motions
+from helpers.motions import home_targets, motions
 from refgov.arm import load_arm
 from refgov.simulation import RunConfig, run
 
@@ -35,43 +35,33 @@ def check_certified_run(result) -> None:
     assert m["governor"]["uncertified_steps"] == 0, m["governor"]["events"][-3:]
 
 
-@settings(max_examples=8, suppress_health_check=[HealthCheck.too_slow])
-@given(motions(), BUDGETS)
-def test_any_budget_keeps_every_limit_on_random_motions(motion, budget):
+def check_battery_motion(motion, budget, duration_s: float) -> None:
+    """A run of the paper's arm from ``motion`` = (initial, target) under ``budget``."""
     initial, target = motion
     config = RunConfig(
         "governor-constrained",
         target_rad=target,
         initial_rad=initial,
-        duration_s=2.0,
+        duration_s=duration_s,
         work_budget=budget,
     )
     check_certified_run(run(config))
+
+
+@settings(max_examples=8, suppress_health_check=[HealthCheck.too_slow])
+@given(motions(), BUDGETS)
+def test_any_budget_keeps_every_limit_on_random_motions(motion, budget):
+    check_battery_motion(motion, budget, duration_s=2.0)
 
 
 @pytest.mark.slow
 @settings(max_examples=30, suppress_health_check=[HealthCheck.too_slow])
 @given(motions(), BUDGETS)
 def test_any_budget_keeps_every_limit_on_more_random_motions(motion, budget):
-    initial, target = motion
-    config = RunConfig(
-        "governor-constrained",
-        target_rad=target,
-        initial_rad=initial,
-        duration_s=4.0,
-        work_budget=budget,
-    )
-    check_certified_run(run(config))
+    check_battery_motion(motion, budget, duration_s=4.0)
 
 
 ARMS = {name: load_arm(name) for name in ("ur5e", "panda")}
-
-
-def _targets(name: str):
-    arm = ARMS[name]
-    lo = np.maximum(arm.joint_limits_rad[:, 0], -np.pi)
-    hi = np.minimum(arm.joint_limits_rad[:, 1], np.pi)
-    return st.tuples(*(st.floats(float(a), float(b)) for a, b in zip(lo, hi, strict=True)))
 
 
 @pytest.mark.slow
@@ -81,7 +71,7 @@ def test_any_budget_keeps_every_limit_on_the_shipped_arms(name):
         max_examples=6,
         suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture],
     )
-    @given(_targets(name), st.sampled_from([0, 2, 10, 30]))
+    @given(home_targets(ARMS[name]), st.sampled_from([0, 2, 10, 30]))
     def check(target, budget):
         config = RunConfig(
             "governor-constrained",

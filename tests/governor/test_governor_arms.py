@@ -23,7 +23,6 @@ import mujoco
 import numpy as np
 import pytest
 from hypothesis import HealthCheck, given, settings
-from hypothesis import strategies as st
 
 from helpers.checks import (
     JOINT_ROUNDING_RAD,
@@ -33,6 +32,7 @@ from helpers.checks import (
     torque_excess_nm,
 )
 from helpers.models import FR3, IIWA, IIWA_LIMITS_NM
+from helpers.motions import home_targets
 from helpers.rrd import check_documented_recording, rrd_scalars, run_rerun
 from refgov.arm import load_arm
 from refgov.rundir import save
@@ -72,13 +72,6 @@ def test_moves_into_the_shoulder_torque_limits(move):
     assert max(pd.metrics["torque_violation_nm"]) > 10.0  # PD alone breaks it
 
 
-def _targets(model: str):
-    arm = ARMS[model]
-    lo = np.maximum(arm.joint_limits_rad[:, 0], -np.pi)
-    hi = np.minimum(arm.joint_limits_rad[:, 1], np.pi)
-    return st.tuples(*(st.floats(float(a), float(b)) for a, b in zip(lo, hi, strict=True)))
-
-
 @pytest.mark.slow
 @pytest.mark.parametrize("model", list(ARMS))
 def test_random_targets_from_home(model):
@@ -86,7 +79,7 @@ def test_random_targets_from_home(model):
         max_examples=10,
         suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture],
     )
-    @given(_targets(model))
+    @given(home_targets(ARMS[model]))
     def check(target):
         config = RunConfig(
             "governor-constrained", model=model, keyframe="home", target_rad=target, duration_s=4.0

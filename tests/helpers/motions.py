@@ -6,6 +6,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import numpy as np
 from hypothesis import strategies as st
 
 STUDIES = Path(__file__).resolve().parents[2] / "tools" / "studies"
@@ -69,3 +70,11 @@ def motions():
     return spec_strategy(study("battery"), ["motion"]).map(
         lambda v: (v["initial_rad"], v["target_rad"])
     )
+
+
+def home_targets(arm):
+    """Targets for ``arm`` from its ``home`` keyframe: each joint uniform over its range,
+    clipped to +-pi (the shipped arms' random-target draws)."""
+    lo = np.maximum(arm.joint_limits_rad[:, 0], -np.pi)
+    hi = np.minimum(arm.joint_limits_rad[:, 1], np.pi)
+    return st.tuples(*(st.floats(float(a), float(b)) for a, b in zip(lo, hi, strict=True)))
